@@ -1,0 +1,279 @@
+"""The LFSR code of the target: code bits, line sequence and code-position lookup.
+
+The code of depth ``n`` is a window of a maximal-length linear feedback shift
+register sequence in which every run of ``n`` consecutive bits is distinct
+(SPEC section 1; paper Section II-C).  Each code bit is drawn as three lattice
+lines, the middle one present when the bit is 1, so a code of ``2**n + n - 2``
+bits gives ``L = 3 (2**n + n - 2)`` lattice lines.
+
+Depths 4 to 12 use the taps of the published reference implementation, bit for
+bit.  Depths 13 to 20 use taps of our choice; each is checked to give a
+primitive characteristic polynomial (see :func:`is_primitive`), so the register
+has the maximal period ``2**n - 1``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+__all__ = [
+    "TAPS",
+    "MIN_DEPTH",
+    "MAX_DEPTH",
+    "code_bits",
+    "line_sequence",
+    "code_length",
+    "check_depth",
+    "is_primitive",
+    "CodeMatch",
+    "code_position",
+    "locate_run",
+]
+
+#: Tap positions of the register for each depth: the next bit is the XOR of the
+#: state bits at these positions, bit 0 being the newest.  4 to 12 are fixed by
+#: the SPEC (the reference "Megarena" targets); 13 to 20 are ours, chosen as the
+#: first primitive two-tap set, else the first primitive four-tap set, in
+#: lexicographic order.
+TAPS: dict[int, tuple[int, ...]] = {
+    4: (0, 3),
+    5: (1, 4),
+    6: (0, 5),
+    7: (2, 6),
+    8: (0, 1, 6, 7),
+    9: (3, 8),
+    10: (6, 9),
+    11: (1, 10),
+    12: (0, 1, 7, 11),
+    13: (0, 1, 4, 12),
+    14: (0, 1, 11, 13),
+    15: (0, 14),
+    16: (0, 2, 11, 15),
+    17: (2, 16),
+    18: (6, 17),
+    19: (0, 1, 4, 18),
+    20: (2, 19),
+}
+MIN_DEPTH = min(TAPS)
+MAX_DEPTH = max(TAPS)
+
+
+def check_depth(bits) -> int:
+    """Return ``bits`` as an int, or raise ValueError if it is not a supported depth."""
+    if isinstance(bits, bool) or not isinstance(bits, (int, np.integer)):
+        raise ValueError(f"code depth must be an integer, got {bits!r}")
+    if not MIN_DEPTH <= int(bits) <= MAX_DEPTH:
+        raise ValueError(
+            f"code depth {bits} is not supported: use {MIN_DEPTH} to {MAX_DEPTH} bits"
+        )
+    return int(bits)
+
+
+def code_length(bits: int) -> int:
+    """Number of code bits of depth ``bits``: ``2**bits + bits - 2``."""
+    bits = check_depth(bits)
+    return 2**bits + bits - 2
+
+
+@lru_cache(maxsize=None)
+def _code_bits(bits: int) -> np.ndarray:
+    taps = TAPS[bits]
+    mask = (1 << bits) - 1
+    state = mask
+    produced = np.empty(2**bits - 2, dtype=np.uint8)
+    for i in range(produced.size):
+        nxt = 0
+        for t in taps:
+            nxt ^= (state >> t) & 1
+        state = ((state << 1) & mask) | nxt
+        produced[i] = nxt
+    out = np.concatenate([np.ones(bits, dtype=np.uint8), produced])
+    out.setflags(write=False)
+    return out
+
+
+def code_bits(bits: int) -> np.ndarray:
+    """The code bits of depth ``bits`` (read-only uint8 array of 0 and 1).
+
+    ``bits - 1`` ones, the bit 1, then the first ``2**bits - 2`` bits the
+    register produces from the all-ones state; the last of those is always 1.
+    """
+    return _code_bits(check_depth(bits))
+
+
+@lru_cache(maxsize=None)
+def _line_sequence(bits: int) -> np.ndarray:
+    code = _code_bits(bits)
+    seq = np.ones(3 * code.size, dtype=np.uint8)
+    seq[1::3] = code
+    seq.setflags(write=False)
+    return seq
+
+
+def line_sequence(bits: int) -> np.ndarray:
+    """The line sequence ``s`` of the target: ``s[3k] = s[3k+2] = 1``, ``s[3k+1] = bit k``."""
+    return _line_sequence(check_depth(bits))
+
+
+def is_primitive(bits: int, taps: tuple[int, ...]) -> bool:
+    """True if the register of ``taps`` has the maximal period ``2**bits - 1``.
+
+    The output obeys ``b[t] = XOR_tap b[t - 1 - tap]``, whose characteristic
+    polynomial is ``x**bits + sum_tap x**(bits - 1 - tap)`` over GF(2); the
+    period is maximal iff ``x`` has order ``2**bits - 1`` modulo it.
+    """
+    poly = 1 << bits
+    for t in taps:
+        poly |= 1 << (bits - 1 - t)
+
+    def mulmod(a: int, b: int) -> int:
+        r = 0
+        while b:
+            if b & 1:
+                r ^= a
+            b >>= 1
+            a <<= 1
+            if (a >> bits) & 1:
+                a ^= poly
+        return r
+
+    def x_power(e: int) -> int:
+        r, a = 1, 2
+        while e:
+            if e & 1:
+                r = mulmod(r, a)
+            a = mulmod(a, a)
+            e >>= 1
+        return r
+
+    order = (1 << bits) - 1
+    if x_power(order) != 1:
+        return False
+    m, d, primes = order, 2, set()
+    while d * d <= m:
+        while m % d == 0:
+            primes.add(d)
+            m //= d
+        d += 1
+    if m > 1:
+        primes.add(m)
+    return all(x_power(order // q) != 1 for q in primes)
+
+
+@lru_cache(maxsize=None)
+def _window_table(bits: int) -> np.ndarray:
+    """Start index of every ``bits``-bit window, indexed by its value (MSB first); -1 if absent."""
+    code = _code_bits(bits).astype(np.int64)
+    weights = 1 << np.arange(bits - 1, -1, -1, dtype=np.int64)
+    values = np.lib.stride_tricks.sliding_window_view(code, bits) @ weights
+    table = np.full(1 << bits, -1, dtype=np.int64)
+    table[values] = np.arange(values.size)
+    table.setflags(write=False)
+    return table
+
+
+def code_position(window, bits: int) -> int | None:
+    """Absolute index of the first of ``bits`` consecutive code bits, or None.
+
+    O(1): a table of ``2**bits`` entries is built once per depth.
+    """
+    bits = check_depth(bits)
+    window = np.asarray(window, dtype=np.int64).ravel()
+    if window.size != bits or np.any((window != 0) & (window != 1)):
+        raise ValueError(f"a code window must be {bits} bits of 0 and 1")
+    value = int(window @ (1 << np.arange(bits - 1, -1, -1, dtype=np.int64)))
+    start = int(_window_table(bits)[value])
+    return None if start < 0 else start
+
+
+@dataclass(frozen=True)
+class CodeMatch:
+    """Best place of a run of (soft) bits in the code.
+
+    Attributes
+    ----------
+    start : int
+        Code index of the first bit of the run at the best place.
+    disagreements : int
+        Number of the run's hard decisions (non-zero weights only) that differ
+        from the code at ``start``.
+    score : float
+        Weighted agreement at ``start``: ``sum w_i (2 c_i - 1)(2 b_i - 1)``.
+    margin : float
+        ``score`` minus the score of the second-best place (inf if there is none).
+    second_start : int or None
+        The second-best place.
+    second_disagreements : int or None
+        Disagreements at the second-best place.
+    """
+
+    start: int
+    disagreements: int
+    score: float
+    margin: float
+    second_start: int | None
+    second_disagreements: int | None
+
+
+def locate_run(run, bits: int, weights=None) -> CodeMatch:
+    """Locate a run of decoded bits in the code by maximum likelihood.
+
+    Parameters
+    ----------
+    run : array_like of int
+        Hard decisions (0 or 1), in code order (increasing code index).
+    bits : int
+        Code depth.
+    weights : array_like of float, optional
+        Non-negative confidence of each decision (a log-likelihood ratio
+        magnitude); 0 marks a missing bit.  Default: all 1 (Hamming distance).
+
+    Returns
+    -------
+    CodeMatch
+        The best place, its disagreements, and the margin over the second best.
+
+    Notes
+    -----
+    With independent decisions of log-likelihood ratio ``w_i``, the
+    log-likelihood of the run at place ``k`` is, up to a constant,
+    ``1/2 sum_i w_i s_i(k)`` with ``s_i(k) = +1`` where the code agrees and
+    ``-1`` where it does not; every place the run fits in is scored by one
+    correlation.
+    """
+    bits = check_depth(bits)
+    run = np.asarray(run).ravel()
+    if run.size == 0:
+        raise ValueError("cannot locate an empty run of bits")
+    if np.any((run != 0) & (run != 1)):
+        raise ValueError("a run of bits must hold only 0 and 1")
+    if weights is None:
+        weights = np.ones(run.size)
+    weights = np.asarray(weights, dtype=float).ravel()
+    if weights.shape != run.shape or np.any(~np.isfinite(weights)) or np.any(weights < 0):
+        raise ValueError("weights must be finite, non-negative and one per bit")
+    code = _code_bits(bits)
+    if run.size > code.size:
+        raise ValueError(f"a run of {run.size} bits is longer than the {code.size}-bit code")
+    signed = weights * (2.0 * run - 1.0)
+    code_pm = 2.0 * code - 1.0
+    windows = np.lib.stride_tricks.sliding_window_view(code_pm, run.size)
+    scores = windows @ signed
+    best = int(np.argmax(scores))
+    used = weights > 0
+    hard = run.astype(np.uint8)
+
+    def disagreements(start: int) -> int:
+        return int(np.count_nonzero((code[start : start + run.size] != hard) & used))
+
+    if scores.size > 1:
+        rest = scores.copy()
+        rest[best] = -np.inf
+        second = int(np.argmax(rest))
+        margin = float(scores[best] - scores[second])
+        return CodeMatch(best, disagreements(best), float(scores[best]), margin,
+                         second, disagreements(second))
+    return CodeMatch(best, disagreements(best), float(scores[best]), float("inf"), None, None)

@@ -161,7 +161,16 @@ class Target:
         region = region if region is not None else self.region_of_interest
         if region is None:
             return 0, self.n_lines - 1, 0, self.n_lines - 1
-        x, y, w, h = (float(v) for v in region)
+        try:
+            if isinstance(region, (str, bytes)):
+                raise TypeError
+            x, y, w, h = (float(v) for v in region)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"a region must be 4 numbers (x, y, width, height), got {region!r}"
+            ) from None
+        if not all(map(math.isfinite, (x, y, w, h))):
+            raise ValueError(f"a region must be 4 finite numbers, got {(x, y, w, h)}")
         if not (w > 0 and h > 0):
             raise ValueError("a region must have a positive width and height")
         c0, c1 = self.line_range(x, x + w)

@@ -1,0 +1,296 @@
+"""The ``phasepose`` command line (SPEC section 4).
+
+Exit status: 0 when every image gave a valid measurement (or the command
+succeeded), 1 when some image did not, 2 for bad usage or unreadable input,
+always with a one-line message on standard error and no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import sys
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+class UsageError(Exception):
+    """Bad usage or unreadable input: exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, as SPEC section 4 asks
+        raise UsageError(f"{self.prog}: {message}")
+
+
+# -- target options --------------------------------------------------------
+def _add_target_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("target (a descriptor, or depth and period)")
+    g.add_argument("--target", metavar="FILE.json", help="target descriptor")
+    g.add_argument("--bits", type=int, help="code depth, 4 to 20")
+    g.add_argument("--period", type=float, help="lattice period, in --unit")
+    g.add_argument("--unit", default="µm", help="length unit: nm, µm (um), mm, m (default µm)")
+
+
+def _target(args):
+    from .target import Target
+
+    if args.target:
+        if args.bits is not None or args.period is not None:
+            raise UsageError("give either --target or --bits and --period, not both")
+        return Target.load(args.target)
+    if args.bits is None or args.period is None:
+        raise UsageError("a target is needed: --target FILE.json, or --bits N --period P")
+    return Target(bits=args.bits, period=args.period, unit=args.unit)
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise UsageError(f"--size must be WxH in pixels, e.g. 1024x768, got {text!r}") from None
+    if w <= 0 or h <= 0:
+        raise UsageError(f"image size must be positive, got {text!r}")
+    return w, h
+
+
+# -- degradations ------------------------------------------------------------
+_DEGRADATION_OPTIONS = (
+    ("blur_sigma", float, "Gaussian point-spread function sigma, pixels"),
+    ("blur_radius", float, "disc point-spread function radius, pixels"),
+    ("dust", int, "number of dust specks on the target"),
+    ("illumination", float, "non-uniform illumination amplitude, 0 to 1"),
+    ("occlusion", float, "fraction of the image covered by black discs, 0 to 1"),
+    ("black", float, "grey level of the background"),
+    ("white", float, "grey level of the dots"),
+    ("bit_depth", int, "bit depth of the camera: 8, 10, 12 or 16"),
+    ("full_well", float, "shot noise: electrons at the white level"),
+    ("read_noise", float, "read noise, grey levels (standard deviation)"),
+)
+
+
+def _add_degradation_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("degradations (none by default)")
+    for name, typ, help_ in _DEGRADATION_OPTIONS:
+        g.add_argument("--" + name.replace("_", "-"), type=typ, help=help_)
+    g.add_argument("--seed", type=int, default=None, help="seed of the random degradations")
+
+
+def _degradations(args):
+    from .simulator import Degradations
+
+    kw = {}
+    for name, _, _ in _DEGRADATION_OPTIONS:
+        v = getattr(args, name)
+        if v is not None:
+            kw[name] = v
+    if "full_well" in kw:
+        kw["shot_noise"] = kw.pop("full_well")
+    return Degradations(**kw) if kw else None
+
+
+# -- commands ------------------------------------------------------------------
+def _cmd_generate(args) -> int:
+    from .export import export
+
+    target = _target(args)
+    export(target, args.output, region=args.region)
+    print(f"wrote {args.output}")
+    return 0
+
+
+def _cmd_render(args) -> int:
+    import numpy as np
+
+    from .frames import Pose
+    from .imageio import write_image
+    from .simulator import render
+    from .target import atomic_write
+
+    target = _target(args)
+    w, h = _size(args.size)
+    pose = Pose(args.x, args.y, args.theta, args.pixel_size, args.mirrored)
+    out = Path(args.output)
+    if out.suffix.lower() not in (".png", ".tif", ".tiff"):
+        raise UsageError(f"render writes .png, .tif or .tiff, not {out.name!r}")
+    deg = _degradations(args)
+    image = render(target, pose, (h, w), deg, seed=args.seed)
+    if image.dtype.kind == "f":
+        depth = 16
+        image = np.rint(np.clip(image, 0, 1) * 65535).astype(np.uint16)
+    else:
+        depth = 8 if image.dtype == np.uint8 else 16
+    write_image(out, image, bit_depth=depth)
+    sidecar = out.with_suffix(".json")
+    truth = {"file": out.name, "target": target.to_descriptor(), **pose.to_dict(),
+             "unit": target.unit, "size": [w, h], "seed": args.seed,
+             "degradations": None if deg is None else _jsonable(deg)}
+    atomic_write(sidecar, json.dumps(truth, indent=2, ensure_ascii=False) + "\n")
+    print(f"wrote {out} and {sidecar}")
+    return 0
+
+
+def _jsonable(obj):
+    from dataclasses import asdict
+
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(obj).items()}
+
+
+_CSV_FIELDS = ("file", "found", "valid", "x", "y", "theta", "pixel_size", "unit",
+               "u_x", "u_y", "u_theta", "reason")
+
+
+def _row(path: str, m) -> dict:
+    def num(v):
+        return None if v is None or (isinstance(v, float) and not math.isfinite(v)) else v
+
+    return {"file": path, "found": m.found, "valid": m.valid, "x": num(m.x), "y": num(m.y),
+            "theta": num(m.theta), "pixel_size": num(m.pixel_size), "unit": m.unit,
+            "u_x": num(m.uncertainty.x), "u_y": num(m.uncertainty.y),
+            "u_theta": num(m.uncertainty.theta), "reason": m.reason}
+
+
+def _cmd_measure(args) -> int:
+    from .detector import Detector
+    from .imageio import read_image
+
+    target = _target(args)
+    detector = Detector(target, mirrored=args.mirrored, polarity=args.polarity)
+    csv_out = None
+    if args.csv:
+        csv_path = Path(args.csv)
+        if not csv_path.parent.is_dir():
+            raise UsageError(f"cannot write {csv_path}: folder {csv_path.parent} does not exist")
+        csv_out = open(csv_path, "w", newline="", encoding="utf-8")
+        writer = csv.DictWriter(csv_out, fieldnames=_CSV_FIELDS)
+        writer.writeheader()
+    all_valid, unreadable = True, 0
+    try:
+        for name in args.images:
+            try:
+                image = read_image(name)
+            except ValueError as exc:
+                # Not a measurement: say why, carry on with the other images.
+                print(f"phasepose: {exc}", file=sys.stderr)
+                unreadable += 1
+                continue
+            m = detector.measure(image)
+            row = _row(name, m)
+            all_valid &= m.valid
+            if csv_out is not None:
+                writer.writerow(row)
+                csv_out.flush()
+            if args.json:
+                print(json.dumps(row, ensure_ascii=False))
+            elif csv_out is None:
+                print(_human(name, m))
+    finally:
+        if csv_out is not None:
+            csv_out.close()
+    if unreadable:
+        return 2
+    return 0 if all_valid else 1
+
+
+def _human(name: str, m) -> str:
+    if m.valid:
+        return (f"{name}: x = {m.x:.4f} {m.unit}, y = {m.y:.4f} {m.unit}, "
+                f"theta = {m.theta:.6f} rad, pixel size = {m.pixel_size:.6f} {m.unit}/px "
+                f"(u(x) = {m.uncertainty.x:.2g}, u(y) = {m.uncertainty.y:.2g} {m.unit})")
+    return f"{name}: not valid: {m.reason}"
+
+
+def _cmd_demo(args) -> int:
+    from .detector import Detector
+    from .frames import Pose
+    from .simulator import Degradations, render
+    from .target import Target
+
+    target = Target(bits=12, period=9.0, unit="µm", description="demo: 12-bit, 9 µm")
+    pose = Pose(x=34827.5, y=26760.0, theta=2.9989, pixel_size=0.6118)
+    deg = Degradations(blur_sigma=1.0, illumination=0.3, black=200, white=3500,
+                       bit_depth=12, shot_noise=20000, read_noise=3.0, dust=5)
+    image = render(target, pose, (856, 1024), deg, seed=1)
+    m = Detector(target).measure(image)
+    print(f"phasepose demo: a 1024 x 856 image of a 12-bit, 9 µm target rendered with blur, "
+          f"uneven light, noise and dust (seed 1)")
+    print(f"{'':10s}{'true':>16s}{'measured':>16s}{'error':>12s}")
+    for label, t, v, unit in (("x", pose.x, m.x, "µm"), ("y", pose.y, m.y, "µm"),
+                              ("theta", pose.theta, m.theta, "rad"),
+                              ("pixel", pose.pixel_size, m.pixel_size, "µm/px")):
+        print(f"{label:10s}{t:16.6f}{v:16.6f}{v - t:12.2e}  {unit}")
+    print("valid" if m.valid else f"not valid: {m.reason}")
+    return 0 if m.valid else 1
+
+
+def _parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    p = _Parser(prog="phasepose", description="Absolute in-plane (x, y, theta) positioning by "
+                "vision from phase-encoded pseudo-periodic targets.")
+    p.add_argument("--version", action="version", version=f"phasepose {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    m = sub.add_parser("measure", help="measure the pose in images")
+    m.add_argument("images", nargs="+", metavar="IMAGE")
+    _add_target_options(m)
+    m.add_argument("--mirrored", action="store_true", help="the target is seen from its back")
+    m.add_argument("--polarity", choices=("auto", "bright", "dark"), default="auto",
+                   help="bright dots on dark, dark on bright, or decide per image")
+    out = m.add_mutually_exclusive_group()
+    out.add_argument("--json", action="store_true", help="one JSON object per image")
+    out.add_argument("--csv", metavar="FILE", help="write a CSV table")
+    m.set_defaults(func=_cmd_measure)
+
+    r = sub.add_parser("render", help="render the camera image of a target at a pose")
+    _add_target_options(r)
+    r.add_argument("--x", type=float, required=True, help="x of the image centre, in --unit")
+    r.add_argument("--y", type=float, required=True, help="y of the image centre, in --unit")
+    r.add_argument("--theta", type=float, required=True, help="angle, rad")
+    r.add_argument("--pixel-size", type=float, required=True, help="unit per pixel")
+    r.add_argument("--size", required=True, help="WxH in pixels")
+    r.add_argument("--mirrored", action="store_true")
+    _add_degradation_options(r)
+    r.add_argument("-o", "--output", required=True, help="OUT.png or OUT.tif")
+    r.set_defaults(func=_cmd_render)
+
+    g = sub.add_parser("generate", help="write a target as json, png, svg, gds or oas")
+    _add_target_options(g)
+    g.add_argument("--region", type=float, nargs=4, metavar=("X", "Y", "W", "H"),
+                   help="region to draw, in the target unit")
+    g.add_argument("-o", "--output", required=True, help="OUT.json|png|svg|gds|oas")
+    g.set_defaults(func=_cmd_generate)
+
+    d = sub.add_parser("demo", help="render a built-in example, measure it, compare")
+    d.set_defaults(func=_cmd_demo)
+    return p
+
+
+def main(argv=None) -> int:
+    """Entry point of the ``phasepose`` command."""
+    try:
+        parser = _parser()
+        args = parser.parse_args(argv)
+        if not getattr(args, "command", None):
+            parser.print_help()
+            return 2
+        return args.func(args)
+    except UsageError as exc:
+        print(str(exc), file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        print(f"phasepose: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("phasepose: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,134 @@
+"""The result of a measurement (SPEC section 3): frozen dataclasses, no numerics."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+__all__ = ["Measurement", "Uncertainty", "AxisCode"]
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """Estimated standard uncertainties (k = 1) for one image.
+
+    ``x`` and ``y`` in the target unit, ``theta`` in rad, ``pixel_size`` in
+    target units per pixel; from the phase-plane fit residuals.
+    """
+
+    x: float = math.nan
+    y: float = math.nan
+    theta: float = math.nan
+    pixel_size: float = math.nan
+
+
+@dataclass(frozen=True)
+class AxisCode:
+    """Decoded code bits of one target axis (``"x"``: columns, ``"y"``: rows).
+
+    Attributes
+    ----------
+    axis : str
+        ``"x"`` or ``"y"``.
+    bits : tuple of int
+        Hard decisions of the coding lines seen, in increasing target order;
+        -1 for a group with no usable dot.
+    coding_ratios : tuple of float
+        Coding ratio of each line (eq. 16 of the paper), NaN where unusable.
+    llr : tuple of float
+        Log-likelihood ratio (nats) of each bit being 1.
+    start : int or None
+        Code index of the first bit at the best place in the code.
+    disagreements : int or None
+        Decided bits that differ from the code at that place.
+    margin : float or None
+        Log-odds (nats) of the best place over the second best.
+    """
+
+    axis: str
+    bits: tuple[int, ...] = ()
+    coding_ratios: tuple[float, ...] = ()
+    llr: tuple[float, ...] = ()
+    start: int | None = None
+    disagreements: int | None = None
+    margin: float | None = None
+
+    @property
+    def decided(self) -> int:
+        """Number of bits with a usable decision."""
+        return sum(1 for b in self.bits if b >= 0)
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One image measured.
+
+    Attributes
+    ----------
+    found : bool
+        The periodic lattice was found (two spectral peaks, phase planes fitted).
+    valid : bool
+        The absolute position was decoded and passed its integrity checks.
+    x, y : float
+        Target coordinates (``unit``) of the point imaged at the image centre
+        ``((W - 1) / 2, (H - 1) / 2)``; NaN unless ``valid``.
+    theta : float
+        Angle (rad, in (-pi, pi]) of the target's x axis in the image, from
+        +u towards +v; NaN unless ``found`` (its quarter turn is only known
+        once the global cell is read, so it is NaN if that failed).
+    pixel_size : float
+        Target units per pixel; NaN unless ``found``.
+    unit : str
+        Length unit of the target.
+    mirrored : bool
+        The handedness the image was measured with.
+    reason : str or None
+        Why the measurement is not valid; None when it is.
+    uncertainty : Uncertainty
+        Standard uncertainties of x, y, theta, pixel size.
+    bits : tuple of AxisCode
+        Decoded bits of the x and y axes.
+    fine : tuple of float
+        Position of the centre modulo one period, ``(x, y)`` in ``unit``,
+        known whenever the lattice and its quarter turn are (for relative
+        motion and tracking); NaN otherwise.
+    period_px : float
+        Mean lattice period in pixels.
+    image_shape : tuple of int
+        ``(H, W)`` of the image.
+    diagnostics : dict
+        Figures of merit of each step (peak strength, fit residuals,
+        global-cell score and margin, noise scale); not compared.
+    """
+
+    found: bool
+    valid: bool
+    x: float = math.nan
+    y: float = math.nan
+    theta: float = math.nan
+    pixel_size: float = math.nan
+    unit: str = "µm"
+    mirrored: bool = False
+    reason: str | None = None
+    uncertainty: Uncertainty = field(default_factory=Uncertainty)
+    bits: tuple[AxisCode, ...] = ()
+    fine: tuple[float, float] = (math.nan, math.nan)
+    period_px: float = math.nan
+    image_shape: tuple[int, int] = (0, 0)
+    diagnostics: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def to_dict(self) -> dict:
+        """A JSON-ready dict (NaN becomes None)."""
+
+        def clean(v):
+            if isinstance(v, float):
+                return None if not math.isfinite(v) else v
+            if isinstance(v, dict):
+                return {k: clean(x) for k, x in v.items()}
+            if isinstance(v, (list, tuple)):
+                return [clean(x) for x in v]
+            return v
+
+        d = asdict(self)
+        d.pop("diagnostics")
+        return clean(d)

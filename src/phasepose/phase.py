@@ -1,0 +1,444 @@
+"""The linear phase step: lattice peaks, band-pass lobes and phase planes.
+
+Paper Section III-A.  The image spectrum holds two fundamental lobes ``f1``,
+``f2`` of the dot lattice; each, band-pass filtered and brought back to the
+image, is a complex field whose angle is the wrapped lattice phase.  Because
+the lattice is regular, the unwrapped phase is a plane
+``Phi(u, v) = a (u - cu) + b (v - cv) + c`` (paper Fig. 2.d), fitted here by
+weighted least squares over the whole image.
+
+Two departures from the paper, both for speed and robustness:
+
+* a lobe is narrow-band, so it is brought back to the image on a coarse grid
+  (a small inverse FFT of the lobe alone, shifted to base band) instead of a
+  full-size inverse transform; the fit needs no more than that, and the
+  decoding step takes its per-pixel phases from the fitted planes;
+* each sample of the fit is weighted by the squared lobe amplitude, the
+  inverse of its phase-noise variance, so that occluded, dark or blurred parts
+  of the image count little, and samples whose phase disagrees with the plane
+  by far more than their noise (occlusion edges, dust) are down-weighted by a
+  biweight (iteratively reweighted least squares).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.fft as sfft
+from scipy import ndimage
+
+__all__ = [
+    "PhasePlane",
+    "LatticePeaks",
+    "prepare",
+    "spectrum",
+    "find_lattice_peaks",
+    "lobe",
+    "fit_phase_plane",
+]
+
+
+@dataclass(frozen=True)
+class PhasePlane:
+    """A fitted lattice phase ``Phi(u, v) = a du + b dv + c + D(du, dv)``.
+
+    ``du = u - cu`` and ``dv = v - cv`` are pixel offsets from the image
+    centre.  ``D`` is zero for the plane of the paper; with
+    ``order = 3`` it is the polynomial of degree 2 and 3 terms in
+    ``(du / su, dv / sv)`` (``su``, ``sv`` the half sizes of the image) that
+    absorbs lens distortion and a slight tilt of the target, so that the
+    linear terms stay those of the image centre.
+
+    Attributes
+    ----------
+    a, b : float
+        Phase gradient (rad / pixel) at the image centre along ``u`` and ``v``.
+    c : float
+        Phase (rad) at the image centre; not wrapped.
+    cov : ndarray (3, 3)
+        Covariance of ``(a, b, c)``.
+    rms : float
+        Weighted RMS of the phase residuals (rad).
+    amplitude : float
+        Weighted mean lobe amplitude (image grey levels).
+    samples : int
+        Number of coarse-grid samples that carried weight.
+    higher : tuple of float
+        Coefficients (rad) of ``x^2, x y, y^2, x^3, x^2 y, x y^2, y^3`` with
+        ``x = du / su``, ``y = dv / sv``; empty for a plane.
+    half_size : tuple of float
+        ``(su, sv)``.
+    """
+
+    a: float
+    b: float
+    c: float
+    cov: np.ndarray
+    rms: float
+    amplitude: float
+    samples: int
+    higher: tuple = ()
+    half_size: tuple = (1.0, 1.0)
+
+    @property
+    def frequency(self) -> np.ndarray:
+        """Spatial frequency ``(fu, fv)`` at the centre, in cycles per pixel."""
+        return np.array([self.a, self.b]) / (2 * np.pi)
+
+    @property
+    def period(self) -> float:
+        """Lattice period along the gradient at the centre, in pixels."""
+        return 2 * np.pi / math.hypot(self.a, self.b)
+
+    def __call__(self, du, dv):
+        """The unwrapped phase at offsets ``(du, dv)`` from the image centre."""
+        out = self.a * du + self.b * dv + self.c
+        if self.higher:
+            x = du / self.half_size[0]
+            y = dv / self.half_size[1]
+            for coef, (i, j) in zip(self.higher, _HIGHER_TERMS):
+                out = out + coef * (x**i) * (y**j)
+        return out
+
+    def mean_gradient(self, fraction: float = 0.5) -> np.ndarray:
+        """Mean phase gradient (rad / pixel) over the central ``fraction`` of the image.
+
+        For a plane it is ``(a, b)``.  With distortion terms it is the mean
+        local gradient over the central region, which is how the published
+        reference implementation defines the pixel size and angle (it fits
+        a plane to the central half of the image only); here all the image
+        took part in the fit.
+        """
+        ga, gb = self.a, self.b
+        if self.higher:
+            su, sv = self.half_size
+            # Mean of x^i y^j over the square [-f, f]^2 (zero for odd powers).
+            def mom(k):
+                return 0.0 if k % 2 else fraction**k / (k + 1)
+            for coef, (i, j) in zip(self.higher, _HIGHER_TERMS):
+                if i:
+                    ga += coef * i * mom(i - 1) * mom(j) / su
+                if j:
+                    gb += coef * j * mom(i) * mom(j - 1) / sv
+        return np.array([ga, gb])
+
+
+_HIGHER_TERMS = ((2, 0), (1, 1), (0, 2), (3, 0), (2, 1), (1, 2), (0, 3))
+
+
+@dataclass(frozen=True)
+class LatticePeaks:
+    """The two fundamental peaks of the lattice, in cycles per pixel ``(fu, fv)``.
+
+    ``f2`` is ``f1`` turned by about +90 degrees (then taken with ``fu >= 0``).
+    ``strength`` is the mean amplitude of the two peaks over the median
+    spectral amplitude around them, a signal-to-clutter ratio.
+    """
+
+    f1: np.ndarray
+    f2: np.ndarray
+    strength: float
+
+
+def prepare(image: np.ndarray, taper: float = 0.125) -> tuple[np.ndarray, float]:
+    """Centre the image on its mean and taper its borders.
+
+    A Tukey taper over ``taper`` of each side removes the border
+    discontinuity that a circular FFT would otherwise spread along the axes
+    and wrap into the lobes.  Returns the float32 array and the mean level.
+    """
+    img = np.asarray(image, dtype=np.float32)
+    mean = float(img.mean(dtype=np.float64))
+    h, w = img.shape
+    return (img - np.float32(mean)) * _taper(h, taper)[:, None] * _taper(w, taper)[None, :], mean
+
+
+def _taper(n: int, fraction: float) -> np.ndarray:
+    m = max(1, int(round(fraction * n)))
+    win = np.ones(n, dtype=np.float32)
+    ramp = 0.5 - 0.5 * np.cos(np.pi * (np.arange(m, dtype=np.float32) + 0.5) / m)
+    win[:m] = ramp
+    win[n - m:] = ramp[::-1]
+    return win
+
+
+def spectrum(prepared: np.ndarray, workers: int | None = None) -> np.ndarray:
+    """Real FFT of a prepared image (rows: all frequencies; columns: ``fu >= 0``)."""
+    return sfft.rfft2(prepared, workers=workers)
+
+
+def _signed_rows(h: int) -> np.ndarray:
+    return sfft.fftfreq(h, 1.0 / h)
+
+
+def _amplitude_at(amp: np.ndarray, shape, f: np.ndarray, radius: float = 1.5) -> float:
+    """Largest spectral amplitude within ``radius`` bins of frequency ``f`` (cycles/pixel)."""
+    h, w = shape
+    if f[0] < 0:
+        f = -f
+    ku, kv = f[0] * w, f[1] * h
+    r = int(math.ceil(radius))
+    us = np.arange(int(round(ku)) - r, int(round(ku)) + r + 1)
+    vs = np.arange(int(round(kv)) - r, int(round(kv)) + r + 1)
+    uu, vv = np.meshgrid(us, vs)
+    near = (uu - ku) ** 2 + (vv - kv) ** 2 <= radius**2 + 0.5
+    uu, vv = uu[near], vv[near]
+    neg = uu < 0
+    uu = np.where(neg, -uu, uu)
+    vv = np.where(neg, -vv, vv)
+    ok = (uu < amp.shape[1]) & (np.abs(vv) < h // 2 + 1)
+    if not np.any(ok):
+        return 0.0
+    return float(amp[vv[ok] % h, uu[ok]].max())
+
+
+def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
+                       max_period: float = 40.0, candidates: int = 16) -> LatticePeaks | None:
+    """Find the two fundamental peaks of the dot lattice.
+
+    Parameters
+    ----------
+    spec : ndarray
+        Real FFT of the prepared image (:func:`spectrum`).
+    shape : tuple
+        Image shape ``(H, W)``.
+    min_period, max_period : float
+        Range of lattice periods (pixels) to search.
+    candidates : int
+        Number of spectral maxima tried as a fundamental or a sub-harmonic.
+
+    Returns
+    -------
+    LatticePeaks or None
+        None when no lattice is found.
+
+    Notes
+    -----
+    The spectrum of the target has peaks on a reciprocal lattice of spacing
+    ``f0 / 3`` (the code's three-period cells), of which the fundamental
+    ``f0`` is usually but not always the strongest: defocus attenuates it
+    faster than the sub-harmonics.  Each strong maximum ``g`` is therefore
+    tried as ``f0 = g``, ``3 g / 2`` and ``3 g``, and each hypothesis is
+    scored by the amplitude found at ``f0``, ``f0 / 3``, ``2 f0 / 3`` and at
+    the same points turned by 90 degrees, which only the true fundamental
+    has all of.  The DC term, illumination gradients (below ``1/(3
+    max_period)``) and a speck of dust (broadband, no peak) do not score.
+    """
+    h, w = shape
+    amp = np.abs(spec).astype(np.float32)
+    fv = _signed_rows(h)[:, None] / h
+    fu = np.arange(amp.shape[1])[None, :] / w
+    radius = np.hypot(fu, fv)
+    lo = 1.0 / (3.0 * max_period) * 0.8
+    hi = min(0.5, 1.0 / min_period * 1.05)
+    smooth = ndimage.uniform_filter(amp, size=3, mode="wrap")
+    allowed = (radius >= lo) & (radius <= hi)
+    peaks = (smooth == ndimage.maximum_filter(smooth, size=5, mode="wrap")) & allowed
+    iv, iu = np.nonzero(peaks)
+    if iv.size == 0:
+        return None
+    order = np.argsort(smooth[iv, iu])[::-1][:candidates]
+    clutter = float(np.median(amp[allowed])) + 1e-30
+
+    best = None
+    f_lo, f_hi = 1.0 / max_period, 1.0 / min_period
+    for j in order:
+        g = np.array([fu[0, iu[j]], fv[iv[j], 0]])
+        for mult in (1.0, 1.5, 3.0):
+            f0 = g * mult
+            r0 = math.hypot(*f0)
+            if not f_lo <= r0 <= f_hi:
+                continue
+            perp = np.array([-f0[1], f0[0]])
+            pts = [f0, perp, f0 / 3, perp / 3, 2 * f0 / 3, 2 * perp / 3]
+            vals = [_amplitude_at(amp, shape, p) for p in pts]
+            # All six must be there: a geometric mean punishes a missing one.
+            score = float(np.exp(np.mean(np.log(np.asarray(vals) + clutter * 1e-3))))
+            if best is None or score > best[0]:
+                best = (score, f0, perp, vals)
+    if best is None:
+        return None
+    _, f0, perp, vals = best
+    f1 = _refine_peak(amp, shape, f0)
+    f2 = _refine_peak(amp, shape, perp)
+    if f2[0] < 0 or (f2[0] == 0 and f2[1] < 0):
+        f2 = -f2
+    strength = 0.5 * (vals[0] + vals[1]) / clutter
+    return LatticePeaks(f1, f2, strength)
+
+
+def _refine_peak(amp: np.ndarray, shape, f: np.ndarray) -> np.ndarray:
+    """Sub-bin peak position near ``f`` by a parabola through log-amplitudes."""
+    h, w = shape
+    sign = 1.0
+    if f[0] < 0:
+        f, sign = -f, -1.0
+    ku, kv = int(round(f[0] * w)), int(round(f[1] * h))
+    best = (-1.0, ku, kv)
+    for dv in (-1, 0, 1):
+        for du in (-1, 0, 1):
+            val = _amp(amp, h, ku + du, kv + dv)
+            if val > best[0]:
+                best = (val, ku + du, kv + dv)
+    _, ku, kv = best
+    c = math.log(_amp(amp, h, ku, kv) + 1e-30)
+
+    def offset(m, p):
+        lm, lp = math.log(m + 1e-30), math.log(p + 1e-30)
+        den = lm - 2 * c + lp
+        return 0.0 if den >= 0 else float(np.clip(0.5 * (lm - lp) / den, -0.5, 0.5))
+
+    du = offset(_amp(amp, h, ku - 1, kv), _amp(amp, h, ku + 1, kv))
+    dv = offset(_amp(amp, h, ku, kv - 1), _amp(amp, h, ku, kv + 1))
+    return sign * np.array([(ku + du) / w, (kv + dv) / h])
+
+
+def _amp(amp: np.ndarray, h: int, ku: int, kv: int) -> float:
+    if ku < 0:
+        ku, kv = -ku, -kv
+    if ku >= amp.shape[1]:
+        return 0.0
+    return float(amp[kv % h, ku])
+
+
+@dataclass(frozen=True)
+class Lobe:
+    """A band-pass lobe brought back to the image on a coarse grid.
+
+    ``field`` is the band-passed complex image at pixels ``(u, v)`` of
+    ``u_grid`` x ``v_grid``, demodulated by the integer carrier ``(ku, kv)``
+    (bins); the lattice phase there is ``angle(field) + carrier``.
+    """
+
+    field: np.ndarray
+    u_grid: np.ndarray
+    v_grid: np.ndarray
+    ku: int
+    kv: int
+    shape: tuple[int, int]
+    sigma_f: float
+
+    def carrier(self) -> np.ndarray:
+        h, w = self.shape
+        return 2 * np.pi * (self.ku * self.u_grid[None, :] / w + self.kv * self.v_grid[:, None] / h)
+
+
+def lobe(spec: np.ndarray, shape, f: np.ndarray, sigma_f: float) -> Lobe:
+    """Gaussian band-pass of the lobe at ``f`` (cycles/pixel), on a coarse grid.
+
+    The filter ``exp(-|k - f|^2 / (2 sigma_f^2))`` is cut at 4 sigma; the
+    cut box is shifted to base band and inverse-transformed at its own size,
+    which samples the band-passed image on a grid of step ``W / Mu`` by
+    ``H / Mv`` pixels.
+    """
+    h, w = shape
+    ku0, kv0 = int(round(f[0] * w)), int(round(f[1] * h))
+    hu = int(math.ceil(4 * sigma_f * w))
+    hv = int(math.ceil(4 * sigma_f * h))
+    mu = sfft.next_fast_len(2 * hu + 1)
+    mv = sfft.next_fast_len(2 * hv + 1)
+    du = np.arange(-hu, hu + 1)
+    dv = np.arange(-hv, hv + 1)
+    uu, vv = np.meshgrid(ku0 + du, kv0 + dv)
+    gauss = np.exp(-(((uu / w - f[0]) ** 2) + ((vv / h - f[1]) ** 2)) / (2 * sigma_f**2))
+    neg = uu < 0
+    cu = np.where(neg, -uu, uu)
+    cv = np.where(neg, -vv, vv)
+    inside = (cu < spec.shape[1]) & (np.abs(cv) <= h // 2)
+    vals = np.zeros(gauss.shape, dtype=np.complex128)
+    src = spec[cv[inside] % h, cu[inside]]
+    vals[inside] = np.where(neg[inside], np.conj(src), src)
+    vals *= gauss
+    box = np.zeros((mv, mu), dtype=np.complex128)
+    box[np.ix_(dv % mv, du % mu)] = vals
+    field = sfft.ifft2(box) * (mu * mv / (w * h))
+    return Lobe(field, np.arange(mu) * (w / mu), np.arange(mv) * (h / mv), ku0, kv0, (h, w), sigma_f)
+
+
+def fit_phase_plane(lb: Lobe, f: np.ndarray, *, order: int = 1,
+                    iterations: int = 4) -> PhasePlane | None:
+    """Fit the lattice phase of a lobe by weighted least squares.
+
+    Parameters
+    ----------
+    lb : Lobe
+        The band-passed lobe (:func:`lobe`).
+    f : ndarray
+        Its frequency (cycles/pixel), the starting gradient.
+    order : {1, 3}
+        1 for the plane of the paper; 3 adds the degree 2 and 3 terms of
+        :class:`PhasePlane` (distortion of real lenses).
+    iterations : int
+        Reweighting iterations.
+
+    Notes
+    -----
+    Weights are ``|field|^2`` (inverse phase-noise variance) times a Tukey
+    biweight of the amplitude-scaled residual ``|field| * dPhi``, whose scale
+    is re-estimated (MAD) at each iteration.  The residual phase is taken
+    against the current model, so no unwrapping is needed.
+
+    Returns None when the lobe has no usable signal.
+    """
+    if order not in (1, 3):
+        raise ValueError(f"phase model order must be 1 or 3, got {order!r}")
+    h, w = lb.shape
+    cu, cv = (w - 1) / 2.0, (h - 1) / 2.0
+    su, sv = w / 2.0, h / 2.0
+    du = (lb.u_grid - cu)[None, :] * np.ones((lb.v_grid.size, 1))
+    dv = (lb.v_grid - cv)[:, None] * np.ones((1, lb.u_grid.size))
+    z = lb.field * np.exp(1j * lb.carrier())
+    mag = np.abs(z)
+    w0 = mag**2
+    total = w0.sum()
+    if not np.isfinite(total) or total <= 0:
+        return None
+    a, b = 2 * np.pi * f[0], 2 * np.pi * f[1]
+    c = float(np.angle(np.sum(z * np.exp(-1j * (a * du + b * dv)) * mag)))
+    cols = [du.ravel(), dv.ravel(), np.ones(du.size)]
+    if order == 3:
+        x, y = du.ravel() / su, dv.ravel() / sv
+        cols += [x**i * y**j for i, j in _HIGHER_TERMS]
+    design = np.stack(cols, axis=1)
+    coef = np.zeros(design.shape[1])
+    coef[:3] = a, b, c
+    weights = w0.ravel()
+    robust = np.ones_like(weights)
+    for it in range(iterations):
+        res = np.angle(z.ravel() * np.exp(-1j * (design @ coef)))
+        if it > 0:
+            scaled = res * mag.ravel()
+            used = weights * robust > 0
+            scale = 1.4826 * np.median(np.abs(scaled[used])) if np.any(used) else 0.0
+            if scale > 0:
+                xr = scaled / (4.685 * scale)
+                robust = np.where(np.abs(xr) < 1, (1 - xr**2) ** 2, 0.0)
+        sw = np.sqrt(weights * robust)
+        sol, *_ = np.linalg.lstsq(design * sw[:, None], res * sw, rcond=None)
+        coef = coef + sol
+    res = np.angle(z.ravel() * np.exp(-1j * (design @ coef)))
+    wt = weights * robust
+    sw_sum = wt.sum()
+    if sw_sum <= 0:
+        return None
+    rms = float(np.sqrt(np.sum(wt * res**2) / sw_sum))
+    # Covariance: residual scale from the data, inflated by the correlation
+    # of neighbouring coarse samples (the band-pass correlates the noise
+    # over an area 4 pi sigma_x^2, sigma_x = 1 / (2 pi sigma_f)).
+    normal = design.T @ (design * wt[:, None])
+    n_used = int(np.count_nonzero(wt > 1e-12 * wt.max()))
+    dof = max(n_used - design.shape[1], 1)
+    s2 = float(np.sum(wt * res**2)) / dof
+    sigma_x = 1.0 / (2 * np.pi * lb.sigma_f)
+    cell = (w / lb.u_grid.size) * (h / lb.v_grid.size)
+    inflation = max(1.0, 4 * np.pi * sigma_x**2 / cell)
+    try:
+        cov = np.linalg.inv(normal)[:3, :3] * s2 * inflation
+    except np.linalg.LinAlgError:
+        return None
+    amplitude = float(np.sum(wt * mag.ravel()) / sw_sum)
+    higher = tuple(float(v) for v in coef[3:])
+    return PhasePlane(float(coef[0]), float(coef[1]), float(coef[2]), cov, rms, amplitude,
+                      n_used, higher, (su, sv))

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import io
 import json
 import math
 import sys
@@ -216,8 +215,8 @@ def _cmd_demo(args) -> int:
                        bit_depth=12, shot_noise=20000, read_noise=3.0, dust=5)
     image = render(target, pose, (856, 1024), deg, seed=1)
     m = Detector(target).measure(image)
-    print(f"phasepose demo: a 1024 x 856 image of a 12-bit, 9 µm target rendered with blur, "
-          f"uneven light, noise and dust (seed 1)")
+    print("phasepose demo: a 1024 x 856 image of a 12-bit, 9 µm target rendered with blur, "
+          "uneven light, noise and dust (seed 1)")
     print(f"{'':10s}{'true':>16s}{'measured':>16s}{'error':>12s}")
     for label, t, v, unit in (("x", pose.x, m.x, "µm"), ("y", pose.y, m.y, "µm"),
                               ("theta", pose.theta, m.theta, "rad"),

@@ -69,14 +69,21 @@ class Detector:
         follow a less regular lattice.
     period_range : tuple of float
         Lattice periods (pixels) searched.
-    distortion : bool
-        Fit, beside each phase plane, the degree 2 and 3 terms that lens
-        distortion and a slight tilt of the target add to the lattice phase
-        (:class:`~phasepose.phase.PhasePlane`).  Position stays that of the
-        image centre; angle and pixel size are then the mean over the
-        central half of the field, the region on which the published
-        reference implementation defines them.  False fits planes only, as
-        the paper, with slightly smaller noise on a distortion-free image.
+    phase_model : {"radial", "plane", "cubic"}
+        What is fitted to the lattice phase (:func:`phasepose.phase.fit_phase_planes`):
+        planes plus the third-order radial distortion of the optics, shared
+        by both axes (default); the paper's planes; or planes plus a free
+        degree-3 polynomial each, for strongly distorted or tilted views.
+        Position is always that of the image centre; angle and pixel size are
+        the mean over the central half of the field, the region on which the
+        published reference implementation defines them (for planes, the
+        same everywhere).
+    refine : bool
+        After a valid decoding, measure an exact rendering of the target at
+        the measured pose and subtract the bias this reveals (see
+        :meth:`_refine`): under 1e-4 pixel instead of up to about 2e-3 pixel
+        on noise-free images with few periods in view, at the cost of one
+        rendering and one more phase step.
     policy : DecodingPolicy, optional
         Integrity thresholds for ``valid``.
     workers : int, optional
@@ -89,8 +96,8 @@ class Detector:
     """
 
     def __init__(self, target: Target, *, mirrored: bool = False, polarity: str = "auto",
-                 bandwidth: float = 0.25, period_range: tuple[float, float] = (4.0, 40.0),
-                 distortion: bool = True,
+                 bandwidth: float = 0.35, period_range: tuple[float, float] = (4.0, 40.0),
+                 phase_model: str = "radial", refine: bool = True,
                  policy: DecodingPolicy | None = None, workers: int | None = None):
         if not isinstance(target, Target):
             raise ValueError(f"target must be a phasepose.Target, got {type(target).__name__}")
@@ -109,7 +116,11 @@ class Detector:
         self.period_range = (lo, hi)
         self.policy = policy or DecodingPolicy()
         self.workers = workers
-        self.order = 3 if distortion else 1
+        if phase_model not in phase.PHASE_MODELS:
+            raise ValueError(f"phase model must be one of {', '.join(phase.PHASE_MODELS)}, "
+                             f"got {phase_model!r}")
+        self.phase_model = phase_model
+        self.refine = bool(refine)
 
     # ------------------------------------------------------------------
     def measure(self, image) -> Measurement:
@@ -145,13 +156,9 @@ class Detector:
         peaks = phase.find_lattice_peaks(spec, shape, min_period=lo, max_period=hi)
         if peaks is None:
             return Measurement(False, False, reason="no lattice found in the image", **base)
-        planes = []
-        for f in (peaks.f1, peaks.f2):
-            sigma_f = self.bandwidth * math.hypot(*f) / 3.0
-            pl = phase.fit_phase_plane(phase.lobe(spec, shape, f, sigma_f), f, order=self.order)
-            if pl is None:
-                return Measurement(False, False, reason="no lattice found in the image", **base)
-            planes.append(pl)
+        planes = self._phase_planes(spec, shape, peaks)
+        if planes is None:
+            return Measurement(False, False, reason="no lattice found in the image", **base)
         p1, p2 = planes
         g1, g2 = p1.mean_gradient(), p2.mean_gradient()
         cosang = abs(float(g1 @ g2)) / (np.linalg.norm(g1) * np.linalg.norm(g2))
@@ -186,46 +193,97 @@ class Detector:
                                f"{sync.score:.2f}, margin {sync.margin:.2f})", **found_base)
 
         # -- axes: which phase plane is x, which is y -------------------------
-        d = [sync.sign[0] * g1, sync.sign[1] * g2]
-        cross = d[0][0] * d[1][1] - d[0][1] * d[1][0]
-        x_axis = 0 if (cross > 0) != self.mirrored else 1
-        y_axis = 1 - x_axis
-        theta_x = math.atan2(d[x_axis][1], d[x_axis][0])
-        turn = -math.pi / 2 if not self.mirrored else math.pi / 2
-        theta_y = math.atan2(d[y_axis][1], d[y_axis][0]) + turn
-        theta = wrap_angle(theta_x + 0.5 * wrap_angle(theta_y - theta_x))
-
+        frame = _AxisFrame.from_sync(planes, sync, pol, self.mirrored)
         lines1, lines2, dec_diag = decoding.coding_lines(th, sync)
         diag["noise_sigma"] = dec_diag["sigma"]
         lines = (lines1, lines2)
-        shift = 0.0 if pol > 0 else 0.5
 
-        fine, unc_xy, codes, reasons = [], [], {}, []
-        for name, ax in (("x", x_axis), ("y", y_axis)):
-            pl, ln = planes[ax], lines[ax]
-            # Continuous line index at the image centre, up to 3 * offset.
-            t_centre = sync.sign[ax] * (pl.c / (2 * np.pi) - shift - sync.corner[ax])
-            fine.append(self.target.period * (t_centre % 3.0))
-            unc_xy.append(self.target.period / (2 * np.pi) * math.sqrt(max(pl.cov[2, 2], 0.0)))
-            code, why, position = self._locate(name, ln, t_centre)
-            codes[name] = (code, position)
+        codes, reasons, offsets = {}, [], {}
+        for name, ax in (("x", frame.x_axis), ("y", frame.y_axis)):
+            code, why, offset = self._locate(name, lines[ax])
+            codes[name] = code
+            offsets[name] = offset
             if why:
                 reasons.append(why)
-
-        unc = Uncertainty(x=unc_xy[0], y=unc_xy[1], theta=_theta_uncertainty(planes),
-                          pixel_size=pixel_size * 0.5 * math.hypot(
+        pose = frame.pose(planes, self.target.period, offsets)
+        unc = Uncertainty(x=pose["u_x"], y=pose["u_y"], theta=_theta_uncertainty(planes),
+                          pixel_size=pose["pixel_size"] * 0.5 * math.hypot(
                               *(math.sqrt(max(pl.cov[0, 0] + pl.cov[1, 1], 0.0))
                                 / math.hypot(pl.a, pl.b) for pl in planes)))
-        found_base.update(theta=theta, uncertainty=unc, fine=tuple(fine),
-                          bits=(codes["x"][0], codes["y"][0]))
+        found_base.update(theta=pose["theta"], pixel_size=pose["pixel_size"], uncertainty=unc,
+                          fine=pose["fine"], bits=(codes["x"], codes["y"]))
         if reasons:
             return Measurement(valid=False, reason="; ".join(reasons), **found_base)
-        return Measurement(valid=True, x=codes["x"][1], y=codes["y"][1], **found_base)
+        if self.refine:
+            pose = self._refine(pose, planes, peaks, frame, offsets, shape)
+            found_base.update(theta=pose["theta"], pixel_size=pose["pixel_size"],
+                              fine=pose["fine"])
+            diag["refine_correction"] = pose["correction"]
+        return Measurement(valid=True, x=pose["x"], y=pose["y"], **found_base)
+
+    def _refine(self, pose, planes, peaks, frame, offsets, shape):
+        """Remove the estimator's own bias, computed on the model image.
+
+        The phase step is biased by what the Fourier model leaves out: the
+        code's missing dots seen through a finite image, and harmonics
+        aliased into the band at small periods (up to about 2e-3 pixel at 40
+        periods in view).  The bias is a smooth function of the pose, so
+        measuring an exact rendering of the target at the measured pose and
+        subtracting what that measurement gets wrong leaves a second-order
+        error.  The model knows neither blur nor illumination, so on real
+        images the correction is partial.
+        """
+        from .frames import Pose
+        from .simulator import coverage
+
+        model_pose = Pose(pose["x"], pose["y"], pose["theta"], pose["pixel_size"], self.mirrored)
+        model = coverage(self.target, model_pose, shape).astype(np.float32)
+        if frame.polarity < 0:
+            model = 1.0 - model
+        spec = phase.spectrum(phase.prepare(model)[0], workers=self.workers)
+        m_planes = self._phase_planes(spec, shape, peaks)
+        if m_planes is None:
+            return {**pose, "correction": None}
+        m_pose = frame.pose(m_planes, self.target.period, offsets)
+        out = dict(pose)
+        corr = {}
+        for key in ("x", "y", "pixel_size"):
+            corr[key] = m_pose[key] - (model_pose.x if key == "x" else model_pose.y
+                                       if key == "y" else model_pose.pixel_size)
+            out[key] = pose[key] - corr[key]
+        corr["theta"] = math.remainder(m_pose["theta"] - model_pose.theta, 2 * math.pi)
+        out["theta"] = wrap_angle(pose["theta"] - corr["theta"])
+        p = self.target.period
+        out["fine"] = tuple(v % (3 * p) for v in (out["x"], out["y"]))
+        out["correction"] = corr
+        return out
 
     # ------------------------------------------------------------------
-    def _locate(self, name: str, ln: decoding.CodingLines, t_centre: float):
+    def _phase_planes(self, spec, shape, peaks):
+        """Filter both lobes and fit their phases, twice.
+
+        Why twice: the filter must be centred on the lattice frequency
+        itself.  Off centre by ``df``, each dot's band-passed response turns
+        by ``2 pi df`` per pixel from the dot, and where the code has removed
+        dots on one side that no longer averages out: a bias of about 1e-3
+        pixel with the peak interpolated from the spectrum (0.05 bin), far
+        less once the filter sits on the fitted frequency.
+        """
+        dot_fraction = self.target.dot_size / self.target.period
+        freqs = (peaks.f1, peaks.f2)
+        planes = None
+        for _ in range(2):
+            lobes = [phase.lobe(spec, shape, f, self.bandwidth * math.hypot(*f) / 3.0,
+                                dot_fraction=dot_fraction) for f in freqs]
+            planes = phase.fit_phase_planes(lobes, freqs, model=self.phase_model)
+            if planes is None:
+                return None
+            freqs = tuple(pl.frequency for pl in planes)
+        return planes
+
+    def _locate(self, name: str, ln: decoding.CodingLines):
         """Place one axis's run in the code; return its AxisCode, a reason if
-        it is not conclusive, and the absolute coordinate of the centre."""
+        it is not conclusive, and the code index of the run's first group."""
         n = self.target.bits
         span = int(ln.groups[-1] - ln.groups[0]) + 1 if ln.groups.size else 0
         bits = np.full(span, -1, dtype=int)
@@ -243,22 +301,70 @@ class Detector:
                          tuple(float(v) for v in llr))
         if n_decided < need:
             return empty, (f"{name}: {n_decided} code bits read, {need} needed "
-                           f"(image too small or too degraded)"), math.nan
+                           f"(image too small or too degraded)"), None
         if span > code_bits(n).size:
-            return empty, f"{name}: more code lines than the {n}-bit code has", math.nan
+            return empty, f"{name}: more code lines than the {n}-bit code has", None
         match = ln.locate(n)
         margin = 0.5 * match.margin
         code = AxisCode(name, empty.bits, empty.coding_ratios, empty.llr, match.start,
                         match.disagreements, margin)
         if margin < self.policy.min_margin:
             return code, (f"{name}: code position not conclusive (log-odds {margin:.1f} "
-                          f"< {self.policy.min_margin:g})"), math.nan
+                          f"< {self.policy.min_margin:g})"), None
         radius = _correction_radius(n, match.start, bits)
         if match.disagreements > radius:
             return code, (f"{name}: {match.disagreements} decoded bits disagree with the "
-                          f"code, more than the {radius} it can correct"), math.nan
-        offset = match.start - int(ln.groups[0])
-        return code, None, self.target.period * (t_centre + 3 * offset)
+                          f"code, more than the {radius} it can correct"), None
+        return code, None, match.start - int(ln.groups[0])
+
+
+@dataclass(frozen=True)
+class _AxisFrame:
+    """How the two phase planes map to the target axes, from the global cell.
+
+    ``x_axis`` and ``y_axis`` are the indices of the planes of the target's
+    x (columns) and y (rows); along axis ``i`` the target line index is
+    ``sign[i] (Phi_i / 2 pi - shift - corner[i]) + 3 offset`` where
+    ``offset`` is the code index of group 0, known once the code is placed.
+    """
+
+    x_axis: int
+    y_axis: int
+    sign: tuple[int, int]
+    corner: tuple[int, int]
+    polarity: int
+    mirrored: bool
+
+    @classmethod
+    def from_sync(cls, planes, sync, polarity, mirrored):
+        d = [sync.sign[i] * planes[i].mean_gradient() for i in (0, 1)]
+        cross = d[0][0] * d[1][1] - d[0][1] * d[1][0]
+        # Not mirrored, the target's y axis is its x axis turned by +90
+        # degrees in the image (v points down); mirrored, by -90 degrees.
+        x_axis = 0 if (cross > 0) != mirrored else 1
+        return cls(x_axis, 1 - x_axis, sync.sign, sync.corner, polarity, mirrored)
+
+    def pose(self, planes, period, offsets) -> dict:
+        """Angle, pixel size, fine and absolute position from the planes."""
+        shift = 0.0 if self.polarity > 0 else 0.5
+        d = {name: self.sign[ax] * planes[ax].mean_gradient()
+             for name, ax in (("x", self.x_axis), ("y", self.y_axis))}
+        theta_x = math.atan2(d["x"][1], d["x"][0])
+        turn = math.pi / 2 if self.mirrored else -math.pi / 2
+        theta_y = math.atan2(d["y"][1], d["y"][0]) + turn
+        out = {"theta": wrap_angle(theta_x + 0.5 * wrap_angle(theta_y - theta_x))}
+        period_px = np.pi / np.linalg.norm(d["x"]) + np.pi / np.linalg.norm(d["y"])
+        out["pixel_size"] = period / period_px
+        fine = []
+        for name, ax in (("x", self.x_axis), ("y", self.y_axis)):
+            pl = planes[ax]
+            t_centre = self.sign[ax] * (pl.c / (2 * np.pi) - shift - self.corner[ax])
+            fine.append(period * (t_centre % 3.0))
+            off = offsets.get(name)
+            out[name] = math.nan if off is None else period * (t_centre + 3 * off)
+            out["u_" + name] = period / (2 * np.pi) * math.sqrt(max(pl.cov[2, 2], 0.0))
+        out["fine"] = tuple(fine)
+        return out
 
 
 def _correction_radius(depth: int, start: int, bits: np.ndarray) -> int:

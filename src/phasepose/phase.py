@@ -36,8 +36,12 @@ __all__ = [
     "spectrum",
     "find_lattice_peaks",
     "lobe",
-    "fit_phase_plane",
+    "fit_phase_planes",
+    "PHASE_MODELS",
 ]
+
+
+PHASE_MODELS = ("plane", "radial", "cubic")
 
 
 @dataclass(frozen=True)
@@ -45,11 +49,16 @@ class PhasePlane:
     """A fitted lattice phase ``Phi(u, v) = a du + b dv + c + D(du, dv)``.
 
     ``du = u - cu`` and ``dv = v - cv`` are pixel offsets from the image
-    centre.  ``D`` is zero for the plane of the paper; with
-    ``order = 3`` it is the polynomial of degree 2 and 3 terms in
-    ``(du / su, dv / sv)`` (``su``, ``sv`` the half sizes of the image) that
-    absorbs lens distortion and a slight tilt of the target, so that the
-    linear terms stay those of the image centre.
+    centre.  ``D`` is the departure from the paper's plane that a real lens
+    adds (distortion) and which would otherwise bias the pixel size and turn
+    the line orders at the image corners:
+
+    * ``radial``: ``k (a du + b dv) (du^2 + dv^2) / R^2``, the third-order
+      radial distortion of the optics, one coefficient shared by both
+      lattice axes, ``R`` the half diagonal of the image;
+    * ``higher``: a free polynomial of degree 2 and 3 in
+      ``(x, y) = (du / su, dv / sv)`` (``su``, ``sv`` the half sizes), for
+      optics or tilts the radial term does not describe.
 
     Attributes
     ----------
@@ -65,11 +74,12 @@ class PhasePlane:
         Weighted mean lobe amplitude (image grey levels).
     samples : int
         Number of coarse-grid samples that carried weight.
+    radial : float
+        ``k`` (dimensionless).
     higher : tuple of float
-        Coefficients (rad) of ``x^2, x y, y^2, x^3, x^2 y, x y^2, y^3`` with
-        ``x = du / su``, ``y = dv / sv``; empty for a plane.
+        Coefficients (rad) of ``x^2, x y, y^2, x^3, x^2 y, x y^2, y^3``.
     half_size : tuple of float
-        ``(su, sv)``.
+        ``(su, sv)`` in pixels.
     """
 
     a: float
@@ -79,6 +89,7 @@ class PhasePlane:
     rms: float
     amplitude: float
     samples: int
+    radial: float = 0.0
     higher: tuple = ()
     half_size: tuple = (1.0, 1.0)
 
@@ -95,6 +106,10 @@ class PhasePlane:
     def __call__(self, du, dv):
         """The unwrapped phase at offsets ``(du, dv)`` from the image centre."""
         out = self.a * du + self.b * dv + self.c
+        if self.radial:
+            su, sv = self.half_size
+            out = out + (self.radial / (su * su + sv * sv)) * (self.a * du + self.b * dv) \
+                * (du * du + dv * dv)
         if self.higher:
             x = du / self.half_size[0]
             y = dv / self.half_size[1]
@@ -111,17 +126,22 @@ class PhasePlane:
         a plane to the central half of the image only); here all the image
         took part in the fit.
         """
+        su, sv = self.half_size
         ga, gb = self.a, self.b
-        if self.higher:
-            su, sv = self.half_size
-            # Mean of x^i y^j over the square [-f, f]^2 (zero for odd powers).
-            def mom(k):
-                return 0.0 if k % 2 else fraction**k / (k + 1)
-            for coef, (i, j) in zip(self.higher, _HIGHER_TERMS):
-                if i:
-                    ga += coef * i * mom(i - 1) * mom(j) / su
-                if j:
-                    gb += coef * j * mom(i) * mom(j - 1) / sv
+
+        def mom(k):  # mean of t^k over t in [-fraction, fraction]
+            return 0.0 if k % 2 else fraction**k / (k + 1)
+
+        if self.radial:
+            r2 = su * su + sv * sv
+            mu2, mv2 = mom(2) * su * su, mom(2) * sv * sv
+            ga += self.radial * self.a * (3 * mu2 + mv2) / r2
+            gb += self.radial * self.b * (mu2 + 3 * mv2) / r2
+        for coef, (i, j) in zip(self.higher, _HIGHER_TERMS):
+            if i:
+                ga += coef * i * mom(i - 1) * mom(j) / su
+            if j:
+                gb += coef * j * mom(i) * mom(j - 1) / sv
         return np.array([ga, gb])
 
 
@@ -142,7 +162,7 @@ class LatticePeaks:
     strength: float
 
 
-def prepare(image: np.ndarray, taper: float = 0.125) -> tuple[np.ndarray, float]:
+def prepare(image: np.ndarray, taper: float = 0.05) -> tuple[np.ndarray, float]:
     """Centre the image on its mean and taper its borders.
 
     A Tukey taper over ``taper`` of each side removes the border
@@ -325,13 +345,22 @@ class Lobe:
         return 2 * np.pi * (self.ku * self.u_grid[None, :] / w + self.kv * self.v_grid[:, None] / h)
 
 
-def lobe(spec: np.ndarray, shape, f: np.ndarray, sigma_f: float) -> Lobe:
+def lobe(spec: np.ndarray, shape, f: np.ndarray, sigma_f: float, *,
+         dot_fraction: float | None = 0.5) -> Lobe:
     """Gaussian band-pass of the lobe at ``f`` (cycles/pixel), on a coarse grid.
 
     The filter ``exp(-|k - f|^2 / (2 sigma_f^2))`` is cut at 4 sigma; the
     cut box is shifted to base band and inverse-transformed at its own size,
     which samples the band-passed image on a grid of step ``W / Mu`` by
     ``H / Mv`` pixels.
+
+    With ``dot_fraction`` (dot side over period), the filter is divided by
+    the transfer function of one dot and of the pixel across the band,
+    normalised at ``f``.  Why: a dot's band-passed response is then a real
+    envelope on the lattice carrier, so the missing dots of the code change
+    the lobe's amplitude but not its phase, and the phase is linear to
+    within the unknown blur's tilt of the band; without it the code biases
+    the fitted phase by up to about 1e-3 pixel.
     """
     h, w = shape
     ku0, kv0 = int(round(f[0] * w)), int(round(f[1] * h))
@@ -351,94 +380,187 @@ def lobe(spec: np.ndarray, shape, f: np.ndarray, sigma_f: float) -> Lobe:
     src = spec[cv[inside] % h, cu[inside]]
     vals[inside] = np.where(neg[inside], np.conj(src), src)
     vals *= gauss
+    if dot_fraction is not None:
+        vals /= _transfer(uu / w, vv / h, f, dot_fraction)
     box = np.zeros((mv, mu), dtype=np.complex128)
     box[np.ix_(dv % mv, du % mu)] = vals
     field = sfft.ifft2(box) * (mu * mv / (w * h))
     return Lobe(field, np.arange(mu) * (w / mu), np.arange(mv) * (h / mv), ku0, kv0, (h, w), sigma_f)
 
 
-def fit_phase_plane(lb: Lobe, f: np.ndarray, *, order: int = 1,
-                    iterations: int = 4) -> PhasePlane | None:
-    """Fit the lattice phase of a lobe by weighted least squares.
+def _transfer(fu, fv, f, dot_fraction):
+    """Transfer of one square dot (sides along the lattice axes) and one
+    pixel at frequencies ``(fu, fv)``, relative to its value at ``f``."""
+    radius = math.hypot(*f)
+    d = dot_fraction / radius  # dot side in pixels
+    ex = f / radius
+    kx = fu * ex[0] + fv * ex[1]
+    ky = -fu * ex[1] + fv * ex[0]
+    t = np.sinc(d * kx) * np.sinc(d * ky) * np.sinc(fu) * np.sinc(fv)
+    t0 = np.sinc(d * radius) * np.sinc(f[0]) * np.sinc(f[1])
+    # Far from the band centre the transfer may cross zero: never divide by
+    # less than a tenth of its central value.
+    return np.where(np.abs(t) > 0.1 * abs(t0), t / t0, 0.1 * np.sign(t0 * t + 1e-300))
+
+
+def _start_gradient(lb: Lobe, f: np.ndarray) -> tuple[float, float]:
+    """Phase gradient (rad/pixel) of a lobe from its neighbouring samples.
+
+    Why: the residuals of the fit are wrapped, so its starting plane must be
+    within a fraction of a cycle of the truth across the whole image; a
+    spectral peak interpolated to 0.1 bin is not (1 bin is one cycle across
+    the image).  The phase step between neighbouring coarse samples,
+    averaged as ``angle(sum z[i+1] conj(z[i]))``, is unambiguous for
+    frequency errors up to half a coarse-grid sample.
+    """
+    z = lb.field * np.exp(1j * lb.carrier())
+    mag = np.abs(z)
+    a, b = 2 * np.pi * f[0], 2 * np.pi * f[1]
+    du = lb.u_grid[1] - lb.u_grid[0] if lb.u_grid.size > 1 else 1.0
+    dv = lb.v_grid[1] - lb.v_grid[0] if lb.v_grid.size > 1 else 1.0
+    # Demodulate by the spectral estimate so that the steps are small.
+    zd = z * np.exp(-1j * (a * lb.u_grid[None, :] + b * lb.v_grid[:, None]))
+    su = np.sum(zd[:, 1:] * np.conj(zd[:, :-1]) * np.sqrt(mag[:, 1:] * mag[:, :-1]))
+    sv = np.sum(zd[1:, :] * np.conj(zd[:-1, :]) * np.sqrt(mag[1:, :] * mag[:-1, :]))
+    if abs(su) > 0:
+        a += float(np.angle(su)) / du
+    if abs(sv) > 0:
+        b += float(np.angle(sv)) / dv
+    return a, b
+
+
+def fit_phase_planes(lobes, freqs, *, model: str = "radial",
+                     iterations: int = 4) -> tuple[PhasePlane, PhasePlane] | None:
+    """Fit the lattice phase of both lobes by weighted least squares.
 
     Parameters
     ----------
-    lb : Lobe
-        The band-passed lobe (:func:`lobe`).
-    f : ndarray
-        Its frequency (cycles/pixel), the starting gradient.
-    order : {1, 3}
-        1 for the plane of the paper; 3 adds the degree 2 and 3 terms of
-        :class:`PhasePlane` (distortion of real lenses).
+    lobes : pair of Lobe
+        The band-passed lobes of the two lattice axes (:func:`lobe`).
+    freqs : pair of ndarray
+        Their frequencies (cycles/pixel), the starting gradients.
+    model : {"plane", "radial", "cubic"}
+        The paper's planes; planes with one shared third-order radial
+        distortion term; or planes with a free degree-3 polynomial each.
     iterations : int
         Reweighting iterations.
 
+    Returns
+    -------
+    (PhasePlane, PhasePlane) or None
+        None when a lobe has no usable signal.
+
     Notes
     -----
-    Weights are ``|field|^2`` (inverse phase-noise variance) times a Tukey
-    biweight of the amplitude-scaled residual ``|field| * dPhi``, whose scale
-    is re-estimated (MAD) at each iteration.  The residual phase is taken
-    against the current model, so no unwrapping is needed.
-
-    Returns None when the lobe has no usable signal.
+    Weights are ``|field|^2`` (the inverse of the phase-noise variance) times
+    a Tukey biweight of the amplitude-scaled residual ``|field| dPhi``, whose
+    scale is re-estimated (MAD) at each iteration: occluded, dark or blurred
+    parts of the image count little, and samples whose phase departs from
+    the model by far more than their noise (occlusion edges, dust) not at
+    all.  The residual phase is taken against the current model, so no
+    unwrapping is needed.  The radial term is odd, so on a centred image it
+    is uncorrelated with the phase at the centre, and being shared by both
+    axes it costs one parameter; the free polynomial costs seven per axis and
+    follows the code's own small phase ripples on images of few periods.
     """
-    if order not in (1, 3):
-        raise ValueError(f"phase model order must be 1 or 3, got {order!r}")
-    h, w = lb.shape
+    if model not in PHASE_MODELS:
+        raise ValueError(f"phase model must be one of {PHASE_MODELS}, got {model!r}")
+    h, w = lobes[0].shape
     cu, cv = (w - 1) / 2.0, (h - 1) / 2.0
     su, sv = w / 2.0, h / 2.0
-    du = (lb.u_grid - cu)[None, :] * np.ones((lb.v_grid.size, 1))
-    dv = (lb.v_grid - cv)[:, None] * np.ones((1, lb.u_grid.size))
-    z = lb.field * np.exp(1j * lb.carrier())
-    mag = np.abs(z)
-    w0 = mag**2
-    total = w0.sum()
-    if not np.isfinite(total) or total <= 0:
-        return None
-    a, b = 2 * np.pi * f[0], 2 * np.pi * f[1]
-    c = float(np.angle(np.sum(z * np.exp(-1j * (a * du + b * dv)) * mag)))
-    cols = [du.ravel(), dv.ravel(), np.ones(du.size)]
-    if order == 3:
-        x, y = du.ravel() / su, dv.ravel() / sv
-        cols += [x**i * y**j for i, j in _HIGHER_TERMS]
-    design = np.stack(cols, axis=1)
-    coef = np.zeros(design.shape[1])
-    coef[:3] = a, b, c
-    weights = w0.ravel()
-    robust = np.ones_like(weights)
+    r2 = su * su + sv * sv
+    n_free = 10 if model == "cubic" else 3
+    per_axis = []
+    for lb, f in zip(lobes, freqs):
+        du = np.broadcast_to((lb.u_grid - cu)[None, :], lb.field.shape).ravel()
+        dv = np.broadcast_to((lb.v_grid - cv)[:, None], lb.field.shape).ravel()
+        z = (lb.field * np.exp(1j * lb.carrier())).ravel()
+        mag = np.abs(z)
+        if not np.isfinite(mag).all() or mag.sum() <= 0:
+            return None
+        a, b = _start_gradient(lb, f)
+        c = float(np.angle(np.sum(z * np.exp(-1j * (a * du + b * dv)) * mag)))
+        cols = [du, dv, np.ones(du.size)]
+        if model == "cubic":
+            x, y = du / su, dv / sv
+            cols += [x**i * y**j for i, j in _HIGHER_TERMS]
+        coef = np.zeros(n_free)
+        coef[:3] = a, b, c
+        per_axis.append(dict(du=du, dv=dv, z=z, mag=mag, design=np.stack(cols, axis=1),
+                             coef=coef, robust=np.ones(du.size), lb=lb))
+    k = 0.0
+
+    def residual(ax):
+        co = ax["coef"]
+        model_phase = ax["design"] @ co
+        rad = (co[0] * ax["du"] + co[1] * ax["dv"]) * (ax["du"] ** 2 + ax["dv"] ** 2) / r2
+        return np.angle(ax["z"] * np.exp(-1j * (model_phase + k * rad))), rad
+
     for it in range(iterations):
-        res = np.angle(z.ravel() * np.exp(-1j * (design @ coef)))
-        if it > 0:
-            scaled = res * mag.ravel()
-            used = weights * robust > 0
-            scale = 1.4826 * np.median(np.abs(scaled[used])) if np.any(used) else 0.0
-            if scale > 0:
-                xr = scaled / (4.685 * scale)
-                robust = np.where(np.abs(xr) < 1, (1 - xr**2) ** 2, 0.0)
-        sw = np.sqrt(weights * robust)
-        sol, *_ = np.linalg.lstsq(design * sw[:, None], res * sw, rcond=None)
-        coef = coef + sol
-    res = np.angle(z.ravel() * np.exp(-1j * (design @ coef)))
-    wt = weights * robust
-    sw_sum = wt.sum()
-    if sw_sum <= 0:
-        return None
-    rms = float(np.sqrt(np.sum(wt * res**2) / sw_sum))
-    # Covariance: residual scale from the data, inflated by the correlation
-    # of neighbouring coarse samples (the band-pass correlates the noise
-    # over an area 4 pi sigma_x^2, sigma_x = 1 / (2 pi sigma_f)).
-    normal = design.T @ (design * wt[:, None])
-    n_used = int(np.count_nonzero(wt > 1e-12 * wt.max()))
-    dof = max(n_used - design.shape[1], 1)
-    s2 = float(np.sum(wt * res**2)) / dof
-    sigma_x = 1.0 / (2 * np.pi * lb.sigma_f)
-    cell = (w / lb.u_grid.size) * (h / lb.v_grid.size)
-    inflation = max(1.0, 4 * np.pi * sigma_x**2 / cell)
-    try:
-        cov = np.linalg.inv(normal)[:3, :3] * s2 * inflation
-    except np.linalg.LinAlgError:
-        return None
-    amplitude = float(np.sum(wt * mag.ravel()) / sw_sum)
-    higher = tuple(float(v) for v in coef[3:])
-    return PhasePlane(float(coef[0]), float(coef[1]), float(coef[2]), cov, rms, amplitude,
-                      n_used, higher, (su, sv))
+        blocks, rhs, wts = [], [], []
+        for ax in per_axis:
+            res, rad = residual(ax)
+            if it > 0:
+                scaled = res * ax["mag"]
+                used = ax["robust"] > 0
+                scale = 1.4826 * np.median(np.abs(scaled[used])) if np.any(used) else 0.0
+                if scale > 0:
+                    xr = scaled / (4.685 * scale)
+                    ax["robust"] = np.where(np.abs(xr) < 1, (1 - xr**2) ** 2, 0.0)
+            blocks.append((ax["design"], rad))
+            rhs.append(res)
+            wts.append(ax["mag"] ** 2 * ax["robust"])
+        if model == "radial":
+            # One joint solve: both axes' planes and the shared k.
+            n = sum(d.shape[0] for d, _ in blocks)
+            big = np.zeros((n, 2 * n_free + 1))
+            row = 0
+            for i, (d, rad) in enumerate(blocks):
+                big[row:row + d.shape[0], i * n_free:(i + 1) * n_free] = d
+                big[row:row + d.shape[0], -1] = rad
+                row += d.shape[0]
+            sw = np.sqrt(np.concatenate(wts))
+            sol, *_ = np.linalg.lstsq(big * sw[:, None], np.concatenate(rhs) * sw, rcond=None)
+            for i, ax in enumerate(per_axis):
+                ax["coef"] = ax["coef"] + sol[i * n_free:(i + 1) * n_free]
+            k += float(sol[-1])
+        else:
+            for ax, (d, _), r, wt in zip(per_axis, blocks, rhs, wts):
+                sw = np.sqrt(wt)
+                sol, *_ = np.linalg.lstsq(d * sw[:, None], r * sw, rcond=None)
+                ax["coef"] = ax["coef"] + sol
+
+    planes = []
+    for ax in per_axis:
+        res, rad = residual(ax)
+        wt = ax["mag"] ** 2 * ax["robust"]
+        sw_sum = wt.sum()
+        if sw_sum <= 0:
+            return None
+        design = ax["design"]
+        if model == "radial":
+            design = np.column_stack([design, rad])
+        # Covariance: residual scale from the data, inflated by the
+        # correlation of neighbouring coarse samples (the band-pass
+        # correlates the noise over an area 4 pi sigma_x^2 with
+        # sigma_x = 1 / (2 pi sigma_f)).
+        normal = design.T @ (design * wt[:, None])
+        n_used = int(np.count_nonzero(wt > 1e-12 * wt.max()))
+        dof = max(n_used - design.shape[1], 1)
+        s2 = float(np.sum(wt * res**2)) / dof
+        lb = ax["lb"]
+        sigma_x = 1.0 / (2 * np.pi * lb.sigma_f)
+        cell = (w / lb.u_grid.size) * (h / lb.v_grid.size)
+        inflation = max(1.0, 4 * np.pi * sigma_x**2 / cell)
+        try:
+            cov = np.linalg.inv(normal)[:3, :3] * s2 * inflation
+        except np.linalg.LinAlgError:
+            return None
+        co = ax["coef"]
+        planes.append(PhasePlane(
+            float(co[0]), float(co[1]), float(co[2]), cov,
+            float(np.sqrt(np.sum(wt * res**2) / sw_sum)),
+            float(np.sum(wt * ax["mag"]) / sw_sum), n_used,
+            radial=k if model == "radial" else 0.0,
+            higher=tuple(float(v) for v in co[3:]), half_size=(su, sv)))
+    return planes[0], planes[1]

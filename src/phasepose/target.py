@@ -191,10 +191,12 @@ class Target:
             raise ValueError('a target descriptor must hold a "MegarenaPattern" object')
         d = dict(data["MegarenaPattern"])
         depth_key = "codeDepth" if "codeDepth" in d else "codeSize"
-        for key in (depth_key, "period", "unit"):
+        if depth_key not in d:
+            raise ValueError('target descriptor lacks the required key "codeDepth" '
+                             '(or "codeSize")')
+        for key in ("period", "unit"):
             if key not in d:
-                raise ValueError(f'target descriptor lacks the required key "{key}"'
-                                 + (' (or "codeSize")' if key == "codeDepth" else ""))
+                raise ValueError(f'target descriptor lacks the required key "{key}"')
         depth = d.pop(depth_key)
         d.pop("codeSize" if depth_key == "codeDepth" else "codeDepth", None)
         roi = d.pop("regionOfInterest", None)

@@ -9,9 +9,12 @@ Method: A. N. André, P. Sandoz, B. Mauzé, M. Jacquot, G. J. Laurent,
 IEEE Trans. Instrum. Meas. 70 (2021), doi:10.1109/TIM.2020.3009353.
 """
 
+from .detector import DecodingPolicy, Detector
 from .frames import Pose
+from .measurement import AxisCode, Measurement, Uncertainty
 from .target import Target
 
 __version__ = "0.1.0"
 
-__all__ = ["Target", "Pose", "__version__"]
+__all__ = ["Target", "Detector", "DecodingPolicy", "Measurement", "Uncertainty", "AxisCode",
+           "Pose", "__version__"]

@@ -279,7 +279,8 @@ def main(argv=None) -> int:
             return 2
         return args.func(args)
     except UsageError as exc:
-        print(str(exc), file=sys.stderr)
+        msg = str(exc)
+        print(msg if msg.startswith("phasepose") else f"phasepose: {msg}", file=sys.stderr)
         return 2
     except ValueError as exc:
         print(f"phasepose: {exc}", file=sys.stderr)

@@ -23,7 +23,8 @@ __all__ = ["Pose", "wrap_angle", "image_centre"]
 def wrap_angle(theta):
     """Wrap an angle (rad) into ``(-pi, pi]``."""
     t = np.asarray(theta, dtype=float)
-    w = np.pi - np.mod(np.pi - t, 2 * np.pi)
+    # Angles already in range are returned exactly as given.
+    w = np.where((t > -np.pi) & (t <= np.pi), t, np.pi - np.mod(np.pi - t, 2 * np.pi))
     return float(w) if w.ndim == 0 else w
 
 

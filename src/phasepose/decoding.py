@@ -27,12 +27,18 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.fft as sfft
 
-from .phase import PhasePlane
+from .phase import PhasePlane, taper_at
 from .sequence import CodeMatch, locate_run
 
 __all__ = [
     "Thumbnails",
+    "SiteImage",
+    "SiteSamples",
+    "site_image",
+    "lattice_points",
+    "sample_sites",
     "thumbnails",
     "GlobalCell",
     "global_cell",
@@ -84,52 +90,186 @@ class Thumbnails:
             return self.mean_fg / self.mean_bg
 
 
-def thumbnails(image: np.ndarray, plane1: PhasePlane, plane2: PhasePlane,
-               polarity: int = 1) -> Thumbnails:
-    """Build the thumbnail images of ``image`` from two phase planes.
+@dataclass(frozen=True)
+class SiteImage:
+    """The image averaged over dot-site kernels, possibly on a coarser grid.
+
+    ``values[j, i]`` is the site average at pixel ``(u, v) = (i W / Mu, j H / Mv)``.
+    """
+
+    values: np.ndarray
+    shape: tuple[int, int]
+    mean: float = 0.0
+
+
+def site_image(spec: np.ndarray, shape, period_px: float, mean: float = 0.0) -> SiteImage:
+    """Average the image over a dot-site kernel, from its spectrum.
+
+    The kernel is a Gaussian of standard deviation ``period / 6``: it holds
+    the whole of a dot (side ``period / 2``, so ``1.5 sigma``), three times
+    the pixels of the paper's site ``|phi| < pi / 3`` (eq. 4), and nothing of
+    the next dot (``6 sigma`` away).  Its transfer is below 3 % beyond
+    ``2.5 / period``, so the spectrum is cut there and inverse-transformed
+    on the coarsest grid that still samples it twice per cycle.  ``spec``
+    is the spectrum of the prepared image (:func:`phasepose.phase.prepare`),
+    whose ``mean`` was subtracted: the samples add it back and undo the
+    taper (:func:`sample_sites`).
+    """
+    h, w = shape
+    sigma = period_px / 6.0
+    f_cut = min(0.5, 2.5 / period_px)
+    step = max(1, int(0.25 / f_cut))
+    mv, mu = h // step, w // step
+    mv -= mv % 2
+    mu -= mu % 2
+    rows = np.concatenate([np.arange(0, mv // 2), np.arange(h - mv // 2, h)]) \
+        if mv < h else np.arange(h)
+    cols = np.arange(mu // 2 + 1) if mu < w else np.arange(spec.shape[1])
+    sub = spec[np.ix_(rows, cols)]
+    fv = np.fft.fftfreq(h)[rows]
+    fu = cols / w
+    gauss = np.exp(-2 * np.pi**2 * sigma**2 * (fv[:, None] ** 2 + fu[None, :] ** 2))
+    sub = sub * gauss.astype(np.float32)
+    if mv < h or mu < w:
+        if mu < w:
+            sub[:, -1] *= 0.5  # the Nyquist column is shared by both halves
+        values = sfft.irfft2(sub, s=(mv, mu)) * (mv * mu / (h * w))
+        return SiteImage(values.astype(np.float32, copy=False), (h, w), mean)
+    return SiteImage(sfft.irfft2(sub, s=(h, w)).astype(np.float32, copy=False), (h, w), mean)
+
+
+def _bilinear(img: np.ndarray, y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Bilinear interpolation of ``img`` at ``(y, x)`` (inside, in sample units)."""
+    h, w = img.shape
+    x0 = np.clip(np.floor(x).astype(np.intp), 0, w - 2)
+    y0 = np.clip(np.floor(y).astype(np.intp), 0, h - 2)
+    fx = x - x0
+    fy = y - y0
+    flat = img.ravel()
+    i = y0 * w + x0
+    top = flat[i] * (1 - fx) + flat[i + 1] * fx
+    bottom = flat[i + w] * (1 - fx) + flat[i + w + 1] * fx
+    return top * (1 - fy) + bottom * fy
+
+
+def lattice_points(plane1: PhasePlane, plane2: PhasePlane, t1, t2):
+    """Pixel offsets ``(du, dv)`` from the image centre where ``Phi_i = 2 pi t_i``.
+
+    Solved for the planes' linear part, then corrected twice by Newton
+    steps for their distortion terms.
+    """
+    jac = np.array([[plane1.a, plane1.b], [plane2.a, plane2.b]])
+    inv = np.linalg.inv(jac)
+    r1 = 2 * np.pi * t1 - plane1.c
+    r2 = 2 * np.pi * t2 - plane2.c
+    du = inv[0, 0] * r1 + inv[0, 1] * r2
+    dv = inv[1, 0] * r1 + inv[1, 1] * r2
+    if plane1.radial or plane1.higher or plane2.radial or plane2.higher:
+        for _ in range(2):
+            e1 = 2 * np.pi * t1 - plane1(du, dv)
+            e2 = 2 * np.pi * t2 - plane2(du, dv)
+            du = du + inv[0, 0] * e1 + inv[0, 1] * e2
+            dv = dv + inv[1, 0] * e1 + inv[1, 1] * e2
+    return du, dv
+
+
+@dataclass(frozen=True)
+class SiteSamples:
+    """The site-averaged image sampled on the half-integer lattice.
+
+    ``values[i, j]`` is the site average where ``Phi_1 / 2 pi = t1_lo + i / 2``
+    and ``Phi_2 / 2 pi = t2_lo + j / 2``, NaN outside; ``inside`` says the
+    point lies in the image, a third of a period from its border; ``area``
+    is the number of pixels a site average stands for.
+    """
+
+    values: np.ndarray
+    inside: np.ndarray
+    t1_lo: int
+    t2_lo: int
+    area: float
+
+
+def sample_sites(sites: SiteImage, plane1: PhasePlane, plane2: PhasePlane,
+                 period_px: float) -> SiteSamples:
+    """Sample a site image at every half-integer lattice point in view."""
+    h, w = sites.shape
+    corners_u = np.array([0, w - 1, 0, w - 1]) - (w - 1) / 2.0
+    corners_v = np.array([0, 0, h - 1, h - 1]) - (h - 1) / 2.0
+    t1c = plane1(corners_u, corners_v) / (2 * np.pi)
+    t2c = plane2(corners_u, corners_v) / (2 * np.pi)
+    t1_lo, t1_hi = int(np.floor(t1c.min())) - 1, int(np.ceil(t1c.max())) + 1
+    t2_lo, t2_hi = int(np.floor(t2c.min())) - 1, int(np.ceil(t2c.max())) + 1
+    t1 = t1_lo + 0.5 * np.arange(2 * (t1_hi - t1_lo) + 1)
+    t2 = t2_lo + 0.5 * np.arange(2 * (t2_hi - t2_lo) + 1)
+    du, dv = lattice_points(plane1, plane2, t1[:, None], t2[None, :])
+    u = du + (w - 1) / 2.0
+    v = dv + (h - 1) / 2.0
+    margin = period_px / 3.0
+    inside = (u >= margin) & (u <= w - 1 - margin) & (v >= margin) & (v <= h - 1 - margin)
+    # Undo the border taper of the prepared image, where it is not too deep.
+    taper = np.zeros(u.shape)
+    taper[inside] = taper_at(u[inside], v[inside], (h, w))
+    inside &= taper >= 0.5
+    values = np.full(u.shape, np.nan, dtype=np.float64)
+    mv, mu = sites.values.shape
+    values[inside] = _bilinear(sites.values, v[inside] * (mv / h), u[inside] * (mu / w)) \
+        / taper[inside] + sites.mean
+    # A Gaussian site of sigma = period / 6 averages about 4 pi sigma^2 pixels.
+    return SiteSamples(values, inside, t1_lo, t2_lo, 4 * np.pi * (period_px / 6.0) ** 2)
+
+
+def thumbnails(samples: SiteSamples, polarity: int = 1) -> Thumbnails:
+    """Thumbnail images (eqs. 6-11) from site samples.
 
     Parameters
     ----------
-    image : ndarray (H, W)
-        The image, float.
-    plane1, plane2 : PhasePlane
-        The fitted phase planes; a dot centre has phase 0 (mod 2 pi) for
-        bright dots (``polarity = 1``) and pi for dark dots (``polarity = -1``).
+    samples : SiteSamples
+        The site-averaged image on the half-integer lattice (:func:`sample_sites`).
     polarity : {1, -1}
-        Bright dots on a dark background (1) or dark on bright (-1).  For
-        dark dots the image is inverted so that dots are always the maxima.
+        Bright dots on a dark background (1: dot centres at integer phase
+        constants) or dark on bright (-1: at half-integer ones, and the
+        intensities are negated so that dots are always the maxima).
 
     Notes
     -----
-    Every pixel's phase constants ``K = round(Phi / 2 pi)`` and wrapped
-    phases come from the planes (one multiply-add per pixel), not from the
-    band-passed images, so they are exact wherever the lattice is regular.
+    The paper sums, for each pair of phase constants ``(k1, k2)``, the
+    pixels whose wrapped phases put them at the dot centre (eq. 4) or in the
+    background around it (eq. 5).  Here the phase planes give the exact
+    position of every dot centre, the image averaged over a site box is read
+    there, and the background of a dot is the mean of the eight points of
+    its cell boundary (half a period away), where eq. 5 puts it.  Same
+    thumbnails, but the per-pixel work is one small inverse FFT
+    (:func:`site_image`) instead of classifying and binning every pixel.
+    Counts are in pixels (site areas), zero for sites out of the image.
     """
-    h, w = image.shape
-    du = np.arange(w, dtype=np.float64) - (w - 1) / 2.0
-    dv = np.arange(h, dtype=np.float64) - (h - 1) / 2.0
-    shift = 0.0 if polarity > 0 else 0.5
-    t1 = plane1(du[None, :], dv[:, None]) / (2 * np.pi) - shift
-    t2 = plane2(du[None, :], dv[:, None]) / (2 * np.pi) - shift
-    k1 = np.rint(t1)
-    k2 = np.rint(t2)
-    p1 = np.abs(t1 - k1) * (2 * np.pi)
-    p2 = np.abs(t2 - k2) * (2 * np.pi)
-    fg_site = (p1 < _CENTRE_SITE) & (p2 < _CENTRE_SITE)
-    bg_site = (p1 >= _BACKGROUND_SITE) | (p2 >= _BACKGROUND_SITE)
-    k1 = k1.astype(np.int64)
-    k2 = k2.astype(np.int64)
-    k1_lo, k1_hi = int(k1.min()), int(k1.max())
-    k2_lo, k2_hi = int(k2.min()), int(k2.max())
-    n1, n2 = k1_hi - k1_lo + 1, k2_hi - k2_lo + 1
-    flat = (k1 - k1_lo) * n2 + (k2 - k2_lo)
-    vals = image if polarity > 0 else -image
-    size = n1 * n2
-    fg = np.bincount(flat[fg_site], weights=vals[fg_site], minlength=size).reshape(n1, n2)
-    bg = np.bincount(flat[bg_site], weights=vals[bg_site], minlength=size).reshape(n1, n2)
-    n_fg = np.bincount(flat[fg_site], minlength=size).reshape(n1, n2)
-    n_bg = np.bincount(flat[bg_site], minlength=size).reshape(n1, n2)
-    return Thumbnails(np.arange(k1_lo, k1_hi + 1), np.arange(k2_lo, k2_hi + 1), fg, bg, n_fg, n_bg)
+    vals = samples.values if polarity > 0 else -samples.values
+    inside = samples.inside
+    off = 0 if polarity > 0 else 1
+    # Nodes are every other half-grid point from ``off``, keeping those that
+    # have all 8 neighbours on the half-grid.
+    s1 = slice(off if off >= 1 else 2, vals.shape[0] - 1, 2)
+    s2 = slice(off if off >= 1 else 2, vals.shape[1] - 1, 2)
+    i1 = np.arange(vals.shape[0])[s1]
+    i2 = np.arange(vals.shape[1])[s2]
+    area = float(samples.area)
+    ok = inside[s1, s2]
+    n_fg = np.where(ok, area, 0.0)
+    fg = np.where(ok, vals[s1, s2], 0.0) * area
+    bg = np.zeros(n_fg.shape)
+    n_bg = np.zeros(n_fg.shape)
+    for d1 in (-1, 0, 1):
+        for d2 in (-1, 0, 1):
+            if d1 == 0 and d2 == 0:
+                continue
+            t1 = slice(s1.start + d1, s1.start + d1 + 2 * i1.size - 1, 2)
+            t2 = slice(s2.start + d2, s2.start + d2 + 2 * i2.size - 1, 2)
+            okn = inside[t1, t2]
+            bg += np.where(okn, vals[t1, t2], 0.0) * area
+            n_bg += np.where(okn, area, 0.0)
+    k1 = samples.t1_lo + (i1 - off) // 2
+    k2 = samples.t2_lo + (i2 - off) // 2
+    return Thumbnails(k1, k2, fg, bg, n_fg, n_bg)
 
 
 # Expected presence of the dot at cell site (a, b): a, b = 0 for the line of
@@ -137,6 +277,25 @@ def thumbnails(image: np.ndarray, plane1: PhasePlane, plane2: PhasePlane,
 _CELL_TEMPLATE = np.array([[0.0, 0.5, 1.0],
                            [0.5, 0.25, 0.5],
                            [1.0, 0.5, 1.0]])
+
+
+def _sync_templates():
+    """The 36 synchronisations (corner residues, axis directions) and the
+    z-normalised 3x3 pattern each predicts, flattened."""
+    syncs, rows = [], []
+    for c1 in range(3):
+        for c2 in range(3):
+            for s1 in (1, -1):
+                for s2 in (1, -1):
+                    a = (s1 * (np.arange(3) - c1)) % 3
+                    b = (s2 * (np.arange(3) - c2)) % 3
+                    t = _CELL_TEMPLATE[np.ix_(a, b)]
+                    rows.append(((t - t.mean()) / t.std()).ravel())
+                    syncs.append(((c1, c2), (s1, s2)))
+    return syncs, np.array(rows)
+
+
+_SYNCS, _SYNC_TEMPLATES = _sync_templates()
 
 
 @dataclass(frozen=True)
@@ -182,27 +341,21 @@ def global_cell(th: Thumbnails) -> GlobalCell | None:
     contrast, weight = _site_contrast(th)
     r1 = th.k1 % 3
     r2 = th.k2 % 3
-    cell = np.zeros((3, 3))
-    for u in range(3):
-        for v in range(3):
-            sel = np.ix_(r1 == u, r2 == v)
-            wsum = weight[sel].sum()
-            cell[u, v] = (contrast[sel] * weight[sel]).sum() / wsum if wsum > 0 else np.nan
+    r1 = np.broadcast_to(r1[:, None], weight.shape)
+    r2 = np.broadcast_to(r2[None, :], weight.shape)
+    idx = (3 * r1 + r2).ravel()
+    wsum = np.bincount(idx, weights=weight.ravel(), minlength=9)
+    csum = np.bincount(idx, weights=(contrast * weight).ravel(), minlength=9)
+    if np.any(wsum <= 0):
+        return None
+    cell = (csum / wsum).reshape(3, 3)
     if not np.all(np.isfinite(cell)) or np.ptp(cell) <= 0:
         return None
-    z = (cell - cell.mean()) / cell.std()
-    results = []
-    for c1 in range(3):
-        for c2 in range(3):
-            for s1 in (1, -1):
-                for s2 in (1, -1):
-                    a = (s1 * (np.arange(3) - c1)) % 3
-                    b = (s2 * (np.arange(3) - c2)) % 3
-                    t = _CELL_TEMPLATE[np.ix_(a, b)]
-                    tz = (t - t.mean()) / t.std()
-                    results.append((float(np.mean(z * tz)), (c1, c2), (s1, s2)))
-    results.sort(key=lambda r: r[0], reverse=True)
-    best, second = results[0], results[1]
+    z = ((cell - cell.mean()) / cell.std()).ravel()
+    scores = _SYNC_TEMPLATES @ z / 9.0
+    order = np.argsort(scores)[::-1]
+    best = (float(scores[order[0]]), *_SYNCS[order[0]])
+    second = (float(scores[order[1]]),)
     return GlobalCell(cell, best[1], best[2], best[0], best[0] - second[0])
 
 

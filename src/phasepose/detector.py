@@ -151,7 +151,7 @@ class Detector:
                                f"to hold a lattice", **base)
 
         # -- linear phase step ------------------------------------------------
-        prepared, _ = phase.prepare(img)
+        prepared, level = phase.prepare(img)
         spec = phase.spectrum(prepared, workers=self.workers)
         peaks = phase.find_lattice_peaks(spec, shape, min_period=lo, max_period=hi)
         if peaks is None:
@@ -174,9 +174,11 @@ class Detector:
 
         # -- decoding step: thumbnails and synchronisation --------------------
         polarities = {"bright": (1,), "dark": (-1,), "auto": (1, -1)}[self.polarity]
+        samples = decoding.sample_sites(decoding.site_image(spec, shape, period_px, level),
+                                        p1, p2, period_px)
         best = None
         for pol in polarities:
-            th = decoding.thumbnails(img, p1, p2, pol)
+            th = decoding.thumbnails(samples, pol)
             sync = decoding.global_cell(th)
             if sync is not None and (best is None or sync.score > best[2].score):
                 best = (pol, th, sync)
@@ -260,26 +262,27 @@ class Detector:
 
     # ------------------------------------------------------------------
     def _phase_planes(self, spec, shape, peaks):
-        """Filter both lobes and fit their phases, twice.
+        """Filter both lobes and fit their phases.
 
-        Why twice: the filter must be centred on the lattice frequency
-        itself.  Off centre by ``df``, each dot's band-passed response turns
-        by ``2 pi df`` per pixel from the dot, and where the code has removed
+        The filter must be centred on the lattice frequency itself.  Off
+        centre by ``df``, each dot's band-passed response turns by
+        ``2 pi df`` per pixel from the dot, and where the code has removed
         dots on one side that no longer averages out: a bias of about 1e-3
-        pixel with the peak interpolated from the spectrum (0.05 bin), far
-        less once the filter sits on the fitted frequency.
+        pixel with the peak interpolated from the spectrum (0.05 bin).  So a
+        first lobe only measures the frequency (phase steps between its
+        samples, :func:`phasepose.phase.start_gradient`), and the lobe that
+        is fitted is filtered there.
         """
         dot_fraction = self.target.dot_size / self.target.period
-        freqs = (peaks.f1, peaks.f2)
-        planes = None
-        for _ in range(2):
-            lobes = [phase.lobe(spec, shape, f, self.bandwidth * math.hypot(*f) / 3.0,
-                                dot_fraction=dot_fraction) for f in freqs]
-            planes = phase.fit_phase_planes(lobes, freqs, model=self.phase_model)
-            if planes is None:
-                return None
-            freqs = tuple(pl.frequency for pl in planes)
-        return planes
+        lobes, freqs = [], []
+        for f in (peaks.f1, peaks.f2):
+            first = phase.lobe(spec, shape, f, self.bandwidth * math.hypot(*f) / 3.0,
+                               dot_fraction=dot_fraction)
+            f = np.array(phase.start_gradient(first, f)) / (2 * np.pi)
+            lobes.append(phase.lobe(spec, shape, f, self.bandwidth * math.hypot(*f) / 3.0,
+                                    dot_fraction=dot_fraction))
+            freqs.append(f)
+        return phase.fit_phase_planes(lobes, freqs, model=self.phase_model)
 
     def _locate(self, name: str, ln: decoding.CodingLines):
         """Place one axis's run in the code; return its AxisCode, a reason if

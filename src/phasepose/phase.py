@@ -36,6 +36,7 @@ __all__ = [
     "spectrum",
     "find_lattice_peaks",
     "lobe",
+    "start_gradient",
     "fit_phase_planes",
     "PHASE_MODELS",
 ]
@@ -162,7 +163,25 @@ class LatticePeaks:
     strength: float
 
 
-def prepare(image: np.ndarray, taper: float = 0.05) -> tuple[np.ndarray, float]:
+#: Fraction of each side of the image over which :func:`prepare` tapers it.
+TAPER = 0.05
+
+
+def taper_at(u, v, shape, fraction: float = TAPER):
+    """The taper of :func:`prepare` at (fractional) pixels ``(u, v)``."""
+    h, w = shape
+    return _taper_value(np.asarray(u, float), w, fraction) * \
+        _taper_value(np.asarray(v, float), h, fraction)
+
+
+def _taper_value(x, n, fraction):
+    m = max(1, int(round(fraction * n)))
+    # The ramp of _taper, continued to fractional positions.
+    t = np.clip(np.minimum(x + 0.5, n - 0.5 - x) / m, 0.0, 1.0)
+    return 0.5 - 0.5 * np.cos(np.pi * t)
+
+
+def prepare(image: np.ndarray, taper: float = TAPER) -> tuple[np.ndarray, float]:
     """Centre the image on its mean and taper its borders.
 
     A Tukey taper over ``taper`` of each side removes the border
@@ -172,7 +191,15 @@ def prepare(image: np.ndarray, taper: float = 0.05) -> tuple[np.ndarray, float]:
     img = np.asarray(image, dtype=np.float32)
     mean = float(img.mean(dtype=np.float64))
     h, w = img.shape
-    return (img - np.float32(mean)) * _taper(h, taper)[:, None] * _taper(w, taper)[None, :], mean
+    out = img - np.float32(mean)
+    # The taper is 1 inside: multiply the border strips only.
+    tv, tu = _taper(h, taper), _taper(w, taper)
+    mv, mu = max(1, int(round(taper * h))), max(1, int(round(taper * w)))
+    out[:mv] *= tv[:mv, None]
+    out[h - mv:] *= tv[h - mv:, None]
+    out[:, :mu] *= tu[None, :mu]
+    out[:, w - mu:] *= tu[None, w - mu:]
+    return out, mean
 
 
 def _taper(n: int, fraction: float) -> np.ndarray:
@@ -191,27 +218,6 @@ def spectrum(prepared: np.ndarray, workers: int | None = None) -> np.ndarray:
 
 def _signed_rows(h: int) -> np.ndarray:
     return sfft.fftfreq(h, 1.0 / h)
-
-
-def _amplitude_at(amp: np.ndarray, shape, f: np.ndarray, radius: float = 1.5) -> float:
-    """Largest spectral amplitude within ``radius`` bins of frequency ``f`` (cycles/pixel)."""
-    h, w = shape
-    if f[0] < 0:
-        f = -f
-    ku, kv = f[0] * w, f[1] * h
-    r = int(math.ceil(radius))
-    us = np.arange(int(round(ku)) - r, int(round(ku)) + r + 1)
-    vs = np.arange(int(round(kv)) - r, int(round(kv)) + r + 1)
-    uu, vv = np.meshgrid(us, vs)
-    near = (uu - ku) ** 2 + (vv - kv) ** 2 <= radius**2 + 0.5
-    uu, vv = uu[near], vv[near]
-    neg = uu < 0
-    uu = np.where(neg, -uu, uu)
-    vv = np.where(neg, -vv, vv)
-    ok = (uu < amp.shape[1]) & (np.abs(vv) < h // 2 + 1)
-    if not np.any(ok):
-        return 0.0
-    return float(amp[vv[ok] % h, uu[ok]].max())
 
 
 def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
@@ -241,51 +247,82 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     ``f0`` is usually but not always the strongest: defocus attenuates it
     faster than the sub-harmonics.  Each strong maximum ``g`` is therefore
     tried as ``f0 = g``, ``3 g / 2`` and ``3 g``, and each hypothesis is
-    scored by the amplitude found at ``f0``, ``f0 / 3``, ``2 f0 / 3`` and at
-    the same points turned by 90 degrees, which only the true fundamental
-    has all of.  The DC term, illumination gradients (below ``1/(3
+    scored by the amplitude at ``f0`` and at ``f0`` turned by 90 degrees,
+    provided that the sub-harmonics at ``f0 / 3`` and ``2 f0 / 3`` (and
+    turned) stand above the clutter: only the true fundamental, and the
+    diagonal harmonics ``f1 +- f2`` have all of them, and those are told
+    apart by the true fundamentals at half their sum and difference.  The DC term, illumination gradients (below ``1/(3
     max_period)``) and a speck of dust (broadband, no peak) do not score.
+    The search runs on the amplitude spectrum reduced to its maxima over
+    blocks of ``b x b`` bins (``b = min(H, W) // 256``): a lobe is a few
+    bins wide, so none is lost, and the peak is then refined at full
+    resolution.
     """
     h, w = shape
-    amp = np.abs(spec).astype(np.float32)
-    fv = _signed_rows(h)[:, None] / h
-    fu = np.arange(amp.shape[1])[None, :] / w
+    amp = np.abs(spec)
+    blk = max(1, min(h, w) // 256)
+    nb_v, nb_u = h // blk, amp.shape[1] // blk
+    tiles = amp[:nb_v * blk, :nb_u * blk].reshape(nb_v, blk, nb_u, blk).transpose(0, 2, 1, 3)
+    tiles = tiles.reshape(nb_v, nb_u, blk * blk)
+    arg = tiles.argmax(axis=2)
+    bamp = np.take_along_axis(tiles, arg[..., None], axis=2)[..., 0]
+    rows = np.arange(nb_v)[:, None] * blk + arg // blk
+    cols = np.arange(nb_u)[None, :] * blk + arg % blk
+    fv = np.where(rows < (h + 1) // 2, rows, rows - h) / h
+    fu = cols / w
     radius = np.hypot(fu, fv)
     lo = 1.0 / (3.0 * max_period) * 0.8
     hi = min(0.5, 1.0 / min_period * 1.05)
-    smooth = ndimage.uniform_filter(amp, size=3, mode="wrap")
     allowed = (radius >= lo) & (radius <= hi)
-    peaks = (smooth == ndimage.maximum_filter(smooth, size=5, mode="wrap")) & allowed
+    if not np.any(allowed):
+        return None
+    neighbourhood = ndimage.maximum_filter(bamp, size=3, mode="wrap")
+    peaks = (bamp == neighbourhood) & allowed
     iv, iu = np.nonzero(peaks)
     if iv.size == 0:
         return None
-    order = np.argsort(smooth[iv, iu])[::-1][:candidates]
-    clutter = float(np.median(amp[allowed])) + 1e-30
+    order = np.argsort(bamp[iv, iu])[::-1][:candidates]
+    clutter = float(np.median(bamp[allowed])) + 1e-30
 
-    best = None
-    f_lo, f_hi = 1.0 / max_period, 1.0 / min_period
-    for j in order:
-        g = np.array([fu[0, iu[j]], fv[iv[j], 0]])
-        for mult in (1.0, 1.5, 3.0):
-            f0 = g * mult
-            r0 = math.hypot(*f0)
-            if not f_lo <= r0 <= f_hi:
-                continue
-            perp = np.array([-f0[1], f0[0]])
-            pts = [f0, perp, f0 / 3, perp / 3, 2 * f0 / 3, 2 * perp / 3]
-            vals = [_amplitude_at(amp, shape, p) for p in pts]
-            # All six must be there: a geometric mean punishes a missing one.
-            score = float(np.exp(np.mean(np.log(np.asarray(vals) + clutter * 1e-3))))
-            if best is None or score > best[0]:
-                best = (score, f0, perp, vals)
-    if best is None:
+    def amplitude_at(f):  # f: (..., 2) frequencies; the 3x3 block maximum there
+        f = np.where((f[..., :1] < 0), -f, f)
+        bu = np.rint(f[..., 0] * w).astype(int) // blk
+        bv = (np.rint(f[..., 1] * h).astype(int) % h) // blk
+        bv = np.minimum(bv, nb_v - 1)
+        ok = bu < nb_u
+        return np.where(ok, neighbourhood[bv, np.clip(bu, 0, nb_u - 1)], 0.0)
+
+    g = np.stack([fu[iv[order], iu[order]], fv[iv[order], iu[order]]], axis=1)
+    mults = np.array([1.0, 1.5, 3.0])
+    f0 = g[:, None, :] * mults[None, :, None]  # (cand, mult, 2)
+    perp = np.stack([-f0[..., 1], f0[..., 0]], axis=-1)
+    pts = np.stack([f0, perp, f0 / 3, perp / 3, 2 * f0 / 3, 2 * perp / 3,
+                    (f0 + perp) / 2, (f0 - perp) / 2], axis=2)
+    vals = amplitude_at(pts)  # (cand, mult, 6)
+    r0 = np.hypot(f0[..., 0], f0[..., 1])
+    in_range = (r0 >= 1.0 / max_period) & (r0 <= 1.0 / min_period)
+    # Score: the fundamental pair's strength, times the presence of the four
+    # sub-harmonics at thirds (each counts fully once it stands well above
+    # the clutter).  Not a plain mean over all six: the lattice's diagonal
+    # harmonics f1 +- f2 have sub-harmonics at thirds too, only a weaker
+    # fundamental pair.
+    presence = np.prod(np.minimum(1.0, vals[..., 2:6] / (4.0 * clutter)), axis=2)
+    pair = np.sqrt(vals[..., 0] * vals[..., 1])
+    # A diagonal harmonic taken for the fundamental sees the true
+    # fundamentals at (f0 +- perp) / 2, where a true fundamental sees nothing
+    # (amplitudes there can swap near 6 px per period, where harmonics
+    # alias onto the lattice).
+    finer = np.minimum(vals[..., 6], vals[..., 7]) > 0.25 * pair
+    score = np.where(finer, 0.0, pair * presence)
+    score = np.where(in_range, score, -np.inf)
+    j, m = np.unravel_index(int(np.argmax(score)), score.shape)
+    if not np.isfinite(score[j, m]):
         return None
-    _, f0, perp, vals = best
-    f1 = _refine_peak(amp, shape, f0)
-    f2 = _refine_peak(amp, shape, perp)
+    f1 = _refine_peak(amp, shape, f0[j, m])
+    f2 = _refine_peak(amp, shape, perp[j, m])
     if f2[0] < 0 or (f2[0] == 0 and f2[1] < 0):
         f2 = -f2
-    strength = 0.5 * (vals[0] + vals[1]) / clutter
+    strength = 0.5 * float(vals[j, m, 0] + vals[j, m, 1]) / clutter
     return LatticePeaks(f1, f2, strength)
 
 
@@ -403,7 +440,7 @@ def _transfer(fu, fv, f, dot_fraction):
     return np.where(np.abs(t) > 0.1 * abs(t0), t / t0, 0.1 * np.sign(t0 * t + 1e-300))
 
 
-def _start_gradient(lb: Lobe, f: np.ndarray) -> tuple[float, float]:
+def start_gradient(lb: Lobe, f: np.ndarray) -> tuple[float, float]:
     """Phase gradient (rad/pixel) of a lobe from its neighbouring samples.
 
     Why: the residuals of the fit are wrapped, so its starting plane must be
@@ -430,7 +467,7 @@ def _start_gradient(lb: Lobe, f: np.ndarray) -> tuple[float, float]:
 
 
 def fit_phase_planes(lobes, freqs, *, model: str = "radial",
-                     iterations: int = 4) -> tuple[PhasePlane, PhasePlane] | None:
+                     iterations: int = 3) -> tuple[PhasePlane, PhasePlane] | None:
     """Fit the lattice phase of both lobes by weighted least squares.
 
     Parameters
@@ -478,7 +515,7 @@ def fit_phase_planes(lobes, freqs, *, model: str = "radial",
         mag = np.abs(z)
         if not np.isfinite(mag).all() or mag.sum() <= 0:
             return None
-        a, b = _start_gradient(lb, f)
+        a, b = start_gradient(lb, f)
         c = float(np.angle(np.sum(z * np.exp(-1j * (a * du + b * dv)) * mag)))
         cols = [du, dv, np.ones(du.size)]
         if model == "cubic":
@@ -510,25 +547,33 @@ def fit_phase_planes(lobes, freqs, *, model: str = "radial",
             blocks.append((ax["design"], rad))
             rhs.append(res)
             wts.append(ax["mag"] ** 2 * ax["robust"])
+        # Weighted normal equations, solved directly: small and well posed
+        # (coordinates are in pixels, so scale the columns for conditioning).
+        size = 2 * n_free + (1 if model == "radial" else 0)
+        normal = np.zeros((size, size))
+        rhs_vec = np.zeros(size)
+        for i, ((d, rad), r, wt) in enumerate(zip(blocks, rhs, wts)):
+            cols = d if model != "radial" else np.column_stack([d, rad])
+            wc = cols * wt[:, None]
+            nn = wc.T @ cols
+            nr = wc.T @ r
+            sl = slice(i * n_free, (i + 1) * n_free)
+            normal[sl, sl] += nn[:n_free, :n_free]
+            rhs_vec[sl] += nr[:n_free]
+            if model == "radial":
+                normal[sl, -1] += nn[:n_free, -1]
+                normal[-1, sl] += nn[-1, :n_free]
+                normal[-1, -1] += nn[-1, -1]
+                rhs_vec[-1] += nr[-1]
+        scale = np.sqrt(np.maximum(np.diag(normal), 1e-300))
+        try:
+            sol = np.linalg.solve(normal / np.outer(scale, scale), rhs_vec / scale) / scale
+        except np.linalg.LinAlgError:
+            return None
+        for i, ax in enumerate(per_axis):
+            ax["coef"] = ax["coef"] + sol[i * n_free:(i + 1) * n_free]
         if model == "radial":
-            # One joint solve: both axes' planes and the shared k.
-            n = sum(d.shape[0] for d, _ in blocks)
-            big = np.zeros((n, 2 * n_free + 1))
-            row = 0
-            for i, (d, rad) in enumerate(blocks):
-                big[row:row + d.shape[0], i * n_free:(i + 1) * n_free] = d
-                big[row:row + d.shape[0], -1] = rad
-                row += d.shape[0]
-            sw = np.sqrt(np.concatenate(wts))
-            sol, *_ = np.linalg.lstsq(big * sw[:, None], np.concatenate(rhs) * sw, rcond=None)
-            for i, ax in enumerate(per_axis):
-                ax["coef"] = ax["coef"] + sol[i * n_free:(i + 1) * n_free]
             k += float(sol[-1])
-        else:
-            for ax, (d, _), r, wt in zip(per_axis, blocks, rhs, wts):
-                sw = np.sqrt(wt)
-                sol, *_ = np.linalg.lstsq(d * sw[:, None], r * sw, rcond=None)
-                ax["coef"] = ax["coef"] + sol
 
     planes = []
     for ax in per_axis:

@@ -8,9 +8,7 @@ always with a one-line message on standard error and no traceback.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -139,68 +137,87 @@ def _jsonable(obj):
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(obj).items()}
 
 
-_CSV_FIELDS = ("file", "found", "valid", "x", "y", "theta", "pixel_size", "unit",
-               "u_x", "u_y", "u_theta", "reason")
-
-
-def _row(path: str, m) -> dict:
-    def num(v):
-        return None if v is None or (isinstance(v, float) and not math.isfinite(v)) else v
-
-    return {"file": path, "found": m.found, "valid": m.valid, "x": num(m.x), "y": num(m.y),
-            "theta": num(m.theta), "pixel_size": num(m.pixel_size), "unit": m.unit,
-            "u_x": num(m.uncertainty.x), "u_y": num(m.uncertainty.y),
-            "u_theta": num(m.uncertainty.theta), "reason": m.reason}
-
-
 def _cmd_measure(args) -> int:
-    from .detector import Detector
-    from .imageio import read_image
+    """Measure files, folders, globs, TIFF stacks and videos (see campaign.py).
+
+    With ``--csv`` / ``--parquet`` the table is resumable: rerunning the same
+    command measures only the frames it does not hold yet.
+    """
+    import signal
+
+    from . import campaign
 
     target = _target(args)
-    detector = Detector(target, mirrored=args.mirrored, polarity=args.polarity)
-    csv_out = None
-    if args.csv:
-        csv_path = Path(args.csv)
-        if not csv_path.parent.is_dir():
-            raise UsageError(f"cannot write {csv_path}: folder {csv_path.parent} does not exist")
-        csv_out = open(csv_path, "w", newline="", encoding="utf-8")
-        writer = csv.DictWriter(csv_out, fieldnames=_CSV_FIELDS)
-        writer.writeheader()
-    all_valid, unreadable = True, 0
+    if args.json and args.parquet:
+        raise UsageError("give --json, or a table (--csv, --parquet), not both")
+    if args.jobs is not None and args.jobs < 1:
+        raise UsageError(f"--jobs must be at least 1, got {args.jobs}")
+    settings = campaign.DetectorSettings.from_target(target, mirrored=args.mirrored,
+                                                     polarity=args.polarity)
+    paths = campaign.expand_inputs(args.images)  # ValueError: exit 2
+    tables = []
     try:
-        for name in args.images:
-            try:
-                image = read_image(name)
-            except ValueError as exc:
-                # Not a measurement: say why, carry on with the other images.
-                print(f"phasepose: {exc}", file=sys.stderr)
-                unreadable += 1
-                continue
-            m = detector.measure(image)
-            row = _row(name, m)
-            all_valid &= m.valid
-            if csv_out is not None:
-                writer.writerow(row)
-                csv_out.flush()
-            if args.json:
-                print(json.dumps(row, ensure_ascii=False))
-            elif csv_out is None:
-                print(_human(name, m))
+        for name in (args.csv, args.parquet):
+            if name:
+                tables.append(campaign.open_table(name, overwrite=args.overwrite))
+    except campaign.TableError:
+        for t in tables:
+            t.close()
+        raise
+    progress = campaign.Progress(sys.stderr)
+    if (args.json or not tables) and sys.stdout.isatty():
+        progress.enabled = False  # rows are printed on this terminal already
+
+    def on_row(row):
+        reason = row["reason"] or ""
+        if reason.startswith(campaign.UNREADABLE + ":"):
+            # Not a measurement: say why on stderr, carry on with the other frames.
+            progress.clear()
+            print(f"phasepose: {reason[len(campaign.UNREADABLE) + 1:].strip()}",
+                  file=sys.stderr)
+        elif args.json:
+            print(json.dumps(row, ensure_ascii=False))
+        elif not tables:
+            print(_human(row))
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        old_term = signal.signal(signal.SIGTERM, on_term)
+    except ValueError:  # not the main thread
+        old_term = None
+    try:
+        summary = campaign.run_campaign(paths, settings, tables=tables, jobs=args.jobs,
+                                        dask=args.dask, on_row=on_row, progress=progress)
+    except KeyboardInterrupt:
+        progress.clear()
+        where = "; ".join(f"{t.rows_written} rows are in {t.path}" for t in tables)
+        print("phasepose: interrupted" + (f"; {where}: rerun the same command to continue"
+                                          if where else ""), file=sys.stderr)
+        return 130
     finally:
-        if csv_out is not None:
-            csv_out.close()
-    if unreadable:
-        return 2
-    return 0 if all_valid else 1
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+    progress.close(summary)
+    return summary.exit_status
 
 
-def _human(name: str, m) -> str:
-    if m.valid:
-        return (f"{name}: x = {m.x:.4f} {m.unit}, y = {m.y:.4f} {m.unit}, "
-                f"theta = {m.theta:.6f} rad, pixel size = {m.pixel_size:.6f} {m.unit}/px "
-                f"(u(x) = {m.uncertainty.x:.2g}, u(y) = {m.uncertainty.y:.2g} {m.unit})")
-    return f"{name}: not valid: {m.reason}"
+def _human(row: dict) -> str:
+    name = row["file"] if row["frame"] == 0 and not _is_stack(row["file"]) \
+        else f"{row['file']}[{row['frame']}]"
+    if row["valid"]:
+        return (f"{name}: x = {row['x']:.4f} {row['unit']}, y = {row['y']:.4f} {row['unit']}, "
+                f"theta = {row['theta']:.6f} rad, pixel size = {row['pixel_size']:.6f} "
+                f"{row['unit']}/px (u(x) = {row['u_x']:.2g}, u(y) = {row['u_y']:.2g} "
+                f"{row['unit']})")
+    return f"{name}: not valid: {row['reason']}"
+
+
+def _is_stack(name: str) -> bool:
+    from .imageio import VIDEO_SUFFIXES
+
+    return Path(name).suffix.lower() in VIDEO_SUFFIXES
 
 
 def _cmd_demo(args) -> int:
@@ -226,6 +243,12 @@ def _cmd_demo(args) -> int:
     return 0 if m.valid else 1
 
 
+def _cmd_experiment(args) -> int:
+    from .experiments import main as run_experiment
+
+    return run_experiment(args)
+
+
 def _parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -234,15 +257,25 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"phasepose {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
-    m = sub.add_parser("measure", help="measure the pose in images")
-    m.add_argument("images", nargs="+", metavar="IMAGE")
+    m = sub.add_parser("measure", help="measure the pose in images, stacks and videos")
+    m.add_argument("images", nargs="+", metavar="IMAGE",
+                   help="image files, folders, glob patterns, TIFF stacks, videos")
     _add_target_options(m)
     m.add_argument("--mirrored", action="store_true", help="the target is seen from its back")
     m.add_argument("--polarity", choices=("auto", "bright", "dark"), default="auto",
                    help="bright dots on dark, dark on bright, or decide per image")
     out = m.add_mutually_exclusive_group()
     out.add_argument("--json", action="store_true", help="one JSON object per image")
-    out.add_argument("--csv", metavar="FILE", help="write a CSV table")
+    out.add_argument("--csv", metavar="FILE", help="write a CSV table (resumable)")
+    m.add_argument("--parquet", metavar="FILE",
+                   help="write a Parquet table (resumable; optional 'parquet' extra)")
+    m.add_argument("--overwrite", action="store_true",
+                   help="start the tables anew instead of resuming them")
+    m.add_argument("--jobs", type=int, metavar="N",
+                   help="worker processes (default: all cores; 1: in this process)")
+    m.add_argument("--dask", metavar="ADDRESS",
+                   help="measure on the Dask cluster of this scheduler, e.g. "
+                   "tcp://10.0.0.1:8786 (optional 'dask' extra)")
     m.set_defaults(func=_cmd_measure)
 
     r = sub.add_parser("render", help="render the camera image of a target at a pose")
@@ -263,6 +296,16 @@ def _parser() -> argparse.ArgumentParser:
                    help="region to draw, in the target unit")
     g.add_argument("-o", "--output", required=True, help="OUT.json|png|svg|gds|oas")
     g.set_defaults(func=_cmd_generate)
+
+    e = sub.add_parser("experiment", help="run (or resume) a robustness experiment of the "
+                       "paper's Section IV: CSV of every trial, PNG plot, markdown summary")
+    e.add_argument("name", choices=("occlusion", "noise-light", "defocus", "resolution"))
+    e.add_argument("--trials", type=int, default=None, help="trials (default: the protocol's)")
+    e.add_argument("--seed", type=int, default=0, help="seed of the run (default 0)")
+    e.add_argument("--size", type=int, default=1024, help="image side, pixels (default 1024)")
+    e.add_argument("--out", default="experiments", help="output folder (default ./experiments)")
+    e.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
+    e.set_defaults(func=_cmd_experiment)
 
     d = sub.add_parser("demo", help="render a built-in example, measure it, compare")
     d.set_defaults(func=_cmd_demo)

@@ -27,16 +27,14 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.fft as sfft
 
-from .phase import PhasePlane, taper_at
+from .phase import PhasePlane
 from .sequence import CodeMatch, locate_run
 
 __all__ = [
     "Thumbnails",
-    "SiteImage",
     "SiteSamples",
-    "site_image",
+    "site_box",
     "lattice_points",
     "sample_sites",
     "thumbnails",
@@ -90,81 +88,29 @@ class Thumbnails:
             return self.mean_fg / self.mean_bg
 
 
-@dataclass(frozen=True)
-class SiteImage:
-    """The image averaged over dot-site kernels, possibly on a coarser grid.
+def site_box(period_px: float) -> int:
+    """Side (pixels) of the square box that averages one site: a third of a period.
 
-    ``values[j, i]`` is the site average at pixel ``(u, v) = (i W / Mu, j H / Mv)``.
+    The paper's dot-centre site ``|phi| < pi / 3`` (eq. 4) is a square of a
+    third of a period; so is this box, which sits wholly inside a dot (half
+    a period) even when its centre is off by half a pixel.
     """
-
-    values: np.ndarray
-    shape: tuple[int, int]
-    mean: float = 0.0
+    return max(1, int(round(period_px / 3.0)))
 
 
-def site_image(spec: np.ndarray, shape, period_px: float, mean: float = 0.0) -> SiteImage:
-    """Average the image over a dot-site kernel, from its spectrum.
-
-    The kernel is a Gaussian of standard deviation ``period / 6``: it holds
-    the whole of a dot (side ``period / 2``, so ``1.5 sigma``), three times
-    the pixels of the paper's site ``|phi| < pi / 3`` (eq. 4), and nothing of
-    the next dot (``6 sigma`` away).  Its transfer is below 3 % beyond
-    ``2.5 / period``, so the spectrum is cut there and inverse-transformed
-    on the coarsest grid that still samples it twice per cycle.  ``spec``
-    is the spectrum of the prepared image (:func:`phasepose.phase.prepare`),
-    whose ``mean`` was subtracted: the samples add it back and undo the
-    taper (:func:`sample_sites`).
-    """
-    h, w = shape
-    sigma = period_px / 6.0
-    f_cut = min(0.5, 2.5 / period_px)
-    step = max(1, int(0.25 / f_cut))
-    mv, mu = h // step, w // step
-    mv -= mv % 2
-    mu -= mu % 2
-    rows = np.concatenate([np.arange(0, mv // 2), np.arange(h - mv // 2, h)]) \
-        if mv < h else np.arange(h)
-    cols = np.arange(mu // 2 + 1) if mu < w else np.arange(spec.shape[1])
-    sub = spec[np.ix_(rows, cols)]
-    fv = np.fft.fftfreq(h)[rows]
-    fu = cols / w
-    gauss = np.exp(-2 * np.pi**2 * sigma**2 * (fv[:, None] ** 2 + fu[None, :] ** 2))
-    sub = sub * gauss.astype(np.float32)
-    if mv < h or mu < w:
-        if mu < w:
-            sub[:, -1] *= 0.5  # the Nyquist column is shared by both halves
-        values = sfft.irfft2(sub, s=(mv, mu)) * (mv * mu / (h * w))
-        return SiteImage(values.astype(np.float32, copy=False), (h, w), mean)
-    return SiteImage(sfft.irfft2(sub, s=(h, w)).astype(np.float32, copy=False), (h, w), mean)
-
-
-def _bilinear(img: np.ndarray, y: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Bilinear interpolation of ``img`` at ``(y, x)`` (inside, in sample units)."""
-    h, w = img.shape
-    x0 = np.clip(np.floor(x).astype(np.intp), 0, w - 2)
-    y0 = np.clip(np.floor(y).astype(np.intp), 0, h - 2)
-    fx = x - x0
-    fy = y - y0
-    flat = img.ravel()
-    i = y0 * w + x0
-    top = flat[i] * (1 - fx) + flat[i + 1] * fx
-    bottom = flat[i + w] * (1 - fx) + flat[i + w + 1] * fx
-    return top * (1 - fy) + bottom * fy
-
-
-def lattice_points(plane1: PhasePlane, plane2: PhasePlane, t1, t2):
+def lattice_points(plane1: PhasePlane, plane2: PhasePlane, t1, t2, *, exact: bool = True):
     """Pixel offsets ``(du, dv)`` from the image centre where ``Phi_i = 2 pi t_i``.
 
-    Solved for the planes' linear part, then corrected twice by Newton
-    steps for their distortion terms.
+    Solved for the planes' linear part, then (``exact``) corrected twice by
+    Newton steps for their distortion terms.
     """
     jac = np.array([[plane1.a, plane1.b], [plane2.a, plane2.b]])
     inv = np.linalg.inv(jac)
-    r1 = 2 * np.pi * t1 - plane1.c
-    r2 = 2 * np.pi * t2 - plane2.c
+    r1 = 2 * np.pi * np.asarray(t1) - plane1.c
+    r2 = 2 * np.pi * np.asarray(t2) - plane2.c
     du = inv[0, 0] * r1 + inv[0, 1] * r2
     dv = inv[1, 0] * r1 + inv[1, 1] * r2
-    if plane1.radial or plane1.higher or plane2.radial or plane2.higher:
+    if exact and (plane1.radial or plane1.higher or plane2.radial or plane2.higher):
         for _ in range(2):
             e1 = 2 * np.pi * t1 - plane1(du, dv)
             e2 = 2 * np.pi * t2 - plane2(du, dv)
@@ -175,12 +121,13 @@ def lattice_points(plane1: PhasePlane, plane2: PhasePlane, t1, t2):
 
 @dataclass(frozen=True)
 class SiteSamples:
-    """The site-averaged image sampled on the half-integer lattice.
+    """Box averages of the image at the lattice points and cell corners.
 
-    ``values[i, j]`` is the site average where ``Phi_1 / 2 pi = t1_lo + i / 2``
-    and ``Phi_2 / 2 pi = t2_lo + j / 2``, NaN outside; ``inside`` says the
-    point lies in the image, a third of a period from its border; ``area``
-    is the number of pixels a site average stands for.
+    ``values[i, j]`` is the mean of the image over a site box centred where
+    ``Phi_1 / 2 pi = t1_lo + i / 2`` and ``Phi_2 / 2 pi = t2_lo + j / 2``,
+    for ``i + j`` even (the points that are dot centres for one polarity
+    and cell corners for the other); NaN elsewhere or outside the image.
+    ``area`` is the number of pixels in a box.
     """
 
     values: np.ndarray
@@ -190,33 +137,51 @@ class SiteSamples:
     area: float
 
 
-def sample_sites(sites: SiteImage, plane1: PhasePlane, plane2: PhasePlane,
+def sample_sites(image: np.ndarray, plane1: PhasePlane, plane2: PhasePlane,
                  period_px: float) -> SiteSamples:
-    """Sample a site image at every half-integer lattice point in view."""
-    h, w = sites.shape
+    """Average the image over a site box at every lattice point and cell corner in view.
+
+    Lattice points (integer phase constants) are the dot centres of bright
+    dots, cell corners (both half-integer) those of dark dots, and each is
+    the background of the other (eq. 5: the corner, furthest from the four
+    dots around it).  A box of :func:`site_box` pixels is read at the pixel
+    nearest each point: a few gathers per dot rather than a pass over the
+    whole image.
+    """
+    h, w = image.shape
     corners_u = np.array([0, w - 1, 0, w - 1]) - (w - 1) / 2.0
     corners_v = np.array([0, 0, h - 1, h - 1]) - (h - 1) / 2.0
     t1c = plane1(corners_u, corners_v) / (2 * np.pi)
     t2c = plane2(corners_u, corners_v) / (2 * np.pi)
     t1_lo, t1_hi = int(np.floor(t1c.min())) - 1, int(np.ceil(t1c.max())) + 1
     t2_lo, t2_hi = int(np.floor(t2c.min())) - 1, int(np.ceil(t2c.max())) + 1
-    t1 = t1_lo + 0.5 * np.arange(2 * (t1_hi - t1_lo) + 1)
-    t2 = t2_lo + 0.5 * np.arange(2 * (t2_hi - t2_lo) + 1)
-    du, dv = lattice_points(plane1, plane2, t1[:, None], t2[None, :])
-    u = du + (w - 1) / 2.0
-    v = dv + (h - 1) / 2.0
-    margin = period_px / 3.0
-    inside = (u >= margin) & (u <= w - 1 - margin) & (v >= margin) & (v <= h - 1 - margin)
-    # Undo the border taper of the prepared image, where it is not too deep.
-    taper = np.zeros(u.shape)
-    taper[inside] = taper_at(u[inside], v[inside], (h, w))
-    inside &= taper >= 0.5
-    values = np.full(u.shape, np.nan, dtype=np.float64)
-    mv, mu = sites.values.shape
-    values[inside] = _bilinear(sites.values, v[inside] * (mv / h), u[inside] * (mu / w)) \
-        / taper[inside] + sites.mean
-    # A Gaussian site of sigma = period / 6 averages about 4 pi sigma^2 pixels.
-    return SiteSamples(values, inside, t1_lo, t2_lo, 4 * np.pi * (period_px / 6.0) ** 2)
+    n1, n2 = 2 * (t1_hi - t1_lo) + 1, 2 * (t2_hi - t2_lo) + 1
+    t1 = t1_lo + 0.5 * np.arange(n1)
+    t2 = t2_lo + 0.5 * np.arange(n2)
+    cu, cv = (w - 1) / 2.0, (h - 1) / 2.0
+    box = site_box(period_px)
+    half = (box - 1) / 2.0
+    # The affine part on the whole half-grid (two broadcast sums) to find
+    # the points in view, then the exact points there only.
+    du, dv = lattice_points(plane1, plane2, t1[:, None], t2[None, :], exact=False)
+    slack = 2.0
+    near = (du >= half - cu - slack) & (du <= cu - half + slack) \
+        & (dv >= half - cv - slack) & (dv <= cv - half + slack)
+    near[(np.arange(n1)[:, None] + np.arange(n2)[None, :]) % 2 == 1] = False
+    i1, i2 = np.nonzero(near)
+    du, dv = lattice_points(plane1, plane2, t1[i1], t2[i2])
+    u0 = np.rint(du + cu - half).astype(np.intp)  # first column of the box
+    v0 = np.rint(dv + cv - half).astype(np.intp)
+    ok = (u0 >= 0) & (u0 + box <= w) & (v0 >= 0) & (v0 + box <= h)
+    i1, i2, u0, v0 = i1[ok], i2[ok], u0[ok], v0[ok]
+    offsets = (np.arange(box)[:, None] * w + np.arange(box)[None, :]).ravel()
+    flat = np.ascontiguousarray(image, dtype=np.float32).ravel()
+    sums = flat[(v0 * w + u0)[:, None] + offsets[None, :]].sum(axis=1, dtype=np.float64)
+    values = np.full((n1, n2), np.nan)
+    values[i1, i2] = sums / (box * box)
+    inside = np.zeros((n1, n2), dtype=bool)
+    inside[i1, i2] = True
+    return SiteSamples(values, inside, t1_lo, t2_lo, float(box * box))
 
 
 def thumbnails(samples: SiteSamples, polarity: int = 1) -> Thumbnails:
@@ -237,17 +202,16 @@ def thumbnails(samples: SiteSamples, polarity: int = 1) -> Thumbnails:
     pixels whose wrapped phases put them at the dot centre (eq. 4) or in the
     background around it (eq. 5).  Here the phase planes give the exact
     position of every dot centre, the image averaged over a site box is read
-    there, and the background of a dot is the mean of the eight points of
-    its cell boundary (half a period away), where eq. 5 puts it.  Same
-    thumbnails, but the per-pixel work is one small inverse FFT
-    (:func:`site_image`) instead of classifying and binning every pixel.
-    Counts are in pixels (site areas), zero for sites out of the image.
+    there, and the background of a dot is the mean of the four corners of
+    its cell, where eq. 5 puts it.  Same thumbnails, without classifying
+    and binning every pixel.  Counts are in pixels (box areas), zero for
+    sites out of the image.
     """
     vals = samples.values if polarity > 0 else -samples.values
     inside = samples.inside
     off = 0 if polarity > 0 else 1
     # Nodes are every other half-grid point from ``off``, keeping those that
-    # have all 8 neighbours on the half-grid.
+    # have their 4 diagonal neighbours (the cell corners) on the half-grid.
     s1 = slice(off if off >= 1 else 2, vals.shape[0] - 1, 2)
     s2 = slice(off if off >= 1 else 2, vals.shape[1] - 1, 2)
     i1 = np.arange(vals.shape[0])[s1]
@@ -258,10 +222,8 @@ def thumbnails(samples: SiteSamples, polarity: int = 1) -> Thumbnails:
     fg = np.where(ok, vals[s1, s2], 0.0) * area
     bg = np.zeros(n_fg.shape)
     n_bg = np.zeros(n_fg.shape)
-    for d1 in (-1, 0, 1):
-        for d2 in (-1, 0, 1):
-            if d1 == 0 and d2 == 0:
-                continue
+    for d1 in (-1, 1):
+        for d2 in (-1, 1):
             t1 = slice(s1.start + d1, s1.start + d1 + 2 * i1.size - 1, 2)
             t2 = slice(s2.start + d2, s2.start + d2 + 2 * i2.size - 1, 2)
             okn = inside[t1, t2]

@@ -151,7 +151,7 @@ class Detector:
                                f"to hold a lattice", **base)
 
         # -- linear phase step ------------------------------------------------
-        prepared, level = phase.prepare(img)
+        prepared, _ = phase.prepare(img)
         spec = phase.spectrum(prepared, workers=self.workers)
         peaks = phase.find_lattice_peaks(spec, shape, min_period=lo, max_period=hi)
         if peaks is None:
@@ -174,8 +174,7 @@ class Detector:
 
         # -- decoding step: thumbnails and synchronisation --------------------
         polarities = {"bright": (1,), "dark": (-1,), "auto": (1, -1)}[self.polarity]
-        samples = decoding.sample_sites(decoding.site_image(spec, shape, period_px, level),
-                                        p1, p2, period_px)
+        samples = decoding.sample_sites(img, p1, p2, period_px)
         best = None
         for pol in polarities:
             th = decoding.thumbnails(samples, pol)
@@ -277,8 +276,8 @@ class Detector:
         lobes, freqs = [], []
         for f in (peaks.f1, peaks.f2):
             first = phase.lobe(spec, shape, f, self.bandwidth * math.hypot(*f) / 3.0,
-                               dot_fraction=dot_fraction)
-            f = np.array(phase.start_gradient(first, f)) / (2 * np.pi)
+                               dot_fraction=None, cut=2.0)
+            f = np.array(phase.start_gradient(first)) / (2 * np.pi)
             lobes.append(phase.lobe(spec, shape, f, self.bandwidth * math.hypot(*f) / 3.0,
                                     dot_fraction=dot_fraction))
             freqs.append(f)

@@ -3,20 +3,32 @@
 Reads 8- and 16-bit grayscale PNG, TIFF (and, through Pillow, JPEG and other
 formats it knows); colour is converted to gray with the ITU-R 601 luma
 weights.  Writes 8- or 16-bit PNG and TIFF, atomically.
+
+Sequences of frames, multi-page TIFF stacks and videos (the latter with the
+optional ``video`` extra, PyAV), are read one frame at a time by
+:func:`open_sequence`, with their frame indices and timestamps.
 """
 
 from __future__ import annotations
 
+import contextlib
 import io
+import logging
 from pathlib import Path
 
 import numpy as np
 
 from .target import atomic_write
 
-__all__ = ["read_image", "write_image", "ImageReadError"]
+__all__ = ["read_image", "write_image", "ImageReadError", "FrameSequence", "open_sequence",
+           "IMAGE_SUFFIXES", "VIDEO_SUFFIXES"]
 
 _TIFF = {".tif", ".tiff"}
+#: File name suffixes read as single images (a TIFF may hold a stack).
+IMAGE_SUFFIXES = frozenset({".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".gif", ".webp"})
+#: File name suffixes read as videos (optional ``video`` extra).
+VIDEO_SUFFIXES = frozenset({".mp4", ".m4v", ".mov", ".avi", ".mkv", ".webm", ".mpg", ".mpeg",
+                            ".wmv", ".flv", ".mxf", ".ts"})
 
 
 class ImageReadError(ValueError):
@@ -134,3 +146,165 @@ def write_image(path, image: np.ndarray, *, bit_depth: int | None = None) -> Non
         atomic_write(path, buf.getvalue())
     except OSError as exc:
         raise ValueError(f"cannot write {path}: {exc.strerror or exc}") from None
+
+
+# -- sequences of frames: multi-page TIFF stacks and videos ----------------------
+@contextlib.contextmanager
+def _quiet_tifffile():
+    """Keep tifffile's warnings about damaged files off the terminal: the
+    damage is reported per frame instead."""
+    log = logging.getLogger("tifffile")
+    level = log.level
+    log.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        log.setLevel(level)
+
+
+class FrameSequence:
+    """The frames of one multi-page TIFF stack or video, read in order.
+
+    Open one with :func:`open_sequence`; use it as a context manager.
+
+    Attributes
+    ----------
+    path : Path
+        The file.
+    n_frames : int or None
+        Number of frames (None for a video whose container does not say).
+    shape : tuple of int
+        ``(H, W)`` of the first frame: the stack's nominal frame size.
+    """
+
+    path: Path
+    n_frames: int | None
+    shape: tuple[int, int]
+
+    def frames(self, start: int = 0):
+        """Iterate ``(index, time, image)`` from frame ``start`` on.
+
+        ``time`` is in seconds from the first frame, or None when the file
+        does not give it; ``image`` is a 2-D array, or an
+        :class:`ImageReadError` saying why that frame could not be read
+        (the iteration goes on with the next frame when it can).
+        """
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class _TiffSequence(FrameSequence):
+    def __init__(self, path: Path):
+        import tifffile
+
+        self.path = path
+        try:
+            with _quiet_tifffile():
+                self._tif = tifffile.TiffFile(path)
+                self.n_frames = len(self._tif.pages)
+                first = self._tif.pages[0]
+        except Exception as exc:  # tifffile raises many types for bad files
+            raise ImageReadError(f"{path}: not a readable TIFF image ({exc})") from None
+        if self.n_frames == 0:
+            self.close()
+            raise ImageReadError(f"{path}: the TIFF file holds no image")
+        self.shape = tuple(first.shape[:2])
+        meta = self._tif.imagej_metadata or {}
+        interval = meta.get("finterval")
+        # ImageJ stores the frame interval of a time-lapse; other TIFFs say nothing.
+        self._interval = float(interval) if isinstance(interval, (int, float)) and interval > 0 \
+            else None
+
+    def frames(self, start=0):
+        for i in range(start, self.n_frames):
+            t = None if self._interval is None else i * self._interval
+            try:
+                with _quiet_tifffile():
+                    arr = self._tif.pages[i].asarray()
+                yield i, t, _to_gray(np.asarray(arr), f"{self.path} frame {i}")
+            except ImageReadError as exc:
+                yield i, t, exc
+            except Exception as exc:  # truncated data, bad compression, ...
+                yield i, t, ImageReadError(f"{self.path} frame {i}: truncated or corrupt "
+                                           f"({exc})")
+
+    def close(self):
+        tif = getattr(self, "_tif", None)
+        if tif is not None:
+            tif.close()
+
+
+class _VideoSequence(FrameSequence):
+    def __init__(self, path: Path):
+        try:
+            import av
+        except ImportError:
+            raise ImageReadError(f"{path}: reading videos needs the optional 'video' extra "
+                                 "(pip install 'phasepose[video]')") from None
+        self.path = path
+        self._av = av
+        try:
+            self._container = av.open(str(path))
+            stream = self._container.streams.video[0]
+        except (IndexError, av.FFmpegError, OSError) as exc:
+            raise ImageReadError(f"{path}: not a readable video ({exc})") from None
+        self.n_frames = int(stream.frames) or None
+        ctx = stream.codec_context
+        self.shape = (int(ctx.height), int(ctx.width))
+        fmt = ctx.format.name if ctx.format is not None else ""
+        # Keep the camera's depth: 9 to 16-bit formats are read as 16-bit gray.
+        deep = any(tag in fmt for tag in ("9", "10", "12", "14", "16"))
+        self._gray = "gray16le" if deep else "gray"
+        rate = stream.average_rate
+        self._interval = 1.0 / float(rate) if rate else None
+
+    def frames(self, start=0):
+        av = self._av
+        index = 0
+        stream = self._container.streams.video[0]
+        try:
+            for frame in self._container.decode(stream):
+                if index >= start:
+                    t = frame.time
+                    if t is None and self._interval is not None:
+                        t = index * self._interval
+                    yield index, (None if t is None else float(t)), \
+                        frame.to_ndarray(format=self._gray)
+                index += 1
+        except av.FFmpegError as exc:
+            yield index, None, ImageReadError(f"{self.path} frame {index} and after: the "
+                                              f"video cannot be decoded further ({exc})")
+
+    def close(self):
+        container = getattr(self, "_container", None)
+        if container is not None:
+            container.close()
+
+
+def open_sequence(path) -> FrameSequence:
+    """Open a multi-page TIFF stack or a video to read its frames in order.
+
+    A single-page TIFF is a sequence of one frame.  Videos need the optional
+    ``video`` extra (PyAV); frames are converted to gray (8-bit, or 16-bit
+    for deeper formats).
+
+    Raises
+    ------
+    ImageReadError
+        If the file is missing or not a readable TIFF or video.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ImageReadError(f"{path}: cannot be read (no such file)" if not path.exists()
+                             else f"{path}: is a folder, not an image file")
+    if path.suffix.lower() in VIDEO_SUFFIXES:
+        return _VideoSequence(path)
+    return _TiffSequence(path)

@@ -383,13 +383,13 @@ class Lobe:
 
 
 def lobe(spec: np.ndarray, shape, f: np.ndarray, sigma_f: float, *,
-         dot_fraction: float | None = 0.5) -> Lobe:
+         dot_fraction: float | None = 0.5, cut: float = 3.5) -> Lobe:
     """Gaussian band-pass of the lobe at ``f`` (cycles/pixel), on a coarse grid.
 
-    The filter ``exp(-|k - f|^2 / (2 sigma_f^2))`` is cut at 4 sigma; the
-    cut box is shifted to base band and inverse-transformed at its own size,
-    which samples the band-passed image on a grid of step ``W / Mu`` by
-    ``H / Mv`` pixels.
+    The filter ``exp(-|k - f|^2 / (2 sigma_f^2))`` is cut at ``cut`` sigma;
+    the cut box is shifted to base band and inverse-transformed at its own
+    size, which samples the band-passed image on a grid of step ``W / Mu``
+    by ``H / Mv`` pixels.
 
     With ``dot_fraction`` (dot side over period), the filter is divided by
     the transfer function of one dot and of the pixel across the band,
@@ -400,29 +400,39 @@ def lobe(spec: np.ndarray, shape, f: np.ndarray, sigma_f: float, *,
     the fitted phase by up to about 1e-3 pixel.
     """
     h, w = shape
+    if f[0] < 0:  # the half-spectrum holds fu >= 0; the lobe at -f is the same
+        f = -np.asarray(f)
     ku0, kv0 = int(round(f[0] * w)), int(round(f[1] * h))
-    hu = int(math.ceil(4 * sigma_f * w))
-    hv = int(math.ceil(4 * sigma_f * h))
+    hu = int(math.ceil(cut * sigma_f * w))
+    hv = int(math.ceil(cut * sigma_f * h))
     mu = sfft.next_fast_len(2 * hu + 1)
     mv = sfft.next_fast_len(2 * hv + 1)
     du = np.arange(-hu, hu + 1)
     dv = np.arange(-hv, hv + 1)
-    uu, vv = np.meshgrid(ku0 + du, kv0 + dv)
-    gauss = np.exp(-(((uu / w - f[0]) ** 2) + ((vv / h - f[1]) ** 2)) / (2 * sigma_f**2))
-    neg = uu < 0
-    cu = np.where(neg, -uu, uu)
-    cv = np.where(neg, -vv, vv)
-    inside = (cu < spec.shape[1]) & (np.abs(cv) <= h // 2)
-    vals = np.zeros(gauss.shape, dtype=np.complex128)
-    src = spec[cv[inside] % h, cu[inside]]
-    vals[inside] = np.where(neg[inside], np.conj(src), src)
-    vals *= gauss
+    us = ku0 + du
+    vs = kv0 + dv
+    rows = vs % h
+    if us[0] >= 0 and us[-1] < spec.shape[1]:
+        vals = spec[rows][:, us[0]:us[-1] + 1].astype(np.complex128)
+    else:  # the box crosses fu = 0 (or Nyquist): take the conjugate half
+        uu, vv = np.meshgrid(us, vs)
+        neg = uu < 0
+        cu = np.where(neg, -uu, uu)
+        cv = np.where(neg, -vv, vv)
+        ok = cu < spec.shape[1]
+        vals = np.zeros(uu.shape, dtype=np.complex128)
+        src = spec[cv[ok] % h, cu[ok]]
+        vals[ok] = np.where(neg[ok], np.conj(src), src)
+    gv = np.exp(-((vs / h - f[1]) ** 2) / (2 * sigma_f**2))
+    gu = np.exp(-((us / w - f[0]) ** 2) / (2 * sigma_f**2))
+    vals *= gv[:, None] * gu[None, :]
     if dot_fraction is not None:
-        vals /= _transfer(uu / w, vv / h, f, dot_fraction)
+        vals /= _transfer(us[None, :] / w, vs[:, None] / h, f, dot_fraction)
     box = np.zeros((mv, mu), dtype=np.complex128)
     box[np.ix_(dv % mv, du % mu)] = vals
     field = sfft.ifft2(box) * (mu * mv / (w * h))
-    return Lobe(field, np.arange(mu) * (w / mu), np.arange(mv) * (h / mv), ku0, kv0, (h, w), sigma_f)
+    return Lobe(field, np.arange(mu) * (w / mu), np.arange(mv) * (h / mv), ku0, kv0, (h, w),
+                sigma_f)
 
 
 def _transfer(fu, fv, f, dot_fraction):
@@ -440,29 +450,28 @@ def _transfer(fu, fv, f, dot_fraction):
     return np.where(np.abs(t) > 0.1 * abs(t0), t / t0, 0.1 * np.sign(t0 * t + 1e-300))
 
 
-def start_gradient(lb: Lobe, f: np.ndarray) -> tuple[float, float]:
+def start_gradient(lb: Lobe) -> tuple[float, float]:
     """Phase gradient (rad/pixel) of a lobe from its neighbouring samples.
 
     Why: the residuals of the fit are wrapped, so its starting plane must be
     within a fraction of a cycle of the truth across the whole image; a
     spectral peak interpolated to 0.1 bin is not (1 bin is one cycle across
-    the image).  The phase step between neighbouring coarse samples,
-    averaged as ``angle(sum z[i+1] conj(z[i]))``, is unambiguous for
-    frequency errors up to half a coarse-grid sample.
+    the image).  The lobe's field is demodulated by its integer carrier, so
+    the phase step between neighbouring coarse samples, averaged as
+    ``angle(sum z[i+1] conj(z[i]))``, is the small remainder of the
+    frequency, unambiguous up to half a coarse-grid sample per cycle.
     """
-    z = lb.field * np.exp(1j * lb.carrier())
+    z = lb.field
+    h, w = lb.shape
     mag = np.abs(z)
-    a, b = 2 * np.pi * f[0], 2 * np.pi * f[1]
-    du = lb.u_grid[1] - lb.u_grid[0] if lb.u_grid.size > 1 else 1.0
-    dv = lb.v_grid[1] - lb.v_grid[0] if lb.v_grid.size > 1 else 1.0
-    # Demodulate by the spectral estimate so that the steps are small.
-    zd = z * np.exp(-1j * (a * lb.u_grid[None, :] + b * lb.v_grid[:, None]))
-    su = np.sum(zd[:, 1:] * np.conj(zd[:, :-1]) * np.sqrt(mag[:, 1:] * mag[:, :-1]))
-    sv = np.sum(zd[1:, :] * np.conj(zd[:-1, :]) * np.sqrt(mag[1:, :] * mag[:-1, :]))
-    if abs(su) > 0:
-        a += float(np.angle(su)) / du
-    if abs(sv) > 0:
-        b += float(np.angle(sv)) / dv
+    su = np.sum(z[:, 1:] * np.conj(z[:, :-1]) * np.sqrt(mag[:, 1:] * mag[:, :-1]))
+    sv = np.sum(z[1:, :] * np.conj(z[:-1, :]) * np.sqrt(mag[1:, :] * mag[:-1, :]))
+    a = 2 * np.pi * lb.ku / w
+    b = 2 * np.pi * lb.kv / h
+    if lb.u_grid.size > 1 and abs(su) > 0:
+        a += float(np.angle(su)) / (lb.u_grid[1] - lb.u_grid[0])
+    if lb.v_grid.size > 1 and abs(sv) > 0:
+        b += float(np.angle(sv)) / (lb.v_grid[1] - lb.v_grid[0])
     return a, b
 
 
@@ -515,7 +524,7 @@ def fit_phase_planes(lobes, freqs, *, model: str = "radial",
         mag = np.abs(z)
         if not np.isfinite(mag).all() or mag.sum() <= 0:
             return None
-        a, b = start_gradient(lb, f)
+        a, b = start_gradient(lb)
         c = float(np.angle(np.sum(z * np.exp(-1j * (a * du + b * dv)) * mag)))
         cols = [du, dv, np.ones(du.size)]
         if model == "cubic":

@@ -1,0 +1,1275 @@
+"""Measurement campaigns: many frames in, one resumable table out.
+
+A stage calibration or a stability study is thousands to millions of frames,
+recorded as folders of images, multi-page TIFF stacks or videos.  This module
+turns them into a table with one row per frame, in three separable parts:
+
+* **frames** (:class:`FrameSource`): files, folders, globs, TIFF stacks and
+  videos become a stream of :class:`FrameTask` with a ``(file, frame)`` key
+  and a timestamp; a frame that cannot be read, or that has another size than
+  its stack, becomes a task that says why;
+* **runners** (:class:`InlineRunner`, :class:`LocalRunner`,
+  :class:`DaskRunner`): measure the tasks in this process, in a pool of worker
+  processes, or on an existing Dask cluster, each worker building its
+  :class:`~phasepose.detector.Detector` once, and give the rows back in frame
+  order; a worker that dies gives its frame a row that says so;
+* **tables** (:class:`CsvTable`, :class:`ParquetTable`): append rows,
+  flushed and fsynced in batches; reopened, they tell which frames are done,
+  after dropping a last row that a crash left half written.
+
+:func:`run_campaign` ties them together: rerunning the same campaign skips
+what the tables hold, so an interrupted run loses at most the frames that
+were in flight.  The ``phasepose measure`` command is a thin layer over it.
+"""
+
+from __future__ import annotations
+
+import collections
+import csv
+import glob
+import io
+import json
+import math
+import os
+import re
+import shutil
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Iterator
+
+import numpy as np
+
+from .imageio import IMAGE_SUFFIXES, VIDEO_SUFFIXES, ImageReadError, open_sequence, read_image
+
+__all__ = [
+    "COLUMNS",
+    "DetectorSettings",
+    "FrameTask",
+    "FrameSource",
+    "expand_inputs",
+    "measurement_row",
+    "fault_row",
+    "measure_task",
+    "InlineRunner",
+    "LocalRunner",
+    "DaskRunner",
+    "CsvTable",
+    "ParquetTable",
+    "open_table",
+    "read_table",
+    "TableError",
+    "Progress",
+    "CampaignSummary",
+    "run_campaign",
+]
+
+#: Columns of a campaign table, in order.  ``file`` is the source (an image
+#: file, a TIFF stack or a video) and ``frame`` the frame's index in it (0
+#: for a single image); ``time`` is in seconds: the file's modification time
+#: (since the epoch) for single images, the time from the first frame for a
+#: stack or a video (empty when the file does not say).  ``u_*`` are the
+#: standard uncertainties, ``bit_errors_*`` the decoded bits that disagree
+#: with the code at the decoded place, ``margin_*`` that place's log-odds
+#: (nats) over the second best.  ``tracked`` is reserved for tracking
+#: (always False for now).
+COLUMNS = ("file", "found", "valid", "x", "y", "theta", "pixel_size", "unit",
+           "u_x", "u_y", "u_theta", "frame", "time", "bit_errors_x", "bit_errors_y",
+           "margin_x", "margin_y", "tracked", "reason")
+
+_KINDS = {"file": "str", "unit": "str", "reason": "str", "found": "bool", "valid": "bool",
+          "tracked": "bool", "frame": "int", "bit_errors_x": "int", "bit_errors_y": "int"}
+_KIND = {c: _KINDS.get(c, "float") for c in COLUMNS}
+
+# Why a frame has no measurement: the first word(s) of its reason.
+UNREADABLE = "unreadable"
+WRONG_SIZE = "wrong size"
+WORKER_DIED = "worker died"
+ERROR = "error"
+
+# Used by the test suite only: "NAME:FRAME" makes the worker process that
+# measures frame FRAME of the file named NAME end abruptly, as a crash would;
+# a number of seconds makes every worker wait that long before each frame, so
+# that a test can interrupt a run in its middle however fast the detector is.
+_KILL_ENV = "PHASEPOSE_TEST_KILL_WORKER"
+_DELAY_ENV = "PHASEPOSE_TEST_WORKER_DELAY"
+
+# Status of a frame for the exit status: valid, not valid, unreadable.
+VALID, NOT_VALID, UNREADABLE_STATUS = 0, 1, 2
+
+
+# -- detector settings ------------------------------------------------------------
+@dataclass(frozen=True)
+class DetectorSettings:
+    """What every worker needs to build the same :class:`~phasepose.detector.Detector`.
+
+    Held as plain data (the target's JSON descriptor) so that it pickles to
+    worker processes and cluster nodes.
+    """
+
+    descriptor: str
+    mirrored: bool = False
+    polarity: str = "auto"
+
+    @classmethod
+    def from_target(cls, target, *, mirrored: bool = False,
+                    polarity: str = "auto") -> "DetectorSettings":
+        return cls(json.dumps(target.to_descriptor(), sort_keys=True, ensure_ascii=False),
+                   bool(mirrored), polarity)
+
+    @property
+    def target(self):
+        from .target import Target
+
+        return Target.from_descriptor(json.loads(self.descriptor))
+
+    def build(self):
+        """A new detector with these settings."""
+        from .detector import Detector
+
+        return Detector(self.target, mirrored=self.mirrored, polarity=self.polarity)
+
+
+# -- rows ------------------------------------------------------------------------
+def _num(v):
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def measurement_row(file: str, frame: int, time_s: float | None, m) -> dict:
+    """The table row of one :class:`~phasepose.measurement.Measurement`."""
+    codes = {c.axis: c for c in m.bits}
+    row = {"file": file, "found": bool(m.found), "valid": bool(m.valid), "x": _num(m.x),
+           "y": _num(m.y), "theta": _num(m.theta), "pixel_size": _num(m.pixel_size),
+           "unit": m.unit, "u_x": _num(m.uncertainty.x), "u_y": _num(m.uncertainty.y),
+           "u_theta": _num(m.uncertainty.theta), "frame": int(frame), "time": _num(time_s)}
+    for axis in ("x", "y"):
+        c = codes.get(axis)
+        row["bit_errors_" + axis] = None if c is None or c.disagreements is None \
+            else int(c.disagreements)
+        row["margin_" + axis] = None if c is None else _num(c.margin)
+    row["tracked"] = False
+    row["reason"] = None if m.reason is None else _one_line(m.reason)
+    return row
+
+
+def fault_row(file: str, frame: int, time_s: float | None, reason: str, unit: str) -> dict:
+    """The row of a frame that was not measured, and why."""
+    row = dict.fromkeys(COLUMNS)
+    row.update(file=file, frame=int(frame), time=_num(time_s), found=False, valid=False,
+               unit=unit, tracked=False, reason=_one_line(reason))
+    return row
+
+
+def row_status(row: dict) -> int:
+    """VALID, NOT_VALID or UNREADABLE_STATUS (what the exit status is made of)."""
+    if row.get("valid"):
+        return VALID
+    reason = row.get("reason") or ""
+    return UNREADABLE_STATUS if reason.startswith(UNREADABLE + ":") else NOT_VALID
+
+
+# -- frames ------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FrameTask:
+    """One frame to measure.
+
+    Exactly one of ``image`` (pixels already read), ``path`` (an image file
+    for the worker to read) or ``fault`` (why there is nothing to measure)
+    is set.
+    """
+
+    file: str
+    frame: int
+    time: float | None = None
+    image: np.ndarray | None = field(default=None, repr=False)
+    path: str | None = None
+    fault: str | None = None
+
+    @property
+    def key(self) -> tuple[str, int]:
+        return (self.file, self.frame)
+
+
+_GLOB_CHARS = re.compile(r"[*?\[]")
+
+
+def _natural_key(name: str):
+    """Sort frame2 before frame10."""
+    return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", name)]
+
+
+def _is_frame_file(p: Path) -> bool:
+    s = p.suffix.lower()
+    return not p.name.startswith(".") and (s in IMAGE_SUFFIXES or s in VIDEO_SUFFIXES)
+
+
+def expand_inputs(inputs: Iterable) -> list[str]:
+    """Expand files, folders and glob patterns into a list of files, once each.
+
+    A folder gives its image and video files (not its sub-folders), in
+    natural order; a pattern (``*``, ``?``, ``[``, ``**``) that names no
+    existing path is expanded, and gives its matches in natural order.  A
+    plain path is kept even if it does not exist: its row will say it is
+    unreadable.
+
+    Raises
+    ------
+    ValueError
+        If a folder holds no image or video, or a pattern matches nothing.
+    """
+    out, seen = [], set()
+
+    def add(p: str):
+        p = os.path.normpath(p)
+        if p not in seen:
+            seen.add(p)
+            out.append(p)
+
+    for item in inputs:
+        item = os.fspath(item)
+        path = Path(item)
+        if path.is_dir():
+            names = sorted((e.name for e in os.scandir(path) if _is_frame_file(Path(e.name))
+                            and e.is_file()), key=_natural_key)
+            if not names:
+                raise ValueError(f"{item}: the folder holds no image or video file")
+            for name in names:
+                add(str(path / name))
+        elif not path.exists() and _GLOB_CHARS.search(item):
+            matches = sorted((m for m in glob.glob(item, recursive=True)
+                              if Path(m).is_file() and _is_frame_file(Path(m))),
+                             key=_natural_key)
+            if not matches:
+                raise ValueError(f"{item}: no image or video file matches")
+            for m in matches:
+                add(m)
+        else:
+            add(item)
+    return out
+
+
+def _is_sequence_file(path: str) -> bool:
+    s = Path(path).suffix.lower()
+    return s in VIDEO_SUFFIXES or s in (".tif", ".tiff")
+
+
+def _file_time(path: str) -> float | None:
+    try:
+        return os.stat(path).st_mtime
+    except OSError:
+        return None
+
+
+class FrameSource:
+    """The frames of a campaign, as :class:`FrameTask`, skipping those done.
+
+    Parameters
+    ----------
+    paths : list of str
+        Files (:func:`expand_inputs`).
+    done : container of (file, frame), optional
+        Frames already in the tables: not read again.
+    load_files : bool
+        Read single image files here (for a cluster whose workers may not
+        see this file system) instead of leaving them to the workers.
+    on_skip : callable, optional
+        Called with the key of every frame skipped.
+
+    Attributes
+    ----------
+    total : int
+        Frames in the campaign as far as known: stacks and videos are
+        counted when opened (up front when there are at most 256 of them),
+        other files as one frame.
+    """
+
+    _COUNT_UP_FRONT = 256
+
+    def __init__(self, paths: list[str], done=(), *, load_files: bool = False,
+                 on_skip: Callable | None = None):
+        self.paths = list(paths)
+        self.done = done
+        self.load_files = load_files
+        self.on_skip = on_skip
+        self._counts: dict[str, int] = {}
+        seqs = [p for p in self.paths if _is_sequence_file(p)]
+        if len(seqs) <= self._COUNT_UP_FRONT:
+            for p in seqs:
+                try:
+                    with open_sequence(p) as s:
+                        if s.n_frames:
+                            self._counts[p] = s.n_frames
+                except ImageReadError:
+                    pass
+        self.total = sum(self._counts.get(p, 1) for p in self.paths)
+
+    def _count(self, path: str, n: int | None) -> None:
+        if n and self._counts.get(path, 1) != n:
+            self.total += n - self._counts.get(path, 1)
+            self._counts[path] = n
+
+    def _skip(self, key) -> bool:
+        if key in self.done:
+            if self.on_skip is not None:
+                self.on_skip(key)
+            return True
+        return False
+
+    def __iter__(self) -> Iterator[FrameTask]:
+        for path in self.paths:
+            if _is_sequence_file(path):
+                yield from self._sequence(path)
+            elif not self._skip((path, 0)):
+                yield self._single(path)
+
+    def _single(self, path: str) -> FrameTask:
+        t = _file_time(path)
+        if not self.load_files:
+            return FrameTask(path, 0, t, path=path)
+        try:
+            return FrameTask(path, 0, t, image=read_image(path))
+        except ImageReadError as exc:
+            return FrameTask(path, 0, t, fault=f"{UNREADABLE}: {exc}")
+
+    def _sequence(self, path: str) -> Iterator[FrameTask]:
+        n = self._counts.get(path)
+        if n and all((path, i) in self.done for i in range(n)):
+            for i in range(n):
+                self._skip((path, i))
+            return
+        try:
+            seq = open_sequence(path)
+        except ImageReadError as exc:
+            if not self._skip((path, 0)):
+                yield FrameTask(path, 0, _file_time(path), fault=f"{UNREADABLE}: {exc}")
+            return
+        with seq:
+            self._count(path, seq.n_frames)
+            if seq.n_frames == 1 and Path(path).suffix.lower() in (".tif", ".tiff"):
+                # A single-page TIFF is an image like any other: its file time.
+                if not self._skip((path, 0)):
+                    yield self._single(path)
+                return
+            h, w = seq.shape
+            seen = 0
+            for index, t, image in seq.frames():
+                seen = index + 1
+                if self._skip((path, index)):
+                    continue
+                if isinstance(image, ImageReadError):
+                    yield FrameTask(path, index, t, fault=f"{UNREADABLE}: {image}")
+                    continue
+                if image.shape != (h, w):
+                    yield FrameTask(path, index, t, fault=(
+                        f"{WRONG_SIZE}: frame {index} is {image.shape[1]}x{image.shape[0]} "
+                        f"pixels, the first frame of {Path(path).name} is {w}x{h}"))
+                    continue
+                yield FrameTask(path, index, t, image=image)
+            if seq.n_frames is None:
+                self._count(path, seen)
+
+
+# -- measuring one frame -----------------------------------------------------------------
+def measure_task(detector, task: FrameTask, *, in_worker: bool = False) -> dict:
+    """Measure one frame and return its row: always a row, never an exception."""
+    unit = detector.target.unit
+    if task.fault is not None:
+        return fault_row(task.file, task.frame, task.time, task.fault, unit)
+    if in_worker:
+        _maybe_die(task)
+    image = task.image
+    if image is None:
+        try:
+            image = read_image(task.path)
+        except ImageReadError as exc:
+            return fault_row(task.file, task.frame, task.time, f"{UNREADABLE}: {exc}", unit)
+    try:
+        m = detector.measure(image)
+    except ValueError as exc:  # not an image of finite grey levels
+        return fault_row(task.file, task.frame, task.time, f"{UNREADABLE}: {task.file}: {exc}",
+                         unit)
+    except Exception as exc:  # a bug must not stop a campaign: the row says what happened
+        return fault_row(task.file, task.frame, task.time,
+                         f"{ERROR}: {type(exc).__name__}: {exc}", unit)
+    return measurement_row(task.file, task.frame, task.time, m)
+
+
+def _maybe_die(task: FrameTask) -> None:
+    spec = os.environ.get(_KILL_ENV)
+    if spec and spec == f"{Path(task.file).name}:{task.frame}":
+        os._exit(70)
+    delay = os.environ.get(_DELAY_ENV)
+    if delay:
+        time.sleep(float(delay))
+
+
+_WORKER_DETECTOR = None
+_DASK_DETECTORS: dict = {}
+
+
+def _init_worker(settings: DetectorSettings) -> None:
+    global _WORKER_DETECTOR
+    # Ctrl-C reaches the whole process group: the main process decides what
+    # to do; a worker must not die with a traceback on the terminal.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _WORKER_DETECTOR = settings.build()
+
+
+def _worker_measure(task: FrameTask) -> dict:
+    return measure_task(_WORKER_DETECTOR, task, in_worker=True)
+
+
+def _dask_measure(settings: DetectorSettings, task: FrameTask) -> dict:
+    """Run on a Dask worker: one detector per worker process and settings."""
+    det = _DASK_DETECTORS.get(settings)
+    if det is None:
+        det = _DASK_DETECTORS[settings] = settings.build()
+    return measure_task(det, task, in_worker=True)
+
+
+# -- runners -------------------------------------------------------------------------
+class InlineRunner:
+    """Measure every frame in this process, one after the other."""
+
+    def __init__(self, settings: DetectorSettings):
+        self.settings = settings
+
+    def run(self, tasks: Iterable[FrameTask]) -> Iterator[dict]:
+        detector = self.settings.build()
+        for task in tasks:
+            yield measure_task(detector, task)
+
+
+def default_jobs() -> int:
+    """The cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+class LocalRunner:
+    """Measure frames in a pool of worker processes on this machine.
+
+    Each worker (started with ``spawn``, safe whatever threads the main
+    process runs) builds its detector once.  At most ``4 jobs`` frames are in
+    flight; rows come back in frame order.  When a worker dies, the pool is
+    rebuilt and the frames that were in flight are measured again one at a
+    time: the frame that kills a worker on its own gets a ``worker died``
+    row, the others their measurement.
+    """
+
+    def __init__(self, settings: DetectorSettings, jobs: int | None = None):
+        self.settings = settings
+        self.jobs = default_jobs() if jobs is None else int(jobs)
+        if self.jobs < 1:
+            raise ValueError(f"the number of jobs must be at least 1, got {jobs}")
+
+    def _pool(self, workers: int):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        return ProcessPoolExecutor(max_workers=workers,
+                                   mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_init_worker, initargs=(self.settings,))
+
+    def run(self, tasks: Iterable[FrameTask]) -> Iterator[dict]:
+        from concurrent.futures.process import BrokenProcessPool
+
+        unit = self.settings.target.unit
+        pool = self._pool(self.jobs)
+        window = 4 * self.jobs
+        pending: collections.deque = collections.deque()  # [task, future or row]
+        it = iter(tasks)
+        exhausted = False
+        clean = False
+        try:
+            while True:
+                while not exhausted and len(pending) < window:
+                    task = next(it, None)
+                    if task is None:
+                        exhausted = True
+                    elif task.fault is not None:
+                        pending.append([task, fault_row(task.file, task.frame, task.time,
+                                                        task.fault, unit)])
+                    else:
+                        pending.append([task, pool.submit(_worker_measure, task)])
+                if not pending:
+                    break
+                task, job = pending[0]
+                if isinstance(job, dict):
+                    pending.popleft()
+                    yield job
+                    continue
+                try:
+                    row = job.result()
+                except BrokenProcessPool:
+                    codes = _exit_codes(pool)
+                    pool.shutdown(wait=True)
+                    pool = self._pool(self.jobs)
+                    self._isolate(pending, codes, unit)
+                    continue
+                pending.popleft()
+                yield row
+            clean = True
+        finally:
+            if clean:
+                pool.shutdown(wait=True)
+            else:
+                _terminate(pool)
+
+    def _isolate(self, pending, codes, unit) -> None:
+        """Measure again, one at a time, the frames a dead worker took with it."""
+        from concurrent.futures.process import BrokenProcessPool
+
+        for entry in pending:
+            job = entry[1]
+            if isinstance(job, dict) or job.exception() is None:
+                if not isinstance(job, dict):
+                    entry[1] = job.result()
+                continue
+            task = entry[0]
+            pool = self._pool(1)
+            try:
+                entry[1] = pool.submit(_worker_measure, task).result()
+                pool.shutdown(wait=True)
+            except BrokenProcessPool:
+                code = _exit_codes(pool) or codes
+                pool.shutdown(wait=True)
+                detail = f" (exit status {code[0]})" if code else ""
+                entry[1] = fault_row(task.file, task.frame, task.time,
+                                     f"{WORKER_DIED}: the process measuring this frame ended "
+                                     f"abruptly{detail}", unit)
+            except BaseException:
+                _terminate(pool)
+                raise
+
+
+def _exit_codes(pool) -> list[int]:
+    procs = getattr(pool, "_processes", None) or {}
+    return [p.exitcode for p in list(procs.values()) if p.exitcode not in (None, 0)]
+
+
+def _terminate(pool) -> None:
+    """Stop a pool now, frames in flight and all (they will be measured on resume)."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    terminate = getattr(pool, "terminate_workers", None)  # Python 3.14
+    try:
+        if terminate is not None:
+            terminate()
+        else:
+            for p in procs:
+                if p.is_alive():
+                    p.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+    except Exception:
+        pass
+
+
+class DaskRunner:
+    """Measure frames on an existing Dask distributed cluster.
+
+    Parameters
+    ----------
+    settings : DetectorSettings
+    address : str or distributed.Client
+        The scheduler's address (``tcp://host:8786``), or a client.
+
+    Notes
+    -----
+    The pixels are sent with each frame (the workers need not see this
+    file system); each worker process builds its detector once.  phasepose
+    must be installed on the workers.  A frame whose worker died gets the
+    Dask scheduler's retries; if it still fails (``KilledWorker``) it is
+    tried once more on its own, so that a frame merely in flight beside the
+    culprit is measured, and the culprit gets a ``worker died`` row.
+    """
+
+    def __init__(self, settings: DetectorSettings, address):
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            raise ValueError("--dask needs the optional 'dask' extra "
+                             "(pip install 'phasepose[dask]')") from None
+        self.settings = settings
+        self.address = address
+
+    def run(self, tasks: Iterable[FrameTask]) -> Iterator[dict]:
+        from distributed import Client
+
+        own = not isinstance(self.address, Client)
+        try:
+            client = Client(self.address, set_as_default=False, timeout=30) if own \
+                else self.address
+        except OSError as exc:
+            raise ValueError(f"cannot reach the Dask scheduler at {self.address} "
+                             f"({exc})") from None
+        unit = self.settings.target.unit
+        threads = sum(client.nthreads().values()) or 1
+        window = 4 * threads
+        pending: collections.deque = collections.deque()
+        it = iter(tasks)
+        exhausted = False
+        try:
+            while True:
+                while not exhausted and len(pending) < window:
+                    task = next(it, None)
+                    if task is None:
+                        exhausted = True
+                    elif task.fault is not None:
+                        pending.append([task, fault_row(task.file, task.frame, task.time,
+                                                        task.fault, unit), 0])
+                    else:
+                        pending.append([task, self._submit(client, task), 0])
+                if not pending:
+                    break
+                entry = pending[0]
+                task, job, tries = entry
+                if isinstance(job, dict):
+                    pending.popleft()
+                    yield job
+                    continue
+                try:
+                    row = job.result()
+                except Exception as exc:
+                    if type(exc).__name__ == "KilledWorker":
+                        if tries == 0:
+                            entry[1], entry[2] = self._submit(client, task), 1
+                            continue
+                        row = fault_row(task.file, task.frame, task.time,
+                                        f"{WORKER_DIED}: the Dask workers measuring this frame "
+                                        "died", unit)
+                    elif isinstance(exc, (OSError, TimeoutError)) or \
+                            type(exc).__name__ in ("CancelledError", "CommClosedError"):
+                        raise ValueError(f"lost the Dask cluster at {self.address} "
+                                         f"({type(exc).__name__}: {exc})") from None
+                    else:
+                        row = fault_row(task.file, task.frame, task.time,
+                                        f"{ERROR}: {type(exc).__name__}: {exc}", unit)
+                pending.popleft()
+                yield row
+        finally:
+            futures = [e[1] for e in pending if not isinstance(e[1], dict)]
+            if futures:
+                try:
+                    client.cancel(futures)
+                except Exception:
+                    pass
+            if own:
+                client.close()
+
+    def _submit(self, client, task):
+        return client.submit(_dask_measure, self.settings, task, pure=False)
+
+
+# -- tables ---------------------------------------------------------------------------
+class TableError(ValueError):
+    """A table cannot be opened or written; the message says which and why."""
+
+
+def _format(value) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def _parse(kind: str, text: str):
+    if text == "":
+        return None
+    if kind == "str":
+        return text
+    if kind == "bool":
+        if text in ("True", "true", "1"):
+            return True
+        if text in ("False", "false", "0"):
+            return False
+        raise ValueError(text)
+    if kind == "int":
+        return int(text)
+    return float(text)
+
+
+def _encode_rows(rows: list[dict]) -> bytes:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    for row in rows:
+        w.writerow([_format(row.get(c)) for c in COLUMNS])
+    return buf.getvalue().encode("utf-8")
+
+
+_HEADER = (",".join(COLUMNS) + "\n").encode()
+
+
+class CsvTable:
+    """A campaign table in a CSV file, appended and resumable.
+
+    Opening an existing table reads which frames it holds (:attr:`done`).
+    A last line left unfinished by a crash (or any line after the first one
+    that does not parse) is cut off the file, so that its frame is measured
+    again.  Rows are written by :meth:`append` and made durable (written,
+    then fsynced) by :meth:`sync`; a write that fails (a full disk) is undone
+    to the last complete row, so the file is never left with half a row.
+
+    Parameters
+    ----------
+    path : path-like
+    overwrite : bool
+        Start a new table even if the file exists.
+    """
+
+    def __init__(self, path, *, overwrite: bool = False):
+        self.path = Path(path)
+        self.done: dict[tuple[str, int], int] = {}
+        self._pending: list[dict] = []
+        self._broken: OSError | None = None
+        self.rows_written = 0
+        if not self.path.parent.is_dir():
+            raise TableError(f"cannot write {self.path}: folder {self.path.parent} does "
+                             "not exist")
+        exists = self.path.exists() and self.path.stat().st_size > 0 and not overwrite
+        try:
+            self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT | (0 if exists else os.O_TRUNC),
+                               0o666)
+        except OSError as exc:
+            raise TableError(f"cannot write {self.path}: {exc.strerror or exc}") from None
+        try:
+            if exists:
+                self._size = self._recover()
+            else:
+                self._size = 0
+                self._write_all(_HEADER)
+                os.fsync(self._fd)
+                self._size = len(_HEADER)
+        except BaseException:
+            os.close(self._fd)
+            raise
+
+    def _recover(self) -> int:
+        """Read the keys of the rows already written; cut off a damaged tail."""
+        with open(self._fd, "rb", closefd=False) as fh:
+            fh.seek(0)
+            data = fh.read()
+        if not data.startswith(_HEADER):
+            raise TableError(f"{self.path} exists but is not a phasepose campaign table "
+                             "with these columns; give another file, or --overwrite")
+        good = len(_HEADER)
+        intern: dict[str, str] = {}
+        i_file, i_frame = COLUMNS.index("file"), COLUMNS.index("frame")
+        i_valid, i_reason = COLUMNS.index("valid"), COLUMNS.index("reason")
+        pos = good
+        while pos < len(data):
+            end = data.find(b"\n", pos)
+            if end < 0:
+                break  # an unfinished last line
+            line = data[pos:end]
+            try:
+                if b"\x00" in line:
+                    raise ValueError("NUL")
+                cells = next(csv.reader([line.decode("utf-8")]))
+                if len(cells) != len(COLUMNS):
+                    raise ValueError("columns")
+                file = intern.setdefault(cells[i_file], cells[i_file])
+                frame = int(cells[i_frame])
+                valid = _parse("bool", cells[i_valid])
+            except (ValueError, UnicodeDecodeError, StopIteration, csv.Error):
+                break  # damage: keep what is before it, measure the rest again
+            self.done[(file, frame)] = row_status({"valid": valid, "reason": cells[i_reason]})
+            pos = good = end + 1
+        if good < len(data):
+            os.ftruncate(self._fd, good)
+            os.fsync(self._fd)
+        self.rows_written = len(self.done)
+        return good
+
+    def append(self, row: dict) -> None:
+        """Queue a row (not durable until :meth:`sync`); skip a frame already held."""
+        key = (row["file"], row["frame"])
+        if key in self.done:
+            return
+        self.done[key] = row_status(row)
+        self._pending.append(row)
+
+    @property
+    def pending(self) -> int:
+        return len(self._pending)
+
+    def _write(self, data: bytes) -> int:
+        return os.write(self._fd, data)
+
+    def _write_all(self, data: bytes) -> None:
+        view = memoryview(data)
+        while view:
+            n = self._write(view)
+            view = view[n:]
+
+    def sync(self) -> None:
+        """Write the queued rows and fsync them.
+
+        Raises
+        ------
+        TableError
+            If writing fails (a full disk): the file is cut back to its last
+            complete row, which stays; the rows of this batch are lost and
+            their frames will be measured again on resume.
+        """
+        if self._broken is not None:
+            raise TableError(self._broken_message())
+        if not self._pending:
+            return
+        data = _encode_rows(self._pending)
+        try:
+            os.lseek(self._fd, self._size, os.SEEK_SET)
+            self._write_all(data)
+            os.fsync(self._fd)
+        except BaseException as exc:
+            self._undo()
+            if isinstance(exc, OSError):
+                self._broken = exc
+                for row in self._pending:
+                    self.done.pop((row["file"], row["frame"]), None)
+                self._pending.clear()
+                raise TableError(self._broken_message()) from None
+            raise
+        self._size += len(data)
+        self.rows_written += len(self._pending)
+        self._pending.clear()
+
+    def _undo(self) -> None:
+        try:
+            os.ftruncate(self._fd, self._size)
+            os.fsync(self._fd)
+        except OSError:
+            pass
+
+    def _broken_message(self) -> str:
+        exc = self._broken
+        return (f"cannot write {self.path}: {exc.strerror or exc}; the {self.rows_written} "
+                "rows written are kept: make room and rerun the same command to continue")
+
+    def close(self) -> None:
+        """Sync (unless a write already failed) and close."""
+        if self._fd is None:
+            return
+        try:
+            if self._broken is None:
+                self.sync()
+        finally:
+            os.close(self._fd)
+            self._fd = None
+
+
+_ARROW_TYPES = {"str": "string", "bool": "bool", "int": "int64", "float": "float64"}
+
+
+def _arrow_schema():
+    import pyarrow as pa
+
+    return pa.schema([(c, getattr(pa, _ARROW_TYPES[_KIND[c]])()) for c in COLUMNS])
+
+
+def _require_pyarrow():
+    try:
+        import pyarrow  # noqa: F401
+        import pyarrow.parquet  # noqa: F401
+    except ImportError:
+        raise TableError("Parquet tables need the optional 'parquet' extra "
+                         "(pip install 'phasepose[parquet]')") from None
+
+
+class ParquetTable:
+    """A campaign table in a Parquet file, resumable.
+
+    A Parquet file cannot be appended to, so rows go first to a CSV journal
+    beside it (``TABLE.parquet.partial.csv``, a :class:`CsvTable`); closing
+    the table merges the journal into the Parquet file (written to a
+    temporary file, fsynced, then renamed over it) and removes the journal.
+    After a crash the journal is still there and the next run carries on
+    from both; a frame found in both is kept once.
+    """
+
+    def __init__(self, path, *, overwrite: bool = False):
+        _require_pyarrow()
+        import pyarrow.parquet as pq
+
+        self.path = Path(path)
+        self.journal_path = self.path.with_name(self.path.name + ".partial.csv")
+        if not self.path.parent.is_dir():
+            raise TableError(f"cannot write {self.path}: folder {self.path.parent} does "
+                             "not exist")
+        if overwrite:
+            self.path.unlink(missing_ok=True)
+            self.journal_path.unlink(missing_ok=True)
+        self._stored: dict[tuple[str, int], int] = {}
+        if self.path.exists():
+            try:
+                t = pq.read_table(self.path, columns=["file", "frame", "valid", "reason"])
+            except Exception as exc:
+                raise TableError(f"{self.path} exists but is not a readable Parquet table "
+                                 f"({exc}); give another file, or --overwrite") from None
+            cols = t.to_pydict()
+            for f, i, v, r in zip(cols["file"], cols["frame"], cols["valid"], cols["reason"],
+                                  strict=True):
+                self._stored[(f, i)] = row_status({"valid": v, "reason": r})
+        self.journal = CsvTable(self.journal_path)
+        self.done = dict(self._stored)
+        self.done.update(self.journal.done)
+
+    @property
+    def rows_written(self) -> int:
+        return len(self._stored) + self.journal.rows_written
+
+    @property
+    def pending(self) -> int:
+        return self.journal.pending
+
+    def append(self, row: dict) -> None:
+        key = (row["file"], row["frame"])
+        if key in self.done:
+            return
+        self.done[key] = row_status(row)
+        self.journal.append(row)
+
+    def sync(self) -> None:
+        self.journal.sync()
+
+    def close(self) -> None:
+        """Sync the journal, merge it into the Parquet file, remove it."""
+        if self.journal._fd is None:
+            return
+        self.journal.close()
+        if self.journal._broken is not None:
+            return
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        new = [r for r in _read_csv_rows(self.journal_path) if (r["file"], r["frame"])
+               not in self._stored]
+        if not new and self.path.exists():
+            self.journal_path.unlink(missing_ok=True)
+            return
+        schema = _arrow_schema()
+        parts = []
+        if self.path.exists():
+            parts.append(pq.read_table(self.path).cast(schema))
+        parts.append(pa.Table.from_pylist(new, schema=schema))
+        table = pa.concat_tables(parts)
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        try:
+            pq.write_table(table, tmp)
+            with open(tmp, "rb") as fh:
+                os.fsync(fh.fileno())
+            os.replace(tmp, self.path)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            raise TableError(f"cannot write {self.path}: {exc.strerror or exc}; the rows "
+                             f"are kept in {self.journal_path}: make room and rerun the same "
+                             "command to finish") from None
+        _fsync_dir(self.path.parent)
+        self.journal_path.unlink(missing_ok=True)
+        self._stored.update((k, self.done[k]) for k in ((r["file"], r["frame"]) for r in new))
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def open_table(path, *, overwrite: bool = False):
+    """A :class:`ParquetTable` for ``.parquet``, else a :class:`CsvTable`."""
+    if Path(path).suffix.lower() in (".parquet", ".pq"):
+        return ParquetTable(path, overwrite=overwrite)
+    return CsvTable(path, overwrite=overwrite)
+
+
+def _read_csv_rows(path) -> list[dict]:
+    rows = []
+    with open(path, encoding="utf-8", newline="") as fh:
+        reader = csv.reader(fh)
+        header = next(reader, None)
+        if header is None:
+            return rows
+        if tuple(header) != COLUMNS:
+            raise TableError(f"{path} is not a phasepose campaign table (its columns differ)")
+        for cells in reader:
+            if len(cells) != len(COLUMNS):
+                break  # a last line cut short by a crash
+            try:
+                rows.append({c: _parse(_KIND[c], v) for c, v in zip(COLUMNS, cells, strict=True)})
+            except ValueError:
+                break
+    return rows
+
+
+def read_table(path) -> list[dict]:
+    """The rows of a campaign table (CSV or Parquet, with its journal), typed.
+
+    Floats are ``float`` (None where empty), ``found``/``valid``/``tracked``
+    ``bool``, ``frame`` and ``bit_errors_*`` ``int``.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise TableError(f"{path}: no such table")
+    if path.suffix.lower() in (".parquet", ".pq"):
+        _require_pyarrow()
+        import pyarrow.parquet as pq
+
+        try:
+            rows = pq.read_table(path).to_pylist()
+        except Exception as exc:
+            raise TableError(f"{path}: not a readable Parquet table ({exc})") from None
+        journal = path.with_name(path.name + ".partial.csv")
+        if journal.exists():
+            keys = {(r["file"], r["frame"]) for r in rows}
+            rows += [r for r in _read_csv_rows(journal) if (r["file"], r["frame"]) not in keys]
+        return rows
+    try:
+        return _read_csv_rows(path)
+    except UnicodeDecodeError:
+        raise TableError(f"{path} is not a phasepose campaign table (not UTF-8 text)") from None
+
+
+# -- progress ----------------------------------------------------------------------------
+class Progress:
+    """A one-line progress bar with frames per second and an ETA, on a terminal.
+
+    Parameters
+    ----------
+    stream : text stream
+        Where to draw (standard error); nothing is drawn unless it is a
+        terminal.
+    """
+
+    def __init__(self, stream=None, *, min_interval: float = 0.1):
+        self.stream = sys.stderr if stream is None else stream
+        self.enabled = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.min_interval = min_interval
+        self._last_draw = 0.0
+        self._history: collections.deque = collections.deque()
+        self._drawn = False
+
+    def update(self, summary: "CampaignSummary", total: int, *, force: bool = False) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        self._history.append((now, summary.measured))
+        while len(self._history) > 2 and now - self._history[0][0] > 10.0:
+            self._history.popleft()
+        if not force and now - self._last_draw < self.min_interval:
+            return
+        self._last_draw = now
+        self._draw(self._line(summary, total, now))
+
+    def _line(self, summary, total, now) -> str:
+        done = summary.measured + summary.skipped
+        total = max(total, done)
+        t0, n0 = self._history[0]
+        rate = (summary.measured - n0) / (now - t0) if now > t0 else 0.0
+        left = total - done
+        eta = _clock(left / rate) if rate > 0 else "--:--"
+        frac = done / total if total else 1.0
+        width = shutil.get_terminal_size((80, 24)).columns
+        tail = f" {rate:6.1f} frames/s  ETA {eta}"
+        if summary.not_valid or summary.unreadable:
+            tail += f"  {summary.not_valid + summary.unreadable} not valid"
+        head = f"{done}/{total} {100 * frac:5.1f}% "
+        bar_w = max(5, min(40, width - len(head) - len(tail) - 3))
+        fill = int(round(frac * bar_w))
+        return (head + "|" + "█" * fill + "·" * (bar_w - fill) + "|" + tail)[:width - 1]
+
+    def _draw(self, line: str) -> None:
+        self.stream.write("\r" + line + "\x1b[K")
+        self.stream.flush()
+        self._drawn = True
+
+    def clear(self) -> None:
+        """Erase the bar (before printing a message)."""
+        if self.enabled and self._drawn:
+            self.stream.write("\r\x1b[K")
+            self.stream.flush()
+            self._drawn = False
+
+    def close(self, summary: "CampaignSummary | None" = None) -> None:
+        if not self.enabled:
+            return
+        self.clear()
+        if summary is not None:
+            rate = summary.measured / summary.seconds if summary.seconds > 0 else 0.0
+            self.stream.write(f"phasepose: {summary.measured} frames measured in "
+                              f"{_clock(summary.seconds)} ({rate:.1f} frames/s), "
+                              f"{summary.skipped} already done; {summary.valid} valid, "
+                              f"{summary.not_valid} not valid, {summary.unreadable} "
+                              "unreadable\n")
+            self.stream.flush()
+
+
+def _clock(seconds: float) -> str:
+    s = int(round(seconds))
+    h, rem = divmod(s, 3600)
+    m, s = divmod(rem, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m:02d}:{s:02d}"
+
+
+# -- the campaign ----------------------------------------------------------------------------
+@dataclass
+class CampaignSummary:
+    """Counts of a campaign run.
+
+    ``measured`` frames were measured by this run, ``skipped`` were already in
+    the tables; ``valid``, ``not_valid`` and ``unreadable`` count both.
+    """
+
+    measured: int = 0
+    skipped: int = 0
+    valid: int = 0
+    not_valid: int = 0
+    unreadable: int = 0
+    seconds: float = 0.0
+
+    @property
+    def frames(self) -> int:
+        return self.measured + self.skipped
+
+    @property
+    def exit_status(self) -> int:
+        """SPEC section 4: 0 all valid, 1 some not valid, 2 some unreadable."""
+        if self.unreadable:
+            return 2
+        return 1 if self.not_valid else 0
+
+    def _count(self, status: int) -> None:
+        if status == VALID:
+            self.valid += 1
+        elif status == UNREADABLE_STATUS:
+            self.unreadable += 1
+        else:
+            self.not_valid += 1
+
+
+def run_campaign(inputs, settings: DetectorSettings, *, tables=(), jobs: int | None = None,
+                 dask=None, on_row: Callable[[dict], None] | None = None,
+                 progress: Progress | None = None, sync_interval: float = 1.0,
+                 sync_rows: int = 1000) -> CampaignSummary:
+    """Measure every frame of ``inputs`` that the tables do not hold yet.
+
+    Parameters
+    ----------
+    inputs : iterable of path-like
+        Files, folders, glob patterns, TIFF stacks, videos (:func:`expand_inputs`).
+    settings : DetectorSettings
+        The detector every worker builds.
+    tables : sequence of CsvTable or ParquetTable
+        Where rows go; a frame is measured unless every table holds it, and
+        each table receives the rows it lacks.  They are closed on return.
+    jobs : int, optional
+        Worker processes on this machine (default: all cores); 1 measures in
+        this process.  Ignored with ``dask``.
+    dask : str or distributed.Client, optional
+        Send the frames to this Dask cluster instead.
+    on_row : callable, optional
+        Called with each row, in frame order, as soon as it is known.
+    progress : Progress, optional
+    sync_interval, sync_rows : float, int
+        Rows are made durable at least this often (seconds) and every this
+        many rows.
+
+    Returns
+    -------
+    CampaignSummary
+
+    Raises
+    ------
+    ValueError
+        Bad inputs (an empty folder, a pattern that matches nothing), a
+        Dask cluster that cannot be reached.
+    TableError
+        A table cannot be written (a full disk); what was written is kept.
+    KeyboardInterrupt
+        Passed on after the rows already measured are written.
+    """
+    start = time.monotonic()
+    tables = list(tables)
+    try:
+        paths = expand_inputs(inputs)
+        summary = CampaignSummary()
+        if tables:
+            done = _Done(tables)
+        else:
+            done = ()
+
+        def on_skip(key):
+            summary.skipped += 1
+            summary._count(done.status(key))
+
+        source = FrameSource(paths, done, load_files=dask is not None, on_skip=on_skip)
+        if dask is not None:
+            runner = DaskRunner(settings, dask)
+        elif (jobs or default_jobs()) == 1 or source.total < 3:
+            runner = InlineRunner(settings)
+        else:
+            runner = LocalRunner(settings, jobs)
+        rows = runner.run(source)
+        last_sync = time.monotonic()
+        try:
+            for row in rows:
+                for t in tables:
+                    t.append(row)
+                summary.measured += 1
+                summary._count(row_status(row))
+                if on_row is not None:
+                    on_row(row)
+                now = time.monotonic()
+                if tables and (now - last_sync >= sync_interval
+                               or any(t.pending >= sync_rows for t in tables)):
+                    for t in tables:
+                        t.sync()
+                    last_sync = now
+                if progress is not None:
+                    summary.seconds = now - start
+                    progress.update(summary, source.total)
+        finally:
+            rows.close()
+    finally:
+        errors = []
+        for t in tables:
+            try:
+                t.close()
+            except TableError as exc:
+                errors.append(exc)
+        if progress is not None:
+            progress.clear()
+    if errors:
+        raise errors[0]
+    summary.seconds = time.monotonic() - start
+    return summary
+
+
+class _Done:
+    """Frames held by every table (those need not be measured again)."""
+
+    def __init__(self, tables):
+        self.tables = tables
+
+    def __contains__(self, key) -> bool:
+        return all(key in t.done for t in self.tables)
+
+    def status(self, key) -> int:
+        return self.tables[0].done[key]

@@ -1,0 +1,108 @@
+"""What the experiments share: the target, the camera, random poses, the right answer.
+
+The scene of every experiment is the paper's: the 12-bit target of period
+9 µm seen in square images of 1024 pixels with about 14.7 pixels per period
+(the sampling of the paper's real image, ``../shared/data``), i.e. 69.7
+periods across the field.  Other ``--size`` values keep that field of view
+and change the sampling (5.5 pixels per period at 384).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from ..frames import Pose
+from ..simulator import Degradations
+from ..target import Target
+
+__all__ = ["TARGET", "PIXELS_PER_PERIOD", "NOMINAL", "LOW_LIGHT", "pixel_size", "trial_rng",
+           "random_pose", "position_error_px", "is_right", "pose_fields", "measurement_fields",
+           "measurement_row", "camera"]
+
+#: The paper's target: 12 bits, period 9 µm (11 x 11 cm).
+TARGET = Target(bits=12, period=9.0, unit="µm", description="12-bit, 9 µm (paper Section IV)")
+#: Pixels per period at 1024 pixels.
+PIXELS_PER_PERIOD = 14.7
+#: The nominal camera of the paper's Table I: grey levels 0 - 3754 of 12 bits,
+#: shot noise of a 10 000 e- full well, read noise 1 grey level (~2.4 e-).
+NOMINAL = Degradations(black=0.0, white=3754.0, bit_depth=12, shot_noise=True, read_noise=1.0)
+#: The low-light camera of Table I: the same sensor, grey levels 70 - 90.
+LOW_LIGHT = replace(NOMINAL, black=70.0, white=90.0)
+
+
+def camera(**changes) -> Degradations:
+    """The nominal camera with some degradations added."""
+    return replace(NOMINAL, **changes)
+
+
+def pixel_size(size: int, target: Target = TARGET) -> float:
+    """Pixel size (target unit) giving the paper's field of view in ``size`` pixels."""
+    return target.period / (PIXELS_PER_PERIOD * size / 1024.0)
+
+
+def trial_rng(seed: int, index: int, *stream: int) -> np.random.Generator:
+    """The random source of trial ``index`` of a run of seed ``seed`` (and a sub-stream)."""
+    return np.random.default_rng(np.random.SeedSequence([seed, index, *stream]))
+
+
+def random_pose(rng: np.random.Generator, size: int, target: Target = TARGET) -> Pose:
+    """A pose uniform over the whole target: the image stays on it, any angle,
+    seen from either side."""
+    s = pixel_size(size, target)
+    margin = 0.75 * math.hypot(size, size) * s + 2 * target.period
+    x, y = rng.uniform(margin, target.size - margin, 2)
+    theta = rng.uniform(-math.pi, math.pi)
+    return Pose(float(x), float(y), float(theta), s, bool(rng.integers(2)))
+
+
+def position_error_px(m, pose: Pose) -> tuple[float, float]:
+    """Error of the measured x and y, in pixels (NaN unless valid)."""
+    if not m.valid:
+        return math.nan, math.nan
+    return (m.x - pose.x) / pose.pixel_size, (m.y - pose.y) / pose.pixel_size
+
+
+def is_right(m, pose: Pose, target: Target = TARGET) -> bool:
+    """A valid measurement whose absolute position is within a quarter period."""
+    return bool(m.valid and abs(m.x - pose.x) < target.period / 4
+                and abs(m.y - pose.y) < target.period / 4)
+
+
+def pose_fields() -> tuple[str, ...]:
+    return ("x_true", "y_true", "theta_true", "pixel_size_true", "mirrored")
+
+
+def measurement_fields() -> tuple[str, ...]:
+    return ("valid", "right", "wrong_valid", "error_x_px", "error_y_px", "error_theta",
+            "margin_x", "margin_y", "disagreements_x", "disagreements_y", "decided_x",
+            "decided_y", "reason")
+
+
+def measurement_row(m, pose: Pose) -> dict:
+    """The columns of :func:`pose_fields` and :func:`measurement_fields` for one image."""
+    ex, ey = position_error_px(m, pose)
+    right = is_right(m, pose)
+    codes = {c.axis: c for c in m.bits}
+    row = {"x_true": pose.x, "y_true": pose.y, "theta_true": pose.theta,
+           "pixel_size_true": pose.pixel_size, "mirrored": pose.mirrored,
+           "valid": bool(m.valid), "right": right, "wrong_valid": bool(m.valid and not right),
+           "error_x_px": ex, "error_y_px": ey,
+           "error_theta": (math.remainder(m.theta - pose.theta, 2 * math.pi)
+                           if math.isfinite(m.theta) else math.nan),
+           "reason": m.reason or ""}
+    for axis in ("x", "y"):
+        c = codes.get(axis)
+        row[f"margin_{axis}"] = math.nan if c is None or c.margin is None else c.margin
+        row[f"disagreements_{axis}"] = -1 if c is None or c.disagreements is None \
+            else c.disagreements
+        row[f"decided_{axis}"] = 0 if c is None else c.decided
+    return row
+
+
+def rate(values) -> float:
+    """Mean of booleans, NaN for none."""
+    values = list(values)
+    return float(np.mean(values)) if values else math.nan

@@ -1,0 +1,136 @@
+"""Occlusion (paper Section IV-E, Fig. 10).
+
+Protocol: a random pose over the whole target; black discs of radius 20 to
+75 pixels (per 1024 pixels) added one by one at random places until the image
+is covered.  The image is measured at every requested covered fraction of
+:data:`FRACTIONS`, each time with the discs of the previous steps still in
+place (the simulator's masks for one seed are nested) and the same noise
+elsewhere.  Success is a valid and right position (within a quarter period);
+a valid wrong position is counted apart, and any is a critical finding.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..detector import Detector
+from ..simulator import render
+from .common import (TARGET, camera, measurement_fields, measurement_row, pose_fields,
+                     random_pose, rate, trial_rng)
+from .runner import Experiment, Summary
+
+__all__ = ["EXPERIMENT", "FRACTIONS", "run_trial", "summarise"]
+
+#: Requested covered fractions, every 5 %.
+FRACTIONS = tuple(round(0.05 * k, 2) for k in range(21))
+#: The paper's figures and the issue's targets.
+PAPER = {"all_right_up_to": 0.15, "ninety_up_to": 0.55, "trials": 300}
+TARGETS = {"all_right_up_to": 0.30, "ninety_up_to": 0.65}
+
+FIELDS = ("step", "fraction_requested", "fraction", "render_seed") + pose_fields() \
+    + measurement_fields()
+
+
+def run_trial(spec) -> list[dict]:
+    cfg = spec.config
+    rng = trial_rng(cfg.seed, spec.index)
+    pose = random_pose(rng, cfg.size)
+    render_seed = int(rng.integers(2**32))
+    detector = Detector(TARGET, mirrored=pose.mirrored)
+    rows = []
+    for step, f in enumerate(FRACTIONS):
+        image, masks = render(TARGET, pose, (cfg.size, cfg.size), camera(occlusion=f),
+                              seed=render_seed, return_masks=True)
+        m = detector.measure(image)
+        rows.append({"step": step, "fraction_requested": f,
+                     "fraction": masks.occluded_fraction, "render_seed": render_seed,
+                     **measurement_row(m, pose)})
+    return rows
+
+
+def levels(rows) -> list[dict]:
+    """Success, validity and wrong valid positions per requested fraction."""
+    out = []
+    for f in FRACTIONS:
+        sel = [r for r in rows if r["fraction_requested"] == f]
+        if not sel:
+            continue
+        out.append({"requested": f, "achieved": float(np.mean([r["fraction"] for r in sel])),
+                    "trials": len(sel), "success": rate(r["right"] for r in sel),
+                    "valid": rate(r["valid"] for r in sel),
+                    "wrong_valid": sum(bool(r["wrong_valid"]) for r in sel)})
+    return out
+
+
+def _up_to(table, least: float) -> float:
+    """Largest requested fraction up to which every level's success is >= ``least``."""
+    best = math.nan
+    for lv in table:
+        if lv["success"] + 1e-12 < least:
+            break
+        best = lv["requested"]
+    return best
+
+
+def summarise(rows, config, trials) -> Summary:
+    table = levels(rows)
+    wrong = [r for r in rows if r["wrong_valid"]]
+    fig = {"trials": trials, "all_right_up_to": _up_to(table, 1.0),
+           "ninety_up_to": _up_to(table, 0.9), "wrong_valid": len(wrong),
+           "levels": table}
+    lines = [
+        f"{trials} trials, {config.size} x {config.size} px, "
+        f"{14.7 * config.size / 1024:.2f} px per period, nominal camera (0-3754 of 12 bits, "
+        "shot + read noise), default Detector.",
+        "",
+        "| | paper (300 trials) | target | here |",
+        "|---|---|---|---|",
+        f"| 100 % success up to | {PAPER['all_right_up_to']:.0%} | "
+        f"{TARGETS['all_right_up_to']:.0%} | {fig['all_right_up_to']:.0%} |",
+        f"| >= 90 % success up to | {PAPER['ninety_up_to']:.0%} | "
+        f"{TARGETS['ninety_up_to']:.0%} | {fig['ninety_up_to']:.0%} |",
+        f"| wrong valid positions | (not reported) | 0 | {fig['wrong_valid']} |",
+        "",
+        "| requested occlusion | achieved (mean) | success | valid | wrong valid |",
+        "|---|---|---|---|---|",
+    ]
+    for lv in table:
+        lines.append(f"| {lv['requested']:.0%} | {lv['achieved']:.1%} | {lv['success']:.1%} | "
+                     f"{lv['valid']:.1%} | {lv['wrong_valid']} |")
+    reasons = {}
+    for r in rows:
+        if not r["valid"] and r["fraction_requested"] <= 0.7:
+            key = _reason_kind(r["reason"])
+            reasons[key] = reasons.get(key, 0) + 1
+    if reasons:
+        lines += ["", "Why the images up to 70 % were not valid (counts of reasons):", ""]
+        lines += [f"- {k}: {v}" for k, v in sorted(reasons.items(), key=lambda kv: -kv[1])]
+    critical = []
+    if wrong:
+        lines += ["", "**Wrong valid positions (critical):**", ""]
+        for r in wrong:
+            text = (f"trial {r['trial']} step {r['step']} (occlusion {r['fraction']:.3f}), "
+                    f"render seed {r['render_seed']}, pose x={r['x_true']!r} y={r['y_true']!r} "
+                    f"theta={r['theta_true']!r} pixel_size={r['pixel_size_true']!r} "
+                    f"mirrored={r['mirrored']}: error {r['error_x_px']:.1f}, "
+                    f"{r['error_y_px']:.1f} px")
+            critical.append(text)
+            lines.append(f"- {text}")
+    return Summary(fig, "\n".join(lines), critical)
+
+
+def _reason_kind(reason: str) -> str:
+    """A reason without its numbers, to count failures by kind."""
+    import re
+
+    number = r"(?<![\w-])[-+]?\d+(\.\d+)?"
+    parts = [re.sub(number, "N", p.strip()) for p in (reason or "").split(";")]
+    parts = [re.sub(r"^[xy]: ", "", p) for p in parts]
+    return "; ".join(sorted(set(parts)))
+
+
+EXPERIMENT = Experiment(
+    name="occlusion", title="Occlusion (paper Section IV-E)", fields=FIELDS,
+    run_trial=run_trial, summarise=summarise, default_trials=300)

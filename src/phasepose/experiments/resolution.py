@@ -1,0 +1,191 @@
+"""Static resolution in nominal and low light (paper Section IV-A/B, Table I).
+
+Protocol: one random pose (from the seed), ``--trials`` frames of it in each
+of two conditions, each frame with its own noise:
+
+* ``nominal``: grey levels 0 - 3754 of 12 bits, shot noise (10 000 e- full
+  well) and read noise of 1 grey level;
+* ``low light``: the same sensor, grey levels 70 - 90.
+
+Each frame is measured by the default :class:`~phasepose.detector.Detector`;
+the standard deviations of x, y (pixels along the target axes, and nm) and
+θ (rad) are set beside the Cramér-Rao bound of the simulator's image model at
+that pose and noise (:func:`phasepose.crb.pose_crb`, pose and grey levels
+and pixel size unknown), and beside what a user would otherwise take for
+relative motion, ``skimage.registration.phase_cross_correlation`` with
+``upsample_factor=1000`` against the first frame (x and y only: it gives
+no angle).  Frame 0 is the cross-correlation's reference, so its spread is
+over frames 1 and up.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+
+import numpy as np
+
+from ..detector import Detector
+from ..simulator import render
+from .common import LOW_LIGHT, NOMINAL, TARGET, is_right, random_pose, trial_rng
+from .runner import Experiment, Summary
+
+__all__ = ["EXPERIMENT", "CONDITIONS", "run_trial", "summarise", "the_pose"]
+
+CONDITIONS = {"nominal": NOMINAL, "low light": LOW_LIGHT}
+PAPER = {"nominal": {"x_nm": 0.57, "y_nm": 0.51, "theta_urad": 1.43},
+         "low light": {"x_nm": 13.29, "y_nm": 13.85, "theta_urad": 99.84}}
+TARGETS = {"crb_ratio": 1.3}
+UPSAMPLE = 1000
+
+FIELDS = ("condition", "frame", "render_seed", "valid", "right", "error_x_px", "error_y_px",
+          "error_theta", "u_x_px", "u_theta", "pcc_x_px", "pcc_y_px", "measure_s", "pcc_s")
+
+
+def the_pose(seed: int, size: int):
+    """The one pose of a run."""
+    return random_pose(trial_rng(seed, 0, 7), size)
+
+
+def _frame(cfg, condition: str, index: int):
+    pose = the_pose(cfg.seed, cfg.size)
+    c = list(CONDITIONS).index(condition)
+    seed = int(trial_rng(cfg.seed, index, 1 + c).integers(2**32))
+    return pose, seed, render(TARGET, pose, (cfg.size, cfg.size), CONDITIONS[condition],
+                              seed=seed)
+
+
+@functools.lru_cache(maxsize=4)
+def _reference_frame(cfg, condition: str):
+    return _frame(cfg, condition, 0)[2].astype(np.float64)
+
+
+def _pcc(cfg, condition, image, pose):
+    """Shift of ``image`` from frame 0 by phase cross-correlation, in target-axis pixels."""
+    try:
+        from skimage.registration import phase_cross_correlation
+    except ImportError:
+        return math.nan, math.nan, math.nan
+    t0 = time.perf_counter()
+    shift, _, _ = phase_cross_correlation(_reference_frame(cfg, condition),
+                                          image.astype(np.float64), upsample_factor=UPSAMPLE)
+    seconds = time.perf_counter() - t0
+    # The shift (rows, columns) registers the frame onto frame 0: the content
+    # moved by minus it, so the pose moved by A^-1 shift (frames.Pose.matrix).
+    d = np.linalg.solve(pose.matrix, np.array([shift[1], shift[0]])) / pose.pixel_size
+    return float(d[0]), float(d[1]), seconds
+
+
+def run_trial(spec) -> list[dict]:
+    cfg = spec.config
+    rows = []
+    for condition in CONDITIONS:
+        pose, seed, image = _frame(cfg, condition, spec.index)
+        det = Detector(TARGET, mirrored=pose.mirrored)
+        t0 = time.perf_counter()
+        m = det.measure(image)
+        seconds = time.perf_counter() - t0
+        px, py, pcc_s = _pcc(cfg, condition, image, pose)
+        s = pose.pixel_size
+        rows.append({
+            "condition": condition, "frame": spec.index, "render_seed": seed,
+            "valid": bool(m.valid), "right": is_right(m, pose),
+            "error_x_px": (m.x - pose.x) / s if m.valid else math.nan,
+            "error_y_px": (m.y - pose.y) / s if m.valid else math.nan,
+            "error_theta": math.remainder(m.theta - pose.theta, 2 * math.pi)
+            if math.isfinite(m.theta) else math.nan,
+            "u_x_px": m.uncertainty.x / s, "u_theta": m.uncertainty.theta,
+            "pcc_x_px": px, "pcc_y_px": py, "measure_s": seconds, "pcc_s": pcc_s})
+    return rows
+
+
+def _std(values) -> float:
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], float)
+    return float(v.std(ddof=1)) if v.size > 1 else math.nan
+
+
+def bounds(config) -> dict:
+    """The Cramér-Rao bound of each condition at the run's pose."""
+    from ..crb import pose_crb
+
+    pose = the_pose(config.seed, config.size)
+    return {c: pose_crb(TARGET, pose, (config.size, config.size), d)
+            for c, d in CONDITIONS.items()}
+
+
+def summarise(rows, config, trials) -> Summary:
+    pose = the_pose(config.seed, config.size)
+    nm = pose.pixel_size * 1000.0  # nm per pixel (target in µm)
+    crb = bounds(config)
+    fig = {"trials": trials, "pose": pose.to_dict()}
+    for c in CONDITIONS:
+        sel = [r for r in rows if r["condition"] == c]
+        later = [r for r in sel if r["frame"] > 0]
+        b = crb[c]
+        f = {"frames": len(sel), "valid": sum(bool(r["valid"]) for r in sel),
+             "wrong_valid": sum(bool(r["valid"]) and not r["right"] for r in sel),
+             "std_x_px": _std(r["error_x_px"] for r in sel),
+             "std_y_px": _std(r["error_y_px"] for r in sel),
+             "std_theta": _std(r["error_theta"] for r in sel),
+             "mean_x_px": float(np.nanmean([r["error_x_px"] for r in sel])),
+             "mean_y_px": float(np.nanmean([r["error_y_px"] for r in sel])),
+             "pcc_std_x_px": _std(r["pcc_x_px"] for r in later),
+             "pcc_std_y_px": _std(r["pcc_y_px"] for r in later),
+             "crb_x_px": b.x_px, "crb_y_px": b.y_px, "crb_theta": b.theta,
+             "median_u_x_px": float(np.nanmedian([r["u_x_px"] for r in sel])),
+             "measure_s": float(np.median([r["measure_s"] for r in sel])),
+             "pcc_s": float(np.nanmedian([r["pcc_s"] for r in sel]))}
+        f["ratio_x"] = f["std_x_px"] / b.x_px
+        f["ratio_y"] = f["std_y_px"] / b.y_px
+        f["ratio_theta"] = f["std_theta"] / b.theta
+        fig[c] = f
+    n, lo = fig["nominal"], fig["low light"]
+    fig["degradation_translation"] = 0.5 * (lo["std_x_px"] / n["std_x_px"]
+                                            + lo["std_y_px"] / n["std_y_px"])
+    fig["degradation_rotation"] = lo["std_theta"] / n["std_theta"]
+    text = [
+        f"{trials} frames per condition, {config.size} x {config.size} px, pose x = {pose.x:.3f}"
+        f" µm, y = {pose.y:.3f} µm, θ = {pose.theta:.6f} rad, pixel size {pose.pixel_size:.6f} "
+        f"µm ({TARGET.period / pose.pixel_size:.2f} px per period), mirrored = {pose.mirrored}; "
+        f"default Detector; median time per frame {n['measure_s']:.2f} s (Detector), "
+        f"{n['pcc_s']:.2f} s (phase cross-correlation).",
+        "",
+        "| condition | | std x | std y | std θ |",
+        "|---|---|---|---|---|",
+    ]
+    for c in CONDITIONS:
+        f, p = fig[c], PAPER[c]
+        text += [
+            f"| {c} | paper (experiment) | {p['x_nm']} nm | {p['y_nm']} nm | "
+            f"{p['theta_urad']} µrad |",
+            f"| | Detector | {f['std_x_px']:.3g} px ({f['std_x_px'] * nm:.3g} nm) | "
+            f"{f['std_y_px']:.3g} px ({f['std_y_px'] * nm:.3g} nm) | "
+            f"{f['std_theta']:.3g} rad ({f['std_theta'] * 1e6:.3g} µrad) |",
+            f"| | Cramér-Rao bound | {f['crb_x_px']:.3g} px ({f['crb_x_px'] * nm:.3g} nm) | "
+            f"{f['crb_y_px']:.3g} px ({f['crb_y_px'] * nm:.3g} nm) | "
+            f"{f['crb_theta']:.3g} rad ({f['crb_theta'] * 1e6:.3g} µrad) |",
+            f"| | Detector / bound (target <= {TARGETS['crb_ratio']}) | {f['ratio_x']:.2f} | "
+            f"{f['ratio_y']:.2f} | {f['ratio_theta']:.2f} |",
+            f"| | phase cross-correlation | {f['pcc_std_x_px']:.3g} px | "
+            f"{f['pcc_std_y_px']:.3g} px | (no angle) |",
+        ]
+    text += [
+        "",
+        f"Degradation from nominal to low light: {fig['degradation_translation']:.1f} x in "
+        f"translation, {fig['degradation_rotation']:.1f} x in rotation (paper: 26 x and "
+        "about 100 x, 70 x from its Table I).  Mean errors (bias, px): nominal "
+        f"{n['mean_x_px']:.2g}, {n['mean_y_px']:.2g}; low light {lo['mean_x_px']:.2g}, "
+        f"{lo['mean_y_px']:.2g}.  Valid frames: {n['valid']} and {lo['valid']} of "
+        f"{n['frames']}; wrong valid: {n['wrong_valid'] + lo['wrong_valid']}.  The "
+        f"Detector's own uncertainty u(x) (median): {n['median_u_x_px']:.3g} px nominal, "
+        f"{lo['median_u_x_px']:.3g} px low light.",
+    ]
+    critical = [f"{r['condition']} frame {r['frame']} render seed {r['render_seed']}: valid "
+                f"but wrong" for r in rows if r["valid"] and not r["right"]]
+    return Summary(fig, "\n".join(text), critical)
+
+
+EXPERIMENT = Experiment(
+    name="resolution", title="Static resolution (paper Section IV-A/B, Table I)", fields=FIELDS,
+    run_trial=run_trial, summarise=summarise, default_trials=400)

@@ -259,20 +259,27 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     resolution.
     """
     h, w = shape
-    amp = np.abs(spec)
+    hi = min(0.5, 1.0 / min_period * 1.05)
     blk = max(1, min(h, w) // 256)
-    nb_v, nb_u = h // blk, amp.shape[1] // blk
-    tiles = amp[:nb_v * blk, :nb_u * blk].reshape(nb_v, blk, nb_u, blk).transpose(0, 2, 1, 3)
-    tiles = tiles.reshape(nb_v, nb_u, blk * blk)
-    arg = tiles.argmax(axis=2)
-    bamp = np.take_along_axis(tiles, arg[..., None], axis=2)[..., 0]
-    rows = np.arange(nb_v)[:, None] * blk + arg // blk
-    cols = np.arange(nb_u)[None, :] * blk + arg % blk
-    fv = np.where(rows < (h + 1) // 2, rows, rows - h) / h
-    fu = cols / w
+    # Only frequencies up to ``hi`` matter: |spec| of those rows and columns
+    # alone (a quarter of the spectrum for a 4-pixel period), in blocks of
+    # blk x blk bins that never straddle the positive and negative rows.
+    r_half = min(h // 2, blk * int(math.ceil((hi * h + 2) / blk)))
+    r_half -= r_half % blk
+    if 2 * r_half < h:
+        kept = np.r_[0:r_half, h - r_half:h]
+    else:
+        kept = np.arange((h // blk) * blk)
+    n_cols = min((spec.shape[1] // blk) * blk, blk * int(math.ceil((hi * w + 2) / blk)))
+    amp = np.abs(spec[kept, :n_cols])
+    nb_v, nb_u = kept.size // blk, n_cols // blk
+    bamp = amp.reshape(nb_v, blk, nb_u, blk).max(axis=3).max(axis=1)
+    # Frequencies of the block centres.
+    rows = kept[::blk][:, None] + (blk - 1) / 2.0
+    cols = np.arange(nb_u)[None, :] * blk + (blk - 1) / 2.0
+    fv, fu = np.broadcast_arrays(np.where(rows < h / 2.0, rows, rows - h) / h, cols / w)
     radius = np.hypot(fu, fv)
     lo = 1.0 / (3.0 * max_period) * 0.8
-    hi = min(0.5, 1.0 / min_period * 1.05)
     allowed = (radius >= lo) & (radius <= hi)
     if not np.any(allowed):
         return None
@@ -283,16 +290,26 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
         return None
     order = np.argsort(bamp[iv, iu])[::-1][:candidates]
     clutter = float(np.median(bamp[allowed])) + 1e-30
+    # Row of the kept array holding each spectrum row (-1: not kept).
+    where = np.full(h, -1)
+    where[kept] = np.arange(kept.size)
 
     def amplitude_at(f):  # f: (..., 2) frequencies; the 3x3 block maximum there
         f = np.where((f[..., :1] < 0), -f, f)
         bu = np.rint(f[..., 0] * w).astype(int) // blk
-        bv = (np.rint(f[..., 1] * h).astype(int) % h) // blk
-        bv = np.minimum(bv, nb_v - 1)
-        ok = bu < nb_u
-        return np.where(ok, neighbourhood[bv, np.clip(bu, 0, nb_u - 1)], 0.0)
+        r = where[np.rint(f[..., 1] * h).astype(int) % h]
+        ok = (bu < nb_u) & (r >= 0)
+        return np.where(ok, neighbourhood[np.maximum(r, 0) // blk, np.clip(bu, 0, nb_u - 1)],
+                        0.0)
 
-    g = np.stack([fu[iv[order], iu[order]], fv[iv[order], iu[order]]], axis=1)
+    # The candidates' exact bins: the largest of their block.
+    g = []
+    for bv, bu in zip(iv[order], iu[order]):
+        block = amp[bv * blk:(bv + 1) * blk, bu * blk:(bu + 1) * blk]
+        r, c = np.unravel_index(int(np.argmax(block)), block.shape)
+        row, col = int(kept[bv * blk + r]), bu * blk + c
+        g.append((col / w, (row if row < h / 2.0 else row - h) / h))
+    g = np.array(g)
     mults = np.array([1.0, 1.5, 3.0])
     f0 = g[:, None, :] * mults[None, :, None]  # (cand, mult, 2)
     perp = np.stack([-f0[..., 1], f0[..., 0]], axis=-1)
@@ -318,46 +335,45 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     j, m = np.unravel_index(int(np.argmax(score)), score.shape)
     if not np.isfinite(score[j, m]):
         return None
-    f1 = _refine_peak(amp, shape, f0[j, m])
-    f2 = _refine_peak(amp, shape, perp[j, m])
+    f1 = _refine_peak(spec, shape, f0[j, m], blk)
+    f2 = _refine_peak(spec, shape, perp[j, m], blk)
     if f2[0] < 0 or (f2[0] == 0 and f2[1] < 0):
         f2 = -f2
     strength = 0.5 * float(vals[j, m, 0] + vals[j, m, 1]) / clutter
     return LatticePeaks(f1, f2, strength)
 
 
-def _refine_peak(amp: np.ndarray, shape, f: np.ndarray) -> np.ndarray:
-    """Sub-bin peak position near ``f`` by a parabola through log-amplitudes."""
+def _refine_peak(spec: np.ndarray, shape, f: np.ndarray, reach: int = 1) -> np.ndarray:
+    """Sub-bin peak position near ``f``: the largest bin within ``reach``
+    bins, then a parabola through log-amplitudes."""
     h, w = shape
     sign = 1.0
     if f[0] < 0:
         f, sign = -f, -1.0
+
+    def amp(uu, vv):  # |spec| at bins (uu, vv) of the full plane
+        uu, vv = np.asarray(uu), np.asarray(vv)
+        neg = uu < 0
+        cu, cv = np.where(neg, -uu, uu), np.where(neg, -vv, vv)
+        ok = cu < spec.shape[1]
+        return np.where(ok, np.abs(spec[cv % h, np.minimum(cu, spec.shape[1] - 1)]), 0.0)
+
     ku, kv = int(round(f[0] * w)), int(round(f[1] * h))
-    best = (-1.0, ku, kv)
-    for dv in (-1, 0, 1):
-        for du in (-1, 0, 1):
-            val = _amp(amp, h, ku + du, kv + dv)
-            if val > best[0]:
-                best = (val, ku + du, kv + dv)
-    _, ku, kv = best
-    c = math.log(_amp(amp, h, ku, kv) + 1e-30)
+    uu, vv = np.meshgrid(np.arange(ku - reach, ku + reach + 1),
+                         np.arange(kv - reach, kv + reach + 1))
+    j = int(np.argmax(amp(uu, vv)))
+    ku, kv = int(uu.ravel()[j]), int(vv.ravel()[j])
+    around = amp([ku, ku - 1, ku + 1, ku, ku], [kv, kv, kv, kv - 1, kv + 1])
+    c = math.log(around[0] + 1e-30)
 
     def offset(m, p):
         lm, lp = math.log(m + 1e-30), math.log(p + 1e-30)
         den = lm - 2 * c + lp
         return 0.0 if den >= 0 else float(np.clip(0.5 * (lm - lp) / den, -0.5, 0.5))
 
-    du = offset(_amp(amp, h, ku - 1, kv), _amp(amp, h, ku + 1, kv))
-    dv = offset(_amp(amp, h, ku, kv - 1), _amp(amp, h, ku, kv + 1))
+    du = offset(around[1], around[2])
+    dv = offset(around[3], around[4])
     return sign * np.array([(ku + du) / w, (kv + dv) / h])
-
-
-def _amp(amp: np.ndarray, h: int, ku: int, kv: int) -> float:
-    if ku < 0:
-        ku, kv = -ku, -kv
-    if ku >= amp.shape[1]:
-        return 0.0
-    return float(amp[kv % h, ku])
 
 
 @dataclass(frozen=True)

@@ -249,6 +249,15 @@ def _cmd_experiment(args) -> int:
     return run_experiment(args)
 
 
+def _cmd_bench(args) -> int:
+    from .bench import run_benchmark
+
+    if args.frames < 1 or any(v < 64 for v in args.sizes):
+        raise UsageError("bench needs --frames >= 1 and sizes of at least 64 pixels")
+    run_benchmark(sizes=tuple(args.sizes), frames=args.frames, seed=args.seed)
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -309,6 +318,13 @@ def _parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demo", help="render a built-in example, measure it, compare")
     d.set_defaults(func=_cmd_demo)
+
+    b = sub.add_parser("bench", help="time a measurement against one FFT (benchmark)")
+    b.add_argument("--sizes", type=int, nargs="+", default=[256, 512, 1024, 2048],
+                   help="square image sizes, pixels")
+    b.add_argument("--frames", type=int, default=20, help="poses per size (median)")
+    b.add_argument("--seed", type=int, default=1)
+    b.set_defaults(func=_cmd_bench)
     return p
 
 

@@ -8,7 +8,7 @@ SPEC section 2 and checks that the absolute position deserves ``valid``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -84,6 +84,9 @@ class Detector:
         :meth:`_refine`): under 1e-4 pixel instead of up to about 2e-3 pixel
         on noise-free images with few periods in view, at the cost of one
         rendering and one more phase step.
+    max_step : float
+        Largest motion between frames, in periods, that :meth:`track` carries
+        the absolute position over (at most 0.5).
     policy : DecodingPolicy, optional
         Integrity thresholds for ``valid``.
     workers : int, optional
@@ -97,7 +100,7 @@ class Detector:
 
     def __init__(self, target: Target, *, mirrored: bool = False, polarity: str = "auto",
                  bandwidth: float = 0.35, period_range: tuple[float, float] = (4.0, 40.0),
-                 phase_model: str = "radial", refine: bool = True,
+                 phase_model: str = "radial", refine: bool = True, max_step: float = 0.25,
                  policy: DecodingPolicy | None = None, workers: int | None = None):
         if not isinstance(target, Target):
             raise ValueError(f"target must be a phasepose.Target, got {type(target).__name__}")
@@ -121,6 +124,9 @@ class Detector:
                              f"got {phase_model!r}")
         self.phase_model = phase_model
         self.refine = bool(refine)
+        if not (isinstance(max_step, (int, float)) and 0 < max_step < 0.5):
+            raise ValueError(f"max_step must be between 0 and 0.5 period, got {max_step!r}")
+        self.max_step = float(max_step)
 
     # ------------------------------------------------------------------
     def measure(self, image) -> Measurement:
@@ -215,12 +221,78 @@ class Detector:
                           fine=pose["fine"], bits=(codes["x"], codes["y"]))
         if reasons:
             return Measurement(valid=False, reason="; ".join(reasons), **found_base)
+        correction = None
         if self.refine:
             pose = self._refine(pose, planes, peaks, frame, offsets, shape)
             found_base.update(theta=pose["theta"], pixel_size=pose["pixel_size"],
                               fine=pose["fine"])
-            diag["refine_correction"] = pose["correction"]
+            correction = diag["refine_correction"] = pose["correction"]
+        diag["track_state"] = _TrackState(shape, tuple(pl.frequency for pl in planes),
+                                          tuple(pl.c for pl in planes), frame, offsets,
+                                          correction, (p1.amplitude, p2.amplitude))
         return Measurement(valid=True, x=pose["x"], y=pose["y"], **found_base)
+
+    def track(self, image, previous: Measurement | None) -> Measurement:
+        """Measure the next frame of a stream, reusing the previous measurement.
+
+        When ``previous`` is a valid measurement of an image of the same
+        size, the peak search and the decoding are skipped: the lobes are
+        filtered at the previous frame's lattice frequencies, the phases
+        fitted, and the absolute position carried over by phase continuity
+        (``tracked = True``).  The result is the same as :meth:`measure`
+        to within 1e-4 pixel as long as the target moved by less than
+        ``max_step`` of a period between the frames (default a quarter).  A
+        larger phase step, a change of lattice frequency, or a lobe that has
+        lost most of its amplitude falls back to a full :meth:`measure`.
+
+        Notes
+        -----
+        Continuity cannot tell a step of ``d`` from ``d + 1`` period: the
+        caller vouches that frames are close enough in time, and every frame
+        measured cold re-anchors the absolute position to the code.
+        """
+        state = previous.diagnostics.get("track_state") if (
+            previous is not None and previous.valid) else None
+        img = _as_image(image)
+        if state is None or state.shape != img.shape:
+            return self.measure(img)
+        shape = img.shape
+        prepared, _ = phase.prepare(img)
+        spec = phase.spectrum(prepared, workers=self.workers)
+        dot_fraction = self.target.dot_size / self.target.period
+        lobes = [phase.lobe(spec, shape, f, self.bandwidth * math.hypot(*f) / 3.0,
+                            dot_fraction=dot_fraction) for f in state.freqs]
+        planes = phase.fit_phase_planes(lobes, state.freqs, model=self.phase_model)
+        if planes is None:
+            return self.measure(img)
+        moved = []
+        for pl, f_prev, c_prev, amp_prev in zip(planes, state.freqs, state.c, state.amplitude):
+            step = math.remainder(pl.c - c_prev, 2 * math.pi)
+            drift = np.linalg.norm(pl.frequency - f_prev) / np.linalg.norm(f_prev)
+            if (abs(step) > 2 * math.pi * self.max_step or drift > 0.01
+                    or pl.amplitude < 0.3 * amp_prev):
+                return self.measure(img)
+            moved.append(replace(pl, c=c_prev + step))
+        planes = tuple(moved)
+        pose = state.frame.pose(planes, self.target.period, state.offsets)
+        if state.correction:
+            for key in ("x", "y", "pixel_size"):
+                pose[key] -= state.correction[key]
+            pose["theta"] = wrap_angle(pose["theta"] - state.correction["theta"])
+            pose["fine"] = tuple(v % (3 * self.target.period) for v in (pose["x"], pose["y"]))
+        unc = Uncertainty(x=pose["u_x"], y=pose["u_y"], theta=_theta_uncertainty(planes),
+                          pixel_size=previous.uncertainty.pixel_size)
+        diag = {"fit_rms": (planes[0].rms, planes[1].rms), "refine_correction": state.correction,
+                "track_state": replace(state, freqs=tuple(pl.frequency for pl in planes),
+                                       c=tuple(pl.c for pl in planes),
+                                       amplitude=tuple(pl.amplitude for pl in planes))}
+        period_px = float(np.pi / np.linalg.norm(planes[0].mean_gradient())
+                          + np.pi / np.linalg.norm(planes[1].mean_gradient()))
+        return Measurement(True, True, x=pose["x"], y=pose["y"], theta=pose["theta"],
+                           pixel_size=pose["pixel_size"], unit=self.target.unit,
+                           mirrored=self.mirrored, uncertainty=unc, bits=previous.bits,
+                           fine=pose["fine"], period_px=period_px, image_shape=shape,
+                           tracked=True, diagnostics=diag)
 
     def _refine(self, pose, planes, peaks, frame, offsets, shape):
         """Remove the estimator's own bias, computed on the model image.
@@ -318,6 +390,19 @@ class Detector:
             return code, (f"{name}: {match.disagreements} decoded bits disagree with the "
                           f"code, more than the {radius} it can correct"), None
         return code, None, match.start - int(ln.groups[0])
+
+
+@dataclass(frozen=True)
+class _TrackState:
+    """What :meth:`Detector.track` reuses from a valid measurement."""
+
+    shape: tuple[int, int]
+    freqs: tuple
+    c: tuple
+    frame: "_AxisFrame"
+    offsets: dict
+    correction: dict | None
+    amplitude: tuple
 
 
 @dataclass(frozen=True)

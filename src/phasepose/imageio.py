@@ -218,6 +218,15 @@ class _TiffSequence(FrameSequence):
             raise ImageReadError(f"{path}: the TIFF file holds no image")
         self.shape = tuple(first.shape[:2])
         meta = self._tif.imagej_metadata or {}
+        self._contiguous = None
+        images = meta.get("images")
+        if isinstance(images, int) and images > self.n_frames and first.is_contiguous \
+                and first.compression == 1 and first.samplesperpixel == 1:
+            # An ImageJ stack is written as one block of pixels, its IFDs after it:
+            # cut short, the file keeps its first frames even if not their IFDs.
+            dtype = first.dtype.newbyteorder(self._tif.byteorder)
+            self._contiguous = (first.dataoffsets[0], first.nbytes, dtype, first.shape)
+            self.n_frames = images
         interval = meta.get("finterval")
         # ImageJ stores the frame interval of a time-lapse; other TIFFs say nothing.
         self._interval = float(interval) if isinstance(interval, (int, float)) and interval > 0 \
@@ -228,13 +237,26 @@ class _TiffSequence(FrameSequence):
             t = None if self._interval is None else i * self._interval
             try:
                 with _quiet_tifffile():
-                    arr = self._tif.pages[i].asarray()
+                    if self._contiguous is not None:
+                        arr = self._read_contiguous(i)
+                    else:
+                        arr = self._tif.pages[i].asarray()
                 yield i, t, _to_gray(np.asarray(arr), f"{self.path} frame {i}")
             except ImageReadError as exc:
                 yield i, t, exc
             except Exception as exc:  # truncated data, bad compression, ...
                 yield i, t, ImageReadError(f"{self.path} frame {i}: truncated or corrupt "
                                            f"({exc})")
+
+    def _read_contiguous(self, i):
+        offset, nbytes, dtype, shape = self._contiguous
+        fh = self._tif.filehandle
+        fh.seek(offset + i * nbytes)
+        data = fh.read(nbytes)
+        if len(data) < nbytes:
+            raise ImageReadError(f"{self.path} frame {i}: truncated (the file ends "
+                                 f"{nbytes - len(data)} bytes early)")
+        return np.frombuffer(data, dtype).reshape(shape)
 
     def close(self):
         tif = getattr(self, "_tif", None)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 __all__ = ["Measurement", "Uncertainty", "AxisCode"]
 
@@ -96,6 +96,10 @@ class Measurement:
         Mean lattice period in pixels.
     image_shape : tuple of int
         ``(H, W)`` of the image.
+    tracked : bool
+        The absolute position was carried over from the previous frame by
+        phase continuity (:meth:`phasepose.Detector.track`), not decoded
+        from this image's code.
     diagnostics : dict
         Figures of merit of each step (peak strength, fit residuals,
         global-cell score and margin, noise scale); not compared.
@@ -115,6 +119,7 @@ class Measurement:
     fine: tuple[float, float] = (math.nan, math.nan)
     period_px: float = math.nan
     image_shape: tuple[int, int] = (0, 0)
+    tracked: bool = False
     diagnostics: dict = field(default_factory=dict, compare=False, repr=False)
 
     def to_dict(self) -> dict:
@@ -129,6 +134,7 @@ class Measurement:
                 return [clean(x) for x in v]
             return v
 
-        d = asdict(self)
-        d.pop("diagnostics")
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "diagnostics"}
+        d["uncertainty"] = asdict(self.uncertainty)
+        d["bits"] = [asdict(b) for b in self.bits]
         return clean(d)

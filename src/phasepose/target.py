@@ -116,6 +116,11 @@ class Target:
             set_(self, "region_of_interest", roi)
         set_(self, "extra", MappingProxyType(dict(self.extra)))
 
+    def __reduce__(self):  # the read-only mapping of extra keys does not pickle
+        return (self.__class__, (self.bits, self.period, self.unit, self.dot_size,
+                                 self.region_of_interest, self.description, self.author,
+                                 self.date, dict(self.extra)))
+
     # -- the lattice ---------------------------------------------------------
     @property
     def n_lines(self) -> int:

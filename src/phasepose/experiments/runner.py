@@ -169,7 +169,8 @@ def run(experiment: Experiment, *, trials: int | None = None, seed: int = 0, siz
     command = (f"phasepose experiment {experiment.name} --trials {trials} --seed {seed} "
                f"--size {size}")
     text = (f"# {experiment.title}\n\n`{command}` (protocol {config.protocol}; "
-            f"{len(rows)} rows in `{csv_path.name}`; {plot_note})\n\n{summary.markdown}\n")
+            f"{len(rows)} rows in `{csv_path.name}`; {plot_note}; phasepose "
+            f"{_code_version()})\n\n{summary.markdown}\n")
     atomic_write(stem.with_suffix(".md"), text)
     return summary
 
@@ -245,6 +246,23 @@ def _parse(text):
         return float(text)
     except ValueError:
         return text
+
+
+def _code_version() -> str:
+    """The package version, with the git commit of its source when it has one."""
+    import subprocess
+
+    from .. import __version__
+
+    here = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(["git", "-C", str(here), "describe", "--always", "--dirty"],
+                                capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return __version__
+    described = commit.stdout.strip()
+    return f"{__version__}, source {described}" if commit.returncode == 0 and described \
+        else __version__
 
 
 # -- plot ---------------------------------------------------------------------------

@@ -1,0 +1,156 @@
+"""Speed and memory benchmark of a measurement (``phasepose bench``).
+
+Times, in one process and one run, for square images of a 12-bit target at
+about 10 pixels per period (6.5 at 256 x 256, so that the 36 periods a
+12-bit code needs are in view): one ``scipy.fft.rfft2`` of a float32 image
+of the same size (the yardstick), the full measurement in its fast mode
+(``refine=False``) and in the default mode (bias refinement), the tracking
+mode on a slowly moving sequence, and the peak extra memory of a
+measurement.  Then the throughput of a two-process pool against one
+process.  Medians over ``frames`` different poses; nothing here is asserted.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import statistics
+import time
+import tracemalloc
+
+import numpy as np
+import scipy
+import scipy.fft as sfft
+
+from .detector import Detector
+from .frames import Pose
+from .simulator import Degradations, render
+from .target import Target
+
+__all__ = ["run_benchmark", "machine_description"]
+
+TARGET = Target(bits=12, period=9.0, unit="µm")
+CAMERA = Degradations(black=150, white=3600, bit_depth=12, shot_noise=20000, read_noise=2.0)
+
+
+def machine_description() -> str:
+    """One line on the machine: cores, CPU model, Python and library versions."""
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    model = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return (f"{os.cpu_count()} cores, {model}; Python {platform.python_version()}, "
+            f"numpy {np.__version__}, scipy {scipy.__version__}")
+
+
+def _median_time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def _poses(rng, size, ppp, n):
+    s = TARGET.period / ppp
+    margin = 0.75 * size * math.sqrt(2) * s + 2 * TARGET.period
+    return [Pose(*rng.uniform(margin, TARGET.size - margin, 2), rng.uniform(-math.pi, math.pi),
+                 s) for _ in range(n)]
+
+
+def _peak_memory(fn) -> int:
+    tracemalloc.start()
+    tracemalloc.reset_peak()
+    base = tracemalloc.get_traced_memory()[0]
+    fn()
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak - base
+
+
+def run_benchmark(sizes=(256, 512, 1024, 2048), frames: int = 20, seed: int = 1,
+                  pool_size: int = 1024, pool_frames: int = 40, out=print) -> dict:
+    """Run the benchmark and print a markdown table; return the figures."""
+    rng = np.random.default_rng(seed)
+    fast = Detector(TARGET, refine=False)
+    default = Detector(TARGET)
+    results = {}
+    out(f"machine: {machine_description()}")
+    out(f"target: 12 bits, period 9 µm; camera: 12-bit, grey levels 150-3600, shot and read "
+        f"noise; {frames} poses per size, seed {seed}\n")
+    out("| size | px/period | rfft2 (ms) | measure fast (ms) | ratio | fps | measure default "
+        "(ms) | ratio | track (ms) | track speed-up | peak memory (x image) | valid | "
+        "max error (px) |")
+    out("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for size in sizes:
+        ppp = 6.5 if size <= 256 else 10.0
+        poses = _poses(rng, size, ppp, frames)
+        images = [render(TARGET, p, (size, size), CAMERA, seed=int(rng.integers(1 << 31)))
+                  for p in poses]
+        f32 = images[0].astype(np.float32)
+        t_fft = _median_time(lambda: sfft.rfft2(f32), max(20, frames))
+        fast.measure(images[0])  # warm caches
+        t_fast, t_def, errors, valid = [], [], [], 0
+        for p, im in zip(poses, images):
+            t0 = time.perf_counter()
+            m = fast.measure(im)
+            t_fast.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            md = default.measure(im)
+            t_def.append(time.perf_counter() - t0)
+            valid += md.valid
+            if md.valid:
+                errors.append(max(abs(md.x - p.x), abs(md.y - p.y)) / p.pixel_size)
+        # A slow motion for tracking: a tenth of a period per frame.
+        p0 = poses[0]
+        seq = [Pose(p0.x + 0.09 * i * TARGET.period, p0.y - 0.05 * i * TARGET.period,
+                    p0.theta + 2e-5 * i, p0.pixel_size) for i in range(frames)]
+        seq_images = [render(TARGET, p, (size, size), CAMERA, seed=i) for i, p in enumerate(seq)]
+        prev, t_track, t_cold = fast.measure(seq_images[0]), [], []
+        for im in seq_images[1:]:
+            t0 = time.perf_counter()
+            prev = fast.track(im, prev)
+            t_track.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            fast.measure(im)
+            t_cold.append(time.perf_counter() - t0)
+        mem = _peak_memory(lambda: fast.measure(images[0]))
+        r = dict(size=size, ppp=ppp, fft=t_fft, fast=statistics.median(t_fast),
+                 default=statistics.median(t_def), track=statistics.median(t_track),
+                 track_cold=statistics.median(t_cold), memory=mem / (4.0 * size * size),
+                 valid=valid, frames=frames, max_error=max(errors) if errors else math.nan)
+        results[size] = r
+        out(f"| {size} | {ppp:g} | {r['fft'] * 1e3:.2f} | {r['fast'] * 1e3:.2f} | "
+            f"{r['fast'] / r['fft']:.1f} | {1 / r['fast']:.0f} | {r['default'] * 1e3:.1f} | "
+            f"{r['default'] / r['fft']:.1f} | {r['track'] * 1e3:.2f} | "
+            f"{r['track_cold'] / r['track']:.2f} | {r['memory']:.1f} | {valid}/{frames} | "
+            f"{r['max_error']:.1e} |")
+    if pool_frames:
+        from .parallel import MeasurementPool, default_jobs
+
+        ppp = 10.0
+        poses = _poses(rng, pool_size, ppp, pool_frames)
+        images = [render(TARGET, p, (pool_size, pool_size), CAMERA, seed=i)
+                  for i, p in enumerate(poses)]
+        t0 = time.perf_counter()
+        for im in images:
+            fast.measure(im)
+        t_one = time.perf_counter() - t0
+        jobs = default_jobs()
+        with MeasurementPool(fast, jobs) as pool:
+            list(pool.map(images[:jobs]))  # start the workers
+            t0 = time.perf_counter()
+            list(pool.map(images))
+            t_pool = time.perf_counter() - t0
+        results["pool"] = dict(jobs=jobs, one=pool_frames / t_one, pool=pool_frames / t_pool)
+        out(f"\nthroughput at {pool_size} x {pool_size}, fast mode, {pool_frames} images: "
+            f"1 process {pool_frames / t_one:.1f} fps, {jobs} processes "
+            f"{pool_frames / t_pool:.1f} fps ({t_one / t_pool:.2f} x)")
+    return results

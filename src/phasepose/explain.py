@@ -1,0 +1,147 @@
+"""What the detector sees in one image, step by step: the data of ``phasepose inspect``.
+
+:func:`explain` measures an image and keeps the intermediate results of each
+step of the method that the paper's Figures 2 to 5 show: the spectrum and its
+two lattice peaks, the band-passed lobes (the wrapped phase maps) and their
+fitted phase planes, the thumbnails, the 3x3 global cell and the coding lines
+with their decisions.  They are recomputed here with the public functions of
+:mod:`phasepose.phase` and :mod:`phasepose.decoding`, chained as the detector
+chains them; the pose and the verdict are the detector's own.  Figures are
+drawn by :func:`phasepose.plots.inspection_figure`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import decoding, phase
+from .measurement import Measurement
+
+__all__ = ["Explanation", "explain"]
+
+
+@dataclass(frozen=True)
+class Explanation:
+    """The steps of one measurement.  A step that was not reached is None.
+
+    Attributes
+    ----------
+    image : ndarray (H, W)
+        The image, float32.
+    measurement : Measurement
+        The detector's result.
+    spectrum : ndarray or None
+        Real FFT of the prepared image (rows: all ``fv``, columns ``fu >= 0``).
+    peaks : phasepose.phase.LatticePeaks or None
+    lobes : tuple of 2 phasepose.phase.Lobe, or None
+        The band-passed lobes whose angles are the wrapped phase maps.
+    planes : tuple of 2 phasepose.phase.PhasePlane, or None
+    polarity : int
+        1 for bright dots, -1 for dark ones.
+    thumbnails : phasepose.decoding.Thumbnails or None
+    cell : phasepose.decoding.GlobalCell or None
+    lines : tuple of 2 phasepose.decoding.CodingLines, or None
+        The coding lines of planes 0 and 1.
+    cell_references : dict or None
+        Per coding cell ``[m1, m2]``: the foreground (``ref_fg``) and
+        background (``ref_bg``) references and the group offsets ``g_min``.
+    x_plane : int
+        Which plane (0 or 1) runs along the target's x axis.
+    depth : int
+        Code depth of the target.
+    """
+
+    image: np.ndarray
+    measurement: Measurement
+    depth: int = 0
+    spectrum: np.ndarray | None = None
+    peaks: object = None
+    lobes: tuple | None = None
+    planes: tuple | None = None
+    polarity: int = 1
+    thumbnails: object = None
+    cell: object = None
+    lines: tuple | None = None
+    cell_references: dict | None = None
+    x_plane: int = 0
+
+    @property
+    def y_plane(self) -> int:
+        return 1 - self.x_plane
+
+
+def _phase_step(detector, spec, shape, peaks):
+    """Lobes and phase planes, as :meth:`Detector.measure` computes them: a first
+    narrow lobe measures the frequency, the lobe fitted is filtered there."""
+    target = detector.target
+    dot_fraction = target.dot_size / target.period
+    lobes, freqs = [], []
+    for f in (peaks.f1, peaks.f2):
+        first = phase.lobe(spec, shape, f, detector.bandwidth * math.hypot(*f) / 3.0,
+                           dot_fraction=None, cut=2.0)
+        f = np.array(phase.start_gradient(first)) / (2 * np.pi)
+        lobes.append(phase.lobe(spec, shape, f, detector.bandwidth * math.hypot(*f) / 3.0,
+                                dot_fraction=dot_fraction))
+        freqs.append(f)
+    planes = phase.fit_phase_planes(lobes, freqs, model=detector.phase_model)
+    return tuple(lobes), planes
+
+
+def explain(detector, image) -> Explanation:
+    """Measure ``image`` with ``detector`` and keep every step.
+
+    Parameters
+    ----------
+    detector : phasepose.Detector
+    image : array_like (H, W)
+
+    Returns
+    -------
+    Explanation
+
+    Raises
+    ------
+    ValueError
+        If ``image`` is not a 2-D array of finite grey levels.
+    """
+    m = detector.measure(image)
+    n = detector.target.bits
+    img = np.asarray(image, dtype=np.float32)
+    shape = img.shape
+    lo, hi = detector.period_range
+    if min(shape) < 3 * lo:
+        return Explanation(img, m, n)
+    spec = phase.spectrum(phase.prepare(img)[0])
+    peaks = phase.find_lattice_peaks(spec, shape, min_period=lo, max_period=hi)
+    if peaks is None:
+        return Explanation(img, m, n, spec)
+    lobes, planes = _phase_step(detector, spec, shape, peaks)
+    if planes is None:
+        return Explanation(img, m, n, spec, peaks, lobes)
+    p1, p2 = planes
+    period_px = float(np.pi / np.linalg.norm(p1.mean_gradient())
+                      + np.pi / np.linalg.norm(p2.mean_gradient()))
+    samples = decoding.sample_sites(img, p1, p2, period_px)
+    wanted = m.diagnostics.get("polarity")
+    polarities = (wanted,) if wanted in (1, -1) else \
+        {"bright": (1,), "dark": (-1,), "auto": (1, -1)}[detector.polarity]
+    best = None
+    for pol in polarities:
+        th = decoding.thumbnails(samples, pol)
+        sync = decoding.global_cell(th)
+        if best is None or (sync is not None and (best[2] is None or sync.score > best[2].score)):
+            best = (pol, th, sync)
+    pol, th, sync = best
+    if sync is None:
+        return Explanation(img, m, n, spec, peaks, lobes, planes, pol, th)
+    lines1, lines2, refs = decoding.coding_lines(th, sync)
+    x_plane = 0
+    if math.isfinite(m.theta):
+        angles = [math.atan2(*(sync.sign[i] * planes[i].mean_gradient())[::-1]) for i in (0, 1)]
+        x_plane = int(np.argmin([abs(math.remainder(a - m.theta, 2 * math.pi))
+                                 for a in angles]))
+    return Explanation(img, m, n, spec, peaks, lobes, planes, pol, th, sync,
+                       (lines1, lines2), refs, x_plane)

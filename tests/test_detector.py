@@ -57,7 +57,7 @@ SIZES = [(256, 256), (512, 512), (1024, 1024), (768, 512), (512, 1024), (1024, 3
 def test_round_trip_random_poses(w, h):
     rng = np.random.default_rng(w * 7919 + h)
     valid = 0
-    trials = 20
+    trials = 30
     for _ in range(trials):
         ppp = rng.uniform(6.0, max(6.0, min(30.0, min(w, h) / 42.0)))
         valid += check_round_trip(rng, TARGET, w, h, ppp)

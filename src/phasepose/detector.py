@@ -493,6 +493,8 @@ def _as_image(image) -> np.ndarray:
     if arr.size == 0:
         raise ValueError("image is empty")
     img = arr.astype(np.float32, copy=False)
-    if not np.all(np.isfinite(img)):
+    # Integers are always finite; a float image is checked on its sum (one
+    # pass: NaN or inf anywhere makes it non-finite, overflow cannot in float64).
+    if arr.dtype.kind == "f" and not np.isfinite(img.sum(dtype=np.float64)):
         raise ValueError("image contains NaN or infinite values")
     return img

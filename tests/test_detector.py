@@ -260,3 +260,31 @@ def test_uncertainty_matches_scatter_over_noise():
     predicted = np.median([m.uncertainty.x for m in ms])
     observed = xs.std(ddof=1)
     assert 0.5 < observed / predicted < 2.0, (observed, predicted)
+
+
+def test_refinement_never_moves_the_position_by_a_period():
+    """Regression: the model image's phase came out one turn (2 pi) away from
+    the measured one, and the 'correction' moved a valid position by exactly
+    one period (found by the 2000-frame campaign)."""
+    p = Pose(5000 + 23 * 0.37, 7000 + 23 * 0.21, 0.3 + 23e-4, 9 / 6.5)
+    image = render(TARGET, p, (320, 320), Degradations(blur_sigma=1.0, black=200, white=3500,
+                                                     bit_depth=12, read_noise=3), seed=23)
+    m = Detector(TARGET).measure(image)
+    assert m.valid
+    assert abs(m.x - p.x) < 0.01 * p.pixel_size and abs(m.y - p.y) < 0.01 * p.pixel_size
+    corr = m.diagnostics["refine_correction"]
+    assert abs(corr["x"]) < 0.01 and abs(corr["y"]) < 0.01
+
+
+def test_refined_and_fast_modes_agree_on_a_blurred_sequence():
+    """The refinement only ever moves a position by its small bias."""
+    fast, full = Detector(TARGET, refine=False), Detector(TARGET)
+    deg = Degradations(blur_sigma=1.0, black=200, white=3500, bit_depth=12, read_noise=3)
+    for i in range(0, 40, 3):
+        p = Pose(5000 + i * 0.37, 7000 + i * 0.21, 0.3 + i * 1e-4, 9 / 6.5)
+        image = render(TARGET, p, (320, 320), deg, seed=i)
+        a, b = fast.measure(image), full.measure(image)
+        assert a.valid == b.valid
+        if b.valid:
+            assert abs(a.x - b.x) < 0.02 * p.pixel_size and abs(a.y - b.y) < 0.02 * p.pixel_size
+            assert abs(b.x - p.x) < 0.05 * p.pixel_size

@@ -317,6 +317,10 @@ class Detector:
         m_planes = self._phase_planes(spec, shape, peaks)
         if m_planes is None:
             return {**pose, "correction": None}
+        # The model's phases are only known modulo 2 pi: take each the turn
+        # nearest the measured one, which the model was rendered from.
+        m_planes = tuple(replace(m, c=pl.c + math.remainder(m.c - pl.c, 2 * math.pi))
+                         for m, pl in zip(m_planes, planes))
         m_pose = frame.pose(m_planes, self.target.period, offsets)
         out = dict(pose)
         corr = {}
@@ -324,6 +328,11 @@ class Detector:
             corr[key] = m_pose[key] - (model_pose.x if key == "x" else model_pose.y
                                        if key == "y" else model_pose.pixel_size)
             out[key] = pose[key] - corr[key]
+        # The bias is a few thousandths of a pixel; a correction of more than
+        # a twentieth means the model measurement went wrong: keep the
+        # unrefined pose rather than move it by that much.
+        if max(abs(corr["x"]), abs(corr["y"])) > 0.05 * pose["pixel_size"]:
+            return {**pose, "correction": None}
         corr["theta"] = math.remainder(m_pose["theta"] - model_pose.theta, 2 * math.pi)
         out["theta"] = wrap_angle(pose["theta"] - corr["theta"])
         p = self.target.period

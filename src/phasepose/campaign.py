@@ -459,27 +459,33 @@ class LocalRunner:
         """Measure again, one at a time, the frames a dead worker took with it."""
         from concurrent.futures.process import BrokenProcessPool
 
-        for entry in pending:
-            job = entry[1]
-            if isinstance(job, dict) or job.exception() is None:
-                if not isinstance(job, dict):
+        pool = None
+        try:
+            for entry in pending:
+                job = entry[1]
+                if isinstance(job, dict):
+                    continue
+                if job.exception() is None:
                     entry[1] = job.result()
-                continue
-            task = entry[0]
-            pool = self._pool(1)
-            try:
-                entry[1] = pool.submit(_worker_measure, task).result()
-                pool.shutdown(wait=True)
-            except BrokenProcessPool:
-                code = _exit_codes(pool) or codes
-                pool.shutdown(wait=True)
-                detail = f" (exit status {code[0]})" if code else ""
-                entry[1] = fault_row(task.file, task.frame, task.time,
-                                     f"{WORKER_DIED}: the process measuring this frame ended "
-                                     f"abruptly{detail}", unit)
-            except BaseException:
+                    continue
+                task = entry[0]
+                pool = pool or self._pool(1)
+                try:
+                    entry[1] = pool.submit(_worker_measure, task).result()
+                except BrokenProcessPool:
+                    code = _exit_codes(pool) or codes
+                    pool.shutdown(wait=True)
+                    pool = None
+                    detail = f" (exit status {code[0]})" if code else ""
+                    entry[1] = fault_row(task.file, task.frame, task.time,
+                                         f"{WORKER_DIED}: the process measuring this frame "
+                                         f"ended abruptly{detail}", unit)
+        except BaseException:
+            if pool is not None:
                 _terminate(pool)
-                raise
+            raise
+        if pool is not None:
+            pool.shutdown(wait=True)
 
 
 def _exit_codes(pool) -> list[int]:

@@ -220,6 +220,64 @@ def _is_stack(name: str) -> bool:
     return Path(name).suffix.lower() in VIDEO_SUFFIXES
 
 
+def _cmd_plot(args) -> int:
+    """Draw a campaign table (see plots.campaign_figure)."""
+    import fnmatch
+
+    from .plots import campaign_figure, save_figure
+    from .tables import read_table
+
+    rows = read_table(args.table)
+    if args.file:
+        rows = [r for r in rows if fnmatch.fnmatchcase(r["file"], args.file)
+                or fnmatch.fnmatchcase(Path(r["file"]).name, args.file)]
+        if not rows:
+            raise UsageError(f"no row of {args.table} comes from a file matching {args.file!r}")
+    out = Path(args.output) if args.output else Path(args.table).with_suffix(".png")
+    static = {"static": True, "moving": False}.get(args.kind)
+    fig = campaign_figure(rows, static=static, frame_interval=args.frame_interval,
+                          title=args.title or Path(args.table).name)
+    save_figure(fig, out)
+    print(f"wrote {out}")
+    return 0
+
+
+def _cmd_inspect(args) -> int:
+    """Draw how one frame is measured, step by step (see plots.inspection_figure)."""
+    from .detector import Detector
+    from .explain import explain
+    from .imageio import VIDEO_SUFFIXES, ImageReadError, open_sequence, read_image
+    from .plots import inspection_figure, save_figure
+
+    target = _target(args)
+    path = Path(args.image)
+    stack = path.suffix.lower() in VIDEO_SUFFIXES or path.suffix.lower() in (".tif", ".tiff")
+    if args.frame < 0:
+        raise UsageError(f"--frame must be 0 or more, got {args.frame}")
+    if stack:
+        image = None
+        with open_sequence(path) as seq:
+            for index, _, img in seq.frames(args.frame):
+                if index == args.frame:
+                    image = img
+                    break
+        if image is None:
+            raise UsageError(f"{path} has no frame {args.frame}")
+        if isinstance(image, ImageReadError):
+            raise image
+    elif args.frame:
+        raise UsageError(f"{path} is a single image: it has no frame {args.frame}")
+    else:
+        image = read_image(path)
+    label = path.name + (f" frame {args.frame}" if stack else "")
+    suffix = f"-frame{args.frame}" if stack else ""
+    out = Path(args.output) if args.output else path.with_name(f"{path.stem}{suffix}-inspect.png")
+    ex = explain(Detector(target, mirrored=args.mirrored, polarity=args.polarity), image)
+    save_figure(inspection_figure(ex, title=label), out)
+    print(f"wrote {out}")
+    return 0 if ex.measurement.valid else 1
+
+
 def _cmd_demo(args) -> int:
     from .detector import Detector
     from .frames import Pose
@@ -315,6 +373,30 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--out", default="experiments", help="output folder (default ./experiments)")
     e.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
     e.set_defaults(func=_cmd_experiment)
+
+    pl = sub.add_parser("plot", help="draw a campaign table: trajectory, x, y, theta "
+                        "against time; histograms and Allan deviations when static")
+    pl.add_argument("table", metavar="RESULTS", help="a table of measure --csv or --parquet")
+    pl.add_argument("-o", "--output", help="OUT.png|svg|pdf (default: RESULTS.png)")
+    kind = pl.add_mutually_exclusive_group()
+    kind.add_argument("--static", dest="kind", action="store_const", const="static",
+                      help="a stability study: add histograms and Allan deviations")
+    kind.add_argument("--moving", dest="kind", action="store_const", const="moving",
+                      help="a motion: trajectory and time series only")
+    pl.add_argument("--file", metavar="PATTERN", help="only the rows of files matching this")
+    pl.add_argument("--frame-interval", type=float, metavar="SECONDS",
+                    help="time between rows, instead of the table's times")
+    pl.add_argument("--title", help="title of the figure")
+    pl.set_defaults(func=_cmd_plot)
+
+    ins = sub.add_parser("inspect", help="draw how one frame is measured, step by step")
+    ins.add_argument("image", metavar="IMAGE", help="an image, TIFF stack or video")
+    _add_target_options(ins)
+    ins.add_argument("--mirrored", action="store_true", help="the target is seen from its back")
+    ins.add_argument("--polarity", choices=("auto", "bright", "dark"), default="auto")
+    ins.add_argument("--frame", type=int, default=0, help="frame of a stack or video")
+    ins.add_argument("-o", "--output", help="OUT.png|svg|pdf (default: IMAGE-inspect.png)")
+    ins.set_defaults(func=_cmd_inspect)
 
     d = sub.add_parser("demo", help="render a built-in example, measure it, compare")
     d.set_defaults(func=_cmd_demo)

@@ -72,6 +72,27 @@ class Explanation:
     def y_plane(self) -> int:
         return 1 - self.x_plane
 
+    def wrapped_phase(self, i: int) -> np.ndarray:
+        """The wrapped phase (rad) of lobe ``i`` at every pixel (paper Fig. 2.c).
+
+        The lobe is known on a coarse grid, demodulated by its carrier; the
+        demodulated field is smooth, so it is interpolated (bilinearly) to
+        every pixel and the carrier put back.
+        """
+        from scipy import ndimage
+
+        lb = self.lobes[i]
+        h, w = self.image.shape
+        step_u = w / lb.u_grid.size
+        step_v = h / lb.v_grid.size
+        vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
+        coords = [vv / step_v, uu / step_u]
+        field = (ndimage.map_coordinates(lb.field.real, coords, order=1, mode="grid-wrap")
+                 + 1j * ndimage.map_coordinates(lb.field.imag, coords, order=1,
+                                                mode="grid-wrap"))
+        carrier = 2 * np.pi * (lb.ku * uu / w + lb.kv * vv / h)
+        return np.angle(field * np.exp(1j * carrier))
+
 
 def _phase_step(detector, spec, shape, peaks):
     """Lobes and phase planes, as :meth:`Detector.measure` computes them: a first

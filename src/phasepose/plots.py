@@ -302,8 +302,11 @@ def _image_panel(ax, ex):
             site = (a if plane == 0 else b)[sel]
             g = (sync.sign[plane] * (k - sync.corner[plane]) - site) // 3
             val = np.array([bits[plane].get(int(gi), -1) for gi in g])
-            colors = np.where(val == 1, "magenta", np.where(val == 0, "#5a005a", "0.5"))
-            ax.scatter(u[sel], v[sel], s=size, c=colors, lw=0)
+            for bit, color, label in ((1, "magenta", "coding dot, bit 1"),
+                                      (0, "#7a1fa2", "coding dot, bit 0")):
+                pick = val == bit
+                ax.scatter(u[sel][pick], v[sel][pick], s=size, c=color, lw=0,
+                           label=label if plane == 0 else None)
         uu, vv = np.meshgrid(np.arange(0, w, 2.0), np.arange(0, h, 2.0))
         for i, pl in enumerate(ex.planes):
             t = pl(uu - cu, vv - cv) / (2 * np.pi) - shift
@@ -311,21 +314,22 @@ def _image_panel(ax, ex):
             levels = [k - 0.5 for k in ks if {int(sync.site(i, k)), int(sync.site(i, k - 1))}
                       == {0, 2}]
             if levels:
-                ax.contour(uu, vv, t, levels=sorted(levels), colors="white", linewidths=0.7)
+                ax.contour(uu, vv, t, levels=sorted(levels), colors="white", linewidths=0.7,
+                           linestyles="solid")
         _target_axes(ax, ex, cu, cv)
-        ax.legend(loc="lower left", fontsize=7, framealpha=0.7)
+        ax.legend(loc="lower left", fontsize=7, framealpha=0.7, markerscale=2)
     ax.plot([cu], [cv], "+", color="red", ms=14, mew=2)
-    ax.set_xlim(-0.5, w - 0.5)
-    ax.set_ylim(h - 0.5, -0.5)
+    if _crop(ax, ex):
+        ax.set_title("(a) image (central part): lattice, coding cells, centre")
 
 
 def _target_axes(ax, ex, cu, cv):
     sync = ex.cell
     for name, i, color in (("x", ex.x_plane, "red"), ("y", ex.y_plane, "deepskyblue")):
         g = sync.sign[i] * ex.planes[i].mean_gradient()
-        d = g / np.linalg.norm(g) * 3 * ex.planes[i].period
+        d = g / np.linalg.norm(g) * 4 * ex.planes[i].period
         ax.annotate("", xy=(cu + d[0], cv + d[1]), xytext=(cu, cv),
-                    arrowprops=dict(arrowstyle="->", color=color, lw=2))
+                    arrowprops=dict(arrowstyle="-|>", color=color, lw=2.5))
         ax.text(cu + 1.2 * d[0], cv + 1.2 * d[1], name, color=color, fontsize=12,
                 fontweight="bold", ha="center", va="center")
 
@@ -362,7 +366,7 @@ def _spectrum_panel(ax, ex):
         reach = min(0.5, 1.6 * max(np.hypot(*ex.peaks.f1), np.hypot(*ex.peaks.f2)))
     iu = np.abs(fu) <= reach
     iv = np.abs(fv) <= reach
-    shown = np.log10(full[np.ix_(iv, iu)] + 1e-9 * full.max())
+    shown = np.log10(full[np.ix_(iv, iu)] + 1e-9 * full.max() + 1e-30)
     ax.imshow(shown, extent=(fu[iu][0], fu[iu][-1], fv[iv][-1], fv[iv][0]), cmap="magma",
               vmin=np.percentile(shown, 50), vmax=shown.max(), aspect="equal")
     ax.set_xlabel("fu (cycles/pixel)")
@@ -376,24 +380,32 @@ def _spectrum_panel(ax, ex):
 
 
 def _phase_panel(fig, ax, ex, i):
-    name = ("x" if i == ex.x_plane else "y") if ex.cell is not None else str(i + 1)
-    ax.set_title(f"({'cd'[i]}) wrapped phase of lobe f{i + 1} (target {name} lines)")
+    name = ("x" if i == ex.x_plane else "y") if ex.cell is not None else f"axis {i + 1}"
+    ax.set_title(f"({'cd'[i]}) wrapped phase of lobe f{i + 1} (counts target {name})")
     if ex.lobes is None:
         _empty(ax, "no lattice found")
         return
-    lb = ex.lobes[i]
-    wrapped = np.angle(lb.field * np.exp(1j * lb.carrier()))
-    h, w = ex.image.shape
-    du = lb.u_grid[1] - lb.u_grid[0] if lb.u_grid.size > 1 else w
-    dv = lb.v_grid[1] - lb.v_grid[0] if lb.v_grid.size > 1 else h
-    im = ax.imshow(wrapped, cmap="twilight", vmin=-np.pi, vmax=np.pi, interpolation="nearest",
-                   extent=(-du / 2, lb.u_grid[-1] + du / 2, lb.v_grid[-1] + dv / 2, -dv / 2))
-    ax.set_xlim(-0.5, w - 0.5)
-    ax.set_ylim(h - 0.5, -0.5)
+    im = ax.imshow(ex.wrapped_phase(i), cmap="twilight", vmin=-np.pi, vmax=np.pi,
+                   interpolation="nearest")
+    _crop(ax, ex)
     if ex.planes is not None:
         pl = ex.planes[i]
-        ax.set_xlabel(f"plane: period {pl.period:.3f} px, rms {pl.rms:.3f} rad")
+        ax.set_xlabel(f"fitted phase plane: period {pl.period:.3f} px, residual rms "
+                      f"{pl.rms:.3f} rad")
     fig.colorbar(im, ax=ax, shrink=0.7, label="phase (rad)")
+
+
+def _crop(ax, ex):
+    """Show at most about 24 periods around the centre, so that dots stay visible."""
+    h, w = ex.image.shape
+    half_w, half_h = w / 2, h / 2
+    if ex.planes is not None:
+        reach = 12 * max(pl.period for pl in ex.planes)
+        half_w, half_h = min(half_w, reach), min(half_h, reach)
+    cu, cv = (w - 1) / 2, (h - 1) / 2
+    ax.set_xlim(cu - half_w, cu + half_w)
+    ax.set_ylim(cv + half_h, cv - half_h)
+    return half_w < w / 2 or half_h < h / 2
 
 
 def _thumbnail_panel(fig, ax, ex):
@@ -446,27 +458,19 @@ def _rectangle(xy, w, h, **kw):
 
 
 def _bars_panel(ax, ex, axis):
-    ax.set_title(f"({'gh'[axis == 'y']}) coding lines of {axis}: bit, confidence (nats)")
+    ax.set_title(f"({'gh'[axis == 'y']}) coding lines of {axis}: bit, |LLR| (nats), "
+                 "✗ = disagrees with the code", fontsize=10)
     if ex.lines is None or ex.cell_references is None:
         _empty(ax, "no coding lines")
         return
     plane = ex.x_plane if axis == "x" else ex.y_plane
     ln = ex.lines[plane]
-    refs = ex.cell_references
-    ref_fg, ref_bg = refs["ref_fg"], refs["ref_bg"]
-    g_min = refs["g_min"][plane]
-    if plane == 1:
-        ref_fg, ref_bg = ref_fg.T, ref_bg.T
     code = next((c for c in ex.measurement.bits if c.axis == axis), None)
-    pol = ex.polarity
     n = ln.groups.size
     if n == 0:
         _empty(ax, "no coding line in view")
         return
-    with np.errstate(invalid="ignore"):
-        fg = np.array([np.nanmean(ref_fg[g - g_min]) for g in ln.groups]) * pol
-        bg = np.array([np.nanmean(ref_bg[g - g_min]) for g in ln.groups]) * pol
-    coding = bg + ln.ratio * (fg - bg)
+    fg, coding, bg = _line_levels(ex, plane, ln)
     y = np.arange(n)
     hgt = 0.27
     ax.barh(y - hgt, fg, height=hgt, color="gold", label="always present (reference)")
@@ -488,8 +492,35 @@ def _bars_panel(ax, ex, axis):
     ax.set_yticklabels(labels, fontsize=7)
     ax.set_ylabel("code index of the line" if code is not None and code.start is not None
                   else "coding-line group")
-    ax.set_xlabel("mean grey level (bars); text: bit and |LLR|, ✗ disagrees with the code")
-    ax.legend(loc="lower right", fontsize=7, framealpha=0.8)
+    ax.set_xlabel("mean grey level")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=3, fontsize=7,
+              frameon=False)
+
+
+def _line_levels(ex, plane, ln):
+    """Mean grey level, per coding line, of its always-present dots, of its
+    coding dots (those coding for this axis only) and of its always-missing
+    corners: the bars of the paper's Fig. 5."""
+    refs = ex.cell_references
+    site_fg, count = refs["fg"], refs["cnt"]  # [m1, m2, a, b]
+    g_min = refs["g_min"][plane]
+    coding_sites = ((1, 0), (1, 2)) if plane == 0 else ((0, 1), (2, 1))
+
+    def mean(values, weights):
+        ok = np.isfinite(values) & (weights > 0)
+        return float(np.sum(values[ok] * weights[ok]) / np.sum(weights[ok])) if ok.any() \
+            else np.nan
+
+    out = np.full((3, ln.groups.size), np.nan)
+    for j, g in enumerate(ln.groups):
+        m = int(g - g_min)
+        v, c = (site_fg[m], count[m]) if plane == 0 else (site_fg[:, m], count[:, m])
+        out[0, j] = mean(np.stack([v[:, a, b] for a, b in ((0, 2), (2, 0), (2, 2))]),
+                         np.stack([c[:, a, b] for a, b in ((0, 2), (2, 0), (2, 2))]))
+        out[1, j] = mean(np.stack([v[:, a, b] for a, b in coding_sites]),
+                         np.stack([c[:, a, b] for a, b in coding_sites]))
+        out[2, j] = mean(v[:, 0, 0], c[:, 0, 0])
+    return out * ex.polarity  # thumbnails negate the image for dark dots
 
 
 def _disagreements(ex, axis, ln):

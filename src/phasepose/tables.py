@@ -16,6 +16,8 @@ import math
 import os
 from pathlib import Path
 
+import numpy as np
+
 __all__ = [
     "COLUMNS",
     "measurement_row",
@@ -108,8 +110,10 @@ class TableError(ValueError):
 def _format(value) -> str:
     if value is None:
         return ""
+    if isinstance(value, (bool, np.bool_)):
+        return str(bool(value))
     if isinstance(value, float):
-        return repr(value)
+        return repr(float(value))  # the shortest text that reads back the same float
     return str(value)
 
 
@@ -189,6 +193,12 @@ class CsvTable:
         with open(self._fd, "rb", closefd=False) as fh:
             fh.seek(0)
             data = fh.read()
+        if _HEADER.startswith(data):  # a crash while the header was being written
+            os.ftruncate(self._fd, 0)
+            os.lseek(self._fd, 0, os.SEEK_SET)
+            self._write_all(_HEADER)
+            os.fsync(self._fd)
+            return len(_HEADER)
         if not data.startswith(_HEADER):
             raise TableError(f"{self.path} exists but is not a phasepose campaign table "
                              "with these columns; give another file, or --overwrite")

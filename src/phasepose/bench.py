@@ -100,7 +100,7 @@ def run_benchmark(sizes=(256, 512, 1024, 2048), frames: int = 20, seed: int = 1,
         t_fast, t_def, errors, valid = [], [], [], 0
         for p, im in zip(poses, images):
             t0 = time.perf_counter()
-            m = fast.measure(im)
+            fast.measure(im)
             t_fast.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             md = default.measure(im)

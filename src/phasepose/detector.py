@@ -129,13 +129,17 @@ class Detector:
         self.max_step = float(max_step)
 
     # ------------------------------------------------------------------
-    def measure(self, image) -> Measurement:
+    def measure(self, image, *, keep_steps: bool = False) -> Measurement:
         """Measure one image.
 
         Parameters
         ----------
         image : array_like (H, W)
             Grey levels, any integer or float dtype.
+        keep_steps : bool
+            Keep every intermediate result in ``diagnostics["steps"]``
+            (spectrum, peaks, lobes, planes, thumbnails, global cell, coding
+            lines, references), for :func:`phasepose.explain.explain`.
 
         Returns
         -------
@@ -150,7 +154,9 @@ class Detector:
         """
         img = _as_image(image)
         shape = img.shape
-        base = dict(unit=self.target.unit, mirrored=self.mirrored, image_shape=shape)
+        steps: dict = {}
+        base = dict(unit=self.target.unit, mirrored=self.mirrored, image_shape=shape,
+                    diagnostics={"steps": steps} if keep_steps else {})
         lo, hi = self.period_range
         if min(shape) < 3 * lo:
             return Measurement(False, False, reason=f"image {shape[1]}x{shape[0]} is too small "
@@ -160,17 +166,20 @@ class Detector:
         prepared, _ = phase.prepare(img)
         spec = phase.spectrum(prepared, workers=self.workers)
         peaks = phase.find_lattice_peaks(spec, shape, min_period=lo, max_period=hi)
+        steps.update(spectrum=spec, peaks=peaks)
         if peaks is None:
             return Measurement(False, False, reason="no lattice found in the image", **base)
-        planes = self._phase_planes(spec, shape, peaks)
+        lobes, planes = self._phase_planes(spec, shape, peaks)
+        steps.update(lobes=lobes, planes=planes)
         if planes is None:
             return Measurement(False, False, reason="no lattice found in the image", **base)
         p1, p2 = planes
         g1, g2 = p1.mean_gradient(), p2.mean_gradient()
         cosang = abs(float(g1 @ g2)) / (np.linalg.norm(g1) * np.linalg.norm(g2))
         skew = math.asin(min(1.0, cosang))
-        diag = {"peak_strength": peaks.strength, "fit_rms": (p1.rms, p2.rms),
-                "periods_px": (p1.period, p2.period), "axis_skew": skew}
+        diag = base.pop("diagnostics")
+        diag.update({"peak_strength": peaks.strength, "fit_rms": (p1.rms, p2.rms),
+                     "periods_px": (p1.period, p2.period), "axis_skew": skew})
         period_px = float(np.pi / np.linalg.norm(g1) + np.pi / np.linalg.norm(g2))
         if skew > self.policy.max_axis_skew or abs(p1.period / p2.period - 1) > 0.1:
             return Measurement(False, False, reason="the two spectral peaks do not form a "
@@ -185,14 +194,16 @@ class Detector:
         for pol in polarities:
             th = decoding.thumbnails(samples, pol)
             sync = decoding.global_cell(th)
-            if sync is not None and (best is None or sync.score > best[2].score):
+            if best is None or (sync is not None and (best[2] is None
+                                                      or sync.score > best[2].score)):
                 best = (pol, th, sync)
+        steps.update(polarity=best[0], thumbnails=best[1], cell=best[2])
         found_base = dict(found=True, pixel_size=pixel_size, period_px=period_px,
                           diagnostics=diag, **base)
-        if best is None:
+        pol, th, sync = best
+        if sync is None:
             return Measurement(valid=False, reason="the global cell could not be formed",
                                **found_base)
-        pol, th, sync = best
         diag.update(polarity=pol, cell=sync.cell, cell_score=sync.score,
                     cell_margin=sync.margin)
         if sync.score < self.policy.min_cell_score or sync.margin < self.policy.min_cell_margin:
@@ -204,6 +215,7 @@ class Detector:
         lines1, lines2, dec_diag = decoding.coding_lines(th, sync)
         diag["noise_sigma"] = dec_diag["sigma"]
         lines = (lines1, lines2)
+        steps.update(lines=lines, cell_references=dec_diag, x_plane=frame.x_axis)
 
         codes, reasons, offsets = {}, [], {}
         for name, ax in (("x", frame.x_axis), ("y", frame.y_axis)):
@@ -314,7 +326,7 @@ class Detector:
         if frame.polarity < 0:
             model = 1.0 - model
         spec = phase.spectrum(phase.prepare(model)[0], workers=self.workers)
-        m_planes = self._phase_planes(spec, shape, peaks)
+        _, m_planes = self._phase_planes(spec, shape, peaks)
         if m_planes is None:
             return {**pose, "correction": None}
         # The model's phases are only known modulo 2 pi: take each the turn
@@ -342,7 +354,7 @@ class Detector:
 
     # ------------------------------------------------------------------
     def _phase_planes(self, spec, shape, peaks):
-        """Filter both lobes and fit their phases.
+        """Filter both lobes and fit their phases; return the lobes and the planes.
 
         The filter must be centred on the lattice frequency itself.  Off
         centre by ``df``, each dot's band-passed response turns by
@@ -362,7 +374,7 @@ class Detector:
             lobes.append(phase.lobe(spec, shape, f, self.bandwidth * math.hypot(*f) / 3.0,
                                     dot_fraction=dot_fraction))
             freqs.append(f)
-        return phase.fit_phase_planes(lobes, freqs, model=self.phase_model)
+        return tuple(lobes), phase.fit_phase_planes(lobes, freqs, model=self.phase_model)
 
     def _locate(self, name: str, ln: decoding.CodingLines):
         """Place one axis's run in the code; return its AxisCode, a reason if

@@ -12,12 +12,11 @@ drawn by :func:`phasepose.plots.inspection_figure`.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from . import decoding, phase
+from . import decoding
 from .measurement import Measurement
 
 __all__ = ["Explanation", "explain"]
@@ -94,23 +93,6 @@ class Explanation:
         return np.angle(field * np.exp(1j * carrier))
 
 
-def _phase_step(detector, spec, shape, peaks):
-    """Lobes and phase planes, as :meth:`Detector.measure` computes them: a first
-    narrow lobe measures the frequency, the lobe fitted is filtered there."""
-    target = detector.target
-    dot_fraction = target.dot_size / target.period
-    lobes, freqs = [], []
-    for f in (peaks.f1, peaks.f2):
-        first = phase.lobe(spec, shape, f, detector.bandwidth * math.hypot(*f) / 3.0,
-                           dot_fraction=None, cut=2.0)
-        f = np.array(phase.start_gradient(first)) / (2 * np.pi)
-        lobes.append(phase.lobe(spec, shape, f, detector.bandwidth * math.hypot(*f) / 3.0,
-                                dot_fraction=dot_fraction))
-        freqs.append(f)
-    planes = phase.fit_phase_planes(lobes, freqs, model=detector.phase_model)
-    return tuple(lobes), planes
-
-
 def explain(detector, image) -> Explanation:
     """Measure ``image`` with ``detector`` and keep every step.
 
@@ -128,41 +110,18 @@ def explain(detector, image) -> Explanation:
     ValueError
         If ``image`` is not a 2-D array of finite grey levels.
     """
-    m = detector.measure(image)
+    m = detector.measure(image, keep_steps=True)
     n = detector.target.bits
     img = np.asarray(image, dtype=np.float32)
-    shape = img.shape
-    lo, hi = detector.period_range
-    if min(shape) < 3 * lo:
-        return Explanation(img, m, n)
-    spec = phase.spectrum(phase.prepare(img)[0])
-    peaks = phase.find_lattice_peaks(spec, shape, min_period=lo, max_period=hi)
-    if peaks is None:
-        return Explanation(img, m, n, spec)
-    lobes, planes = _phase_step(detector, spec, shape, peaks)
-    if planes is None:
-        return Explanation(img, m, n, spec, peaks, lobes)
-    p1, p2 = planes
-    period_px = float(np.pi / np.linalg.norm(p1.mean_gradient())
-                      + np.pi / np.linalg.norm(p2.mean_gradient()))
-    samples = decoding.sample_sites(img, p1, p2, period_px)
-    wanted = m.diagnostics.get("polarity")
-    polarities = (wanted,) if wanted in (1, -1) else \
-        {"bright": (1,), "dark": (-1,), "auto": (1, -1)}[detector.polarity]
-    best = None
-    for pol in polarities:
-        th = decoding.thumbnails(samples, pol)
-        sync = decoding.global_cell(th)
-        if best is None or (sync is not None and (best[2] is None or sync.score > best[2].score)):
-            best = (pol, th, sync)
-    pol, th, sync = best
+    st = m.diagnostics["steps"]
+    spec, peaks, lobes, planes = (st.get(k) for k in ("spectrum", "peaks", "lobes", "planes"))
+    pol, th, sync = st.get("polarity", 1), st.get("thumbnails"), st.get("cell")
     if sync is None:
         return Explanation(img, m, n, spec, peaks, lobes, planes, pol, th)
-    lines1, lines2, refs = decoding.coding_lines(th, sync)
-    x_plane = 0
-    if math.isfinite(m.theta):
-        angles = [math.atan2(*(sync.sign[i] * planes[i].mean_gradient())[::-1]) for i in (0, 1)]
-        x_plane = int(np.argmin([abs(math.remainder(a - m.theta, 2 * math.pi))
-                                 for a in angles]))
+    lines1, lines2 = st.get("lines") or decoding.coding_lines(th, sync)[:2]
+    refs = st.get("cell_references")
+    if refs is None:
+        refs = decoding.coding_lines(th, sync)[2]
+    x_plane = st.get("x_plane", 0)
     return Explanation(img, m, n, spec, peaks, lobes, planes, pol, th, sync,
                        (lines1, lines2), refs, x_plane)

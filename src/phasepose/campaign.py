@@ -40,9 +40,24 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 
 from .imageio import IMAGE_SUFFIXES, VIDEO_SUFFIXES, ImageReadError, open_sequence, read_image
-from .tables import (COLUMNS, ERROR, UNREADABLE, UNREADABLE_STATUS, VALID,
-                     WORKER_DIED, WRONG_SIZE, CsvTable, ParquetTable, TableError, fault_row,
-                     measurement_row, open_table, read_table, row_status)
+from .parallel import default_jobs
+from .tables import (
+    COLUMNS,
+    ERROR,
+    UNREADABLE,
+    UNREADABLE_STATUS,
+    VALID,
+    WORKER_DIED,
+    WRONG_SIZE,
+    CsvTable,
+    ParquetTable,
+    TableError,
+    fault_row,
+    measurement_row,
+    open_table,
+    read_table,
+    row_status,
+)
 
 __all__ = [
     "COLUMNS",
@@ -375,14 +390,6 @@ class InlineRunner:
         detector = self.settings.build()
         for task in tasks:
             yield measure_task(detector, task)
-
-
-def default_jobs() -> int:
-    """The cores this process may use."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
 
 
 class LocalRunner:

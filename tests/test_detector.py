@@ -110,11 +110,11 @@ def test_real_image(real_image):
     assert all(b.disagreements == 0 for b in m.bits)
 
 
-def test_dark_dots_are_detected_automatically():
+def test_dark_dots_detected_automatically_or_told():
     rng = np.random.default_rng(11)
     pose = random_pose(rng, TARGET, (512, 512), 9.0, mirrored=False)
     image = 1.0 - render(TARGET, pose, (512, 512))
-    m = Detector(TARGET).measure(image)
+    m = Detector(TARGET, polarity="auto").measure(image)
     assert m.valid and m.diagnostics["polarity"] == -1
     assert abs(m.x - pose.x) < 1e-3 * pose.pixel_size
     m = Detector(TARGET, polarity="dark").measure(image)
@@ -288,3 +288,15 @@ def test_refined_and_fast_modes_agree_on_a_blurred_sequence():
         if b.valid:
             assert abs(a.x - b.x) < 0.02 * p.pixel_size and abs(a.y - b.y) < 0.02 * p.pixel_size
             assert abs(b.x - p.x) < 0.05 * p.pixel_size
+
+
+def test_strong_defocus_does_not_flip_the_polarity():
+    """Regression (defocus experiment): a disc blur of 1.55 periods makes a
+    bright-dot image read as dark dots 1.5 periods away; told the polarity
+    (the default, bright), the detector never returns that position."""
+    p = Pose(56723.1181540612, 104750.72374463493, -2.2358110930610913, 9 / 14.7, True)
+    deg = Degradations(black=0, white=3754, bit_depth=12, read_noise=37.5,
+                       blur_radius=1.55 * 14.7)
+    image = render(TARGET, p, (1024, 1024), deg, seed=267789403)
+    m = Detector(TARGET, mirrored=True).measure(image)
+    _never_wrong(m, p, "disc 1.55 period")

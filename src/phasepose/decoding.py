@@ -15,7 +15,8 @@ Paper Section III-B, equations (4) to (17):
 Where the paper thresholds each coding ratio at 0.5, we also keep a soft
 decision: the log-likelihood ratio (LLR) of each coding dot under a
 two-level Gaussian model whose noise is measured on the always-present and
-always-missing dots of the same image.  Each dot's LLR is clipped so that one
+always-missing dots of the same image, mixed with the chance, also measured
+on the always-present dots, that a present dot is hidden.  Each dot's LLR is clipped so that one
 dust speck or occluded dot cannot outvote its line, and a line's LLR is the
 sum over its dots.  The run is then placed where the summed agreement is
 largest, and the margin to the second-best place is a log-odds.
@@ -430,6 +431,14 @@ def coding_lines(th: Thumbnails, sync: GlobalCell) -> tuple[CodingLines, CodingL
     # The deviation of one of three from their mean has 2/3 of its variance.
     sigma = 1.4826 * float(np.median(np.abs(dev))) * math.sqrt(1.5) if dev.size else 0.0
     sigma = max(sigma, 0.02 * typical, 1e-12)
+    # How often a present dot is hidden (occlusion, dust, a defect: nothing
+    # makes an absent dot bright), from the always-present dots of this
+    # image: the fraction that read below half the typical contrast above
+    # their cell's background.
+    lit = (present - ref_bg[..., None])[(n_present > 0) & np.isfinite(present)
+                                        & np.isfinite(ref_bg)[..., None]]
+    hidden = float(np.mean(lit < 0.5 * typical)) if lit.size and typical > 0 else 0.0
+    eps = min(max(hidden, 0.01), 0.9)
 
     def axis_lines(coding, coding_n, fg_ref, bg_ref, g_min, k_of_group, sign, corner):
         # coding: [m_axis, m_other, 2] intensities of the two coding dots per cell.
@@ -438,6 +447,11 @@ def coding_lines(th: Thumbnails, sync: GlobalCell) -> tuple[CodingLines, CodingL
             & (contrast[..., None] > 0)
         mid = 0.5 * (fg_ref + bg_ref)[..., None]
         llr = np.where(ok, contrast[..., None] * (coding - mid) / sigma**2, 0.0)
+        # A bit-1 dot reads as a lit dot, or, with probability eps, as hidden:
+        # P(v | 1) / P(v | 0) = (1 - eps) exp(llr) + eps.  So a dark dot says
+        # "0" with at most log(1 / eps), and a stretch of a line under one
+        # disc (errors that are not independent) does not outvote the rest.
+        llr = np.where(ok, np.logaddexp(math.log1p(-eps) + llr, math.log(eps)), 0.0)
         llr = np.clip(llr, -DOT_LLR_CLIP, DOT_LLR_CLIP)
         with np.errstate(invalid="ignore", divide="ignore"):
             ratio_dot = np.where(ok, (coding - bg_ref[..., None]) / contrast[..., None], np.nan)
@@ -462,6 +476,6 @@ def coding_lines(th: Thumbnails, sync: GlobalCell) -> tuple[CodingLines, CodingL
     c2 = np.stack([fg[..., 0, 1], fg[..., 2, 1]], axis=-1).transpose(1, 0, 2)
     n2 = np.stack([cnt[..., 0, 1], cnt[..., 2, 1]], axis=-1).transpose(1, 0, 2)
     lines2 = axis_lines(c2, n2, ref_fg.T, ref_bg.T, g2_min, None, sync.sign[1], sync.corner[1])
-    diag = {"sigma": sigma, "typical_contrast": typical, "fg": fg, "cnt": cnt,
+    diag = {"sigma": sigma, "typical_contrast": typical, "hidden": eps, "fg": fg, "cnt": cnt,
             "ref_fg": ref_fg, "ref_bg": ref_bg, "g_min": (g1_min, g2_min)}
     return lines1, lines2, diag

@@ -59,9 +59,13 @@ class Detector:
         The target seen.
     mirrored : bool
         The target is seen from its back (through its glass).
-    polarity : {"auto", "bright", "dark"}
-        Bright dots on a dark background, dark dots on a bright one, or
-        decide from each image (the polarity whose global cell is clearer).
+    polarity : {"bright", "dark", "auto"}
+        Bright dots on a dark background (default), dark dots on a bright
+        one, or decide from each image (the polarity whose global cell is
+        clearer).  The polarity is fixed by the target and its lighting, so
+        say it: under a defocus disc of about 1.5 periods a bright-dot image
+        is, at the frequencies the decoder reads, that of a dark-dot target
+        1.5 periods away, and "auto" can pick that reading.
     bandwidth : float
         Standard deviation of the Gaussian band-pass filters, as a fraction
         of the code's sub-harmonic spacing ``f0 / 3``.  Narrower filters
@@ -98,7 +102,7 @@ class Detector:
     next, so one detector may serve many threads.
     """
 
-    def __init__(self, target: Target, *, mirrored: bool = False, polarity: str = "auto",
+    def __init__(self, target: Target, *, mirrored: bool = False, polarity: str = "bright",
                  bandwidth: float = 0.35, period_range: tuple[float, float] = (4.0, 40.0),
                  phase_model: str = "radial", refine: bool = True, max_step: float = 0.25,
                  policy: DecodingPolicy | None = None, workers: int | None = None):

@@ -300,3 +300,18 @@ def test_strong_defocus_does_not_flip_the_polarity():
     image = render(TARGET, p, (1024, 1024), deg, seed=267789403)
     m = Detector(TARGET, mirrored=True).measure(image)
     _never_wrong(m, p, "disc 1.55 period")
+
+
+@pytest.mark.parametrize("sigma_periods", [0.3, 0.4])
+def test_defocused_images_decode(sigma_periods):
+    """Gaussian defocus of 0.3 and 0.4 period at 1 % noise (issue 5's target):
+    the lattice search must not take a code sub-harmonic for the lattice."""
+    rng = np.random.default_rng(int(sigma_periods * 100))
+    for i in range(2):
+        p = random_pose(rng, TARGET, (1024, 1024), 14.7)
+        deg = Degradations(black=0, white=3754, bit_depth=12, read_noise=37.5,
+                           blur_sigma=sigma_periods * 14.7)
+        m = Detector(TARGET, mirrored=p.mirrored, refine=False).measure(
+            render(TARGET, p, (1024, 1024), deg, seed=i))
+        assert m.valid, m.reason
+        assert abs(m.x - p.x) < 0.05 * p.pixel_size and abs(m.y - p.y) < 0.05 * p.pixel_size

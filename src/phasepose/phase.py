@@ -248,8 +248,10 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     faster than the sub-harmonics.  Each strong maximum ``g`` is therefore
     tried as ``f0 = g``, ``3 g / 2`` and ``3 g``, and each hypothesis is
     scored by the amplitude at ``f0`` and at ``f0`` turned by 90 degrees,
-    provided that the sub-harmonics at ``f0 / 3`` and ``2 f0 / 3`` (and
-    turned) stand above the clutter: only the true fundamental, and the
+    provided that eight points of the code's comb (``f0 / 3``, ``2 f0 / 3``,
+    turned, and the mixed ``(i f0 + j f0') / 3``) stand above the clutter:
+    under blur the comb is dense and strong, and any strong point has some
+    neighbours on it by chance, but only the true fundamental, and the
     diagonal harmonics ``f1 +- f2`` have all of them, and those are told
     apart by the true fundamentals at half their sum and difference.  The DC term, illumination gradients (below ``1/(3
     max_period)``) and a speck of dust (broadband, no peak) do not score.
@@ -290,17 +292,33 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
         return None
     order = np.argsort(bamp[iv, iu])[::-1][:candidates]
     clutter = float(np.median(bamp[allowed])) + 1e-30
+    # The clutter at each radius: the code's random bits spread a continuous
+    # spectrum that falls with frequency (the faster, the stronger the
+    # blur), so a comb point must stand above what surrounds it at its own
+    # radius, not above the median of the whole annulus.
+    ring_edges = np.linspace(0.0, float(radius.max()) + 1e-9, 33)
+    ring = np.clip(np.digitize(radius, ring_edges) - 1, 0, 31)
+    ring_level = np.array([np.median(bamp[ring == i]) if np.any(ring == i) else clutter
+                           for i in range(32)]) + 1e-30
+
+    def clutter_at(f):
+        r = np.hypot(f[..., 0], f[..., 1])
+        return ring_level[np.clip(np.digitize(r, ring_edges) - 1, 0, 31)]
     # Row of the kept array holding each spectrum row (-1: not kept).
     where = np.full(h, -1)
     where[kept] = np.arange(kept.size)
 
-    def amplitude_at(f):  # f: (..., 2) frequencies; the 3x3 block maximum there
+    def amplitude_at(f):  # f: (..., 2) frequencies; the largest |spec| within a bin of it
         f = np.where((f[..., :1] < 0), -f, f)
-        bu = np.rint(f[..., 0] * w).astype(int) // blk
-        r = where[np.rint(f[..., 1] * h).astype(int) % h]
-        ok = (bu < nb_u) & (r >= 0)
-        return np.where(ok, neighbourhood[np.maximum(r, 0) // blk, np.clip(bu, 0, nb_u - 1)],
-                        0.0)
+        ku = np.rint(f[..., 0] * w).astype(int)[..., None]
+        kv = np.rint(f[..., 1] * h).astype(int)[..., None]
+        du, dv = np.meshgrid([-1, 0, 1], [-1, 0, 1])
+        uu, vv = ku + du.ravel(), kv + dv.ravel()
+        neg = uu < 0
+        uu, vv = np.where(neg, -uu, uu), np.where(neg, -vv, vv)
+        ok = uu < spec.shape[1]
+        a = np.where(ok, np.abs(spec[vv % h, np.minimum(uu, spec.shape[1] - 1)]), 0.0)
+        return a.max(axis=-1)
 
     # The candidates' exact bins: the largest of their block.
     g = []
@@ -314,7 +332,9 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     f0 = g[:, None, :] * mults[None, :, None]  # (cand, mult, 2)
     perp = np.stack([-f0[..., 1], f0[..., 0]], axis=-1)
     pts = np.stack([f0, perp, f0 / 3, perp / 3, 2 * f0 / 3, 2 * perp / 3,
-                    (f0 + perp) / 2, (f0 - perp) / 2], axis=2)
+                    (f0 + perp) / 2, (f0 - perp) / 2,
+                    (f0 + perp) / 3, (f0 - perp) / 3, (2 * f0 + perp) / 3,
+                    (f0 + 2 * perp) / 3], axis=2)
     vals = amplitude_at(pts)  # (cand, mult, 6)
     r0 = np.hypot(f0[..., 0], f0[..., 1])
     in_range = (r0 >= 1.0 / max_period) & (r0 <= 1.0 / min_period)
@@ -323,8 +343,14 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     # the clutter).  Not a plain mean over all six: the lattice's diagonal
     # harmonics f1 +- f2 have sub-harmonics at thirds too, only a weaker
     # fundamental pair.
-    presence = np.prod(np.minimum(1.0, vals[..., 2:6] / (4.0 * clutter)), axis=2)
     pair = np.sqrt(vals[..., 0] * vals[..., 1])
+    # A sub-harmonic is there when it stands above the clutter and is not a
+    # mere side lobe of the pair (a clean, blurred image has almost no
+    # clutter, so leakage alone would pass the first test).
+    comb_pts = np.concatenate([pts[..., 2:6, :], pts[..., 8:12, :]], axis=2)
+    comb = np.concatenate([vals[..., 2:6], vals[..., 8:12]], axis=2)
+    floor = np.maximum(4.0 * clutter_at(comb_pts), 0.05 * pair[..., None])
+    presence = np.prod(np.minimum(1.0, comb / floor), axis=2)
     # A diagonal harmonic taken for the fundamental sees the true
     # fundamentals at (f0 +- perp) / 2, where a true fundamental sees nothing
     # (amplitudes there can swap near 6 px per period, where harmonics

@@ -19,7 +19,10 @@ turns them into a table with one row per frame, in three separable parts:
 
 :func:`run_campaign` ties them together: rerunning the same campaign skips
 what the tables hold, so an interrupted run loses at most the frames that
-were in flight.  The ``phasepose measure`` command is a thin layer over it.
+were in flight; with ``track``, the rows pass through a
+:class:`~phasepose.tracking.SequenceTracker`, which gives the frames whose
+code cannot be read a position tracked from the frames before, where its
+rule allows.  The ``phasepose measure`` command is a thin layer over it.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ import shutil
 import signal
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
@@ -99,11 +102,11 @@ class DetectorSettings:
 
     descriptor: str
     mirrored: bool = False
-    polarity: str = "auto"
+    polarity: str = "bright"
 
     @classmethod
     def from_target(cls, target, *, mirrored: bool = False,
-                    polarity: str = "auto") -> "DetectorSettings":
+                    polarity: str = "bright") -> "DetectorSettings":
         return cls(json.dumps(target.to_descriptor(), sort_keys=True, ensure_ascii=False),
                    bool(mirrored), polarity)
 
@@ -127,7 +130,10 @@ class FrameTask:
 
     Exactly one of ``image`` (pixels already read), ``path`` (an image file
     for the worker to read) or ``fault`` (why there is nothing to measure)
-    is set.
+    is set.  ``sequence`` and ``position`` place the frame in its sequence,
+    for tracking: the frames of a stack or a video follow on from each
+    other by frame index; single images, by their place in the list of
+    files, when they lie in the same folder.
     """
 
     file: str
@@ -136,6 +142,8 @@ class FrameTask:
     image: np.ndarray | None = field(default=None, repr=False)
     path: str | None = None
     fault: str | None = None
+    sequence: str | None = None
+    position: int = 0
 
     @property
     def key(self) -> tuple[str, int]:
@@ -268,22 +276,23 @@ class FrameSource:
         return False
 
     def __iter__(self) -> Iterator[FrameTask]:
-        for path in self.paths:
+        for place, path in enumerate(self.paths):
             if _is_sequence_file(path):
-                yield from self._sequence(path)
+                yield from self._sequence(path, place)
             elif not self._skip((path, 0)):
-                yield self._single(path)
+                yield self._single(path, place)
 
-    def _single(self, path: str) -> FrameTask:
+    def _single(self, path: str, place: int) -> FrameTask:
         t = _file_time(path)
+        where = dict(sequence=os.path.dirname(path) or ".", position=place)
         if not self.load_files:
-            return FrameTask(path, 0, t, path=path)
+            return FrameTask(path, 0, t, path=path, **where)
         try:
-            return FrameTask(path, 0, t, image=read_image(path))
+            return FrameTask(path, 0, t, image=read_image(path), **where)
         except ImageReadError as exc:
-            return FrameTask(path, 0, t, fault=f"{UNREADABLE}: {exc}")
+            return FrameTask(path, 0, t, fault=f"{UNREADABLE}: {exc}", **where)
 
-    def _sequence(self, path: str) -> Iterator[FrameTask]:
+    def _sequence(self, path: str, place: int) -> Iterator[FrameTask]:
         n = self._counts.get(path)
         if n and all((path, i) in self.done for i in range(n)):
             for i in range(n):
@@ -300,7 +309,7 @@ class FrameSource:
             if seq.n_frames == 1 and Path(path).suffix.lower() in (".tif", ".tiff"):
                 # A single-page TIFF is an image like any other: its file time.
                 if not self._skip((path, 0)):
-                    yield self._single(path)
+                    yield self._single(path, place)
                 return
             h, w = seq.shape
             seen = 0
@@ -308,15 +317,16 @@ class FrameSource:
                 seen = index + 1
                 if self._skip((path, index)):
                     continue
+                where = dict(sequence=path, position=index)
                 if isinstance(image, ImageReadError):
-                    yield FrameTask(path, index, t, fault=f"{UNREADABLE}: {image}")
+                    yield FrameTask(path, index, t, fault=f"{UNREADABLE}: {image}", **where)
                     continue
                 if image.shape != (h, w):
                     yield FrameTask(path, index, t, fault=(
                         f"{WRONG_SIZE}: frame {index} is {image.shape[1]}x{image.shape[0]} "
-                        f"pixels, the first frame of {Path(path).name} is {w}x{h}"))
+                        f"pixels, the first frame of {Path(path).name} is {w}x{h}"), **where)
                     continue
-                yield FrameTask(path, index, t, image=image)
+                yield FrameTask(path, index, t, image=image, **where)
             if seq.n_frames is None:
                 self._count(path, seen)
 
@@ -324,9 +334,15 @@ class FrameSource:
 # -- measuring one frame -----------------------------------------------------------------
 def measure_task(detector, task: FrameTask, *, in_worker: bool = False) -> dict:
     """Measure one frame and return its row: always a row, never an exception."""
+    return _measure(detector, task, in_worker=in_worker)[0]
+
+
+def _measure(detector, task: FrameTask, *, in_worker: bool = False, keep: bool = False):
+    """The row of one frame and, with ``keep`` and when it is valid, what
+    :meth:`~phasepose.Detector.track` needs of its measurement (else None)."""
     unit = detector.target.unit
     if task.fault is not None:
-        return fault_row(task.file, task.frame, task.time, task.fault, unit)
+        return fault_row(task.file, task.frame, task.time, task.fault, unit), None
     if in_worker:
         _maybe_die(task)
     image = task.image
@@ -334,16 +350,21 @@ def measure_task(detector, task: FrameTask, *, in_worker: bool = False) -> dict:
         try:
             image = read_image(task.path)
         except ImageReadError as exc:
-            return fault_row(task.file, task.frame, task.time, f"{UNREADABLE}: {exc}", unit)
+            return fault_row(task.file, task.frame, task.time, f"{UNREADABLE}: {exc}",
+                             unit), None
     try:
         m = detector.measure(image)
     except ValueError as exc:  # not an image of finite grey levels
         return fault_row(task.file, task.frame, task.time, f"{UNREADABLE}: {task.file}: {exc}",
-                         unit)
+                         unit), None
     except Exception as exc:  # a bug must not stop a campaign: the row says what happened
         return fault_row(task.file, task.frame, task.time,
-                         f"{ERROR}: {type(exc).__name__}: {exc}", unit)
-    return measurement_row(task.file, task.frame, task.time, m)
+                         f"{ERROR}: {type(exc).__name__}: {exc}", unit), None
+    row = measurement_row(task.file, task.frame, task.time, m)
+    if not (keep and m.valid):
+        return row, None
+    # Only the tracking state travels back from a worker, not every diagnostic.
+    return row, replace(m, diagnostics={"track_state": m.diagnostics["track_state"]})
 
 
 def _maybe_die(task: FrameTask) -> None:
@@ -367,29 +388,36 @@ def _init_worker(settings: DetectorSettings) -> None:
     _WORKER_DETECTOR = settings.build()
 
 
-def _worker_measure(task: FrameTask) -> dict:
-    return measure_task(_WORKER_DETECTOR, task, in_worker=True)
+def _worker_measure(task: FrameTask, keep: bool = False) -> tuple:
+    return _measure(_WORKER_DETECTOR, task, in_worker=True, keep=keep)
 
 
-def _dask_measure(settings: DetectorSettings, task: FrameTask) -> dict:
+def _dask_measure(settings: DetectorSettings, task: FrameTask, keep: bool = False) -> tuple:
     """Run on a Dask worker: one detector per worker process and settings."""
     det = _DASK_DETECTORS.get(settings)
     if det is None:
         det = _DASK_DETECTORS[settings] = settings.build()
-    return measure_task(det, task, in_worker=True)
+    return _measure(det, task, in_worker=True, keep=keep)
 
 
 # -- runners -------------------------------------------------------------------------
 class InlineRunner:
-    """Measure every frame in this process, one after the other."""
+    """Measure every frame in this process, one after the other.
+
+    Every runner's ``run(tasks)`` yields the rows in frame order; with
+    ``measurements=True``, ``(task, row, measurement)`` triples instead,
+    ``measurement`` being what :meth:`~phasepose.Detector.track` needs of a
+    valid frame's measurement (None for the others), for tracking.
+    """
 
     def __init__(self, settings: DetectorSettings):
         self.settings = settings
 
-    def run(self, tasks: Iterable[FrameTask]) -> Iterator[dict]:
+    def run(self, tasks: Iterable[FrameTask], *, measurements: bool = False) -> Iterator:
         detector = self.settings.build()
         for task in tasks:
-            yield measure_task(detector, task)
+            row, m = _measure(detector, task, keep=measurements)
+            yield (task, row, m) if measurements else row
 
 
 class LocalRunner:
@@ -417,13 +445,14 @@ class LocalRunner:
                                    mp_context=multiprocessing.get_context("spawn"),
                                    initializer=_init_worker, initargs=(self.settings,))
 
-    def run(self, tasks: Iterable[FrameTask]) -> Iterator[dict]:
+    def run(self, tasks: Iterable[FrameTask], *, measurements: bool = False) -> Iterator:
         from concurrent.futures.process import BrokenProcessPool
 
         unit = self.settings.target.unit
         pool = self._pool(self.jobs)
         window = 4 * self.jobs
-        pending: collections.deque = collections.deque()  # [task, future or row]
+        keep = measurements
+        pending: collections.deque = collections.deque()  # [task, future or (row, m)]
         it = iter(tasks)
         exhausted = False
         clean = False
@@ -434,27 +463,25 @@ class LocalRunner:
                     if task is None:
                         exhausted = True
                     elif task.fault is not None:
-                        pending.append([task, fault_row(task.file, task.frame, task.time,
-                                                        task.fault, unit)])
+                        pending.append([task, (fault_row(task.file, task.frame, task.time,
+                                                         task.fault, unit), None)])
                     else:
-                        pending.append([task, pool.submit(_worker_measure, task)])
+                        pending.append([task, _submit(pool, task, keep)])
                 if not pending:
                     break
                 task, job = pending[0]
-                if isinstance(job, dict):
-                    pending.popleft()
-                    yield job
-                    continue
-                try:
-                    row = job.result()
-                except BrokenProcessPool:
-                    codes = _exit_codes(pool)
-                    pool.shutdown(wait=True)
-                    pool = self._pool(self.jobs)
-                    self._isolate(pending, codes, unit)
-                    continue
+                if not isinstance(job, tuple):
+                    try:
+                        job = job.result()
+                    except BrokenProcessPool:
+                        codes = _exit_codes(pool)
+                        pool.shutdown(wait=True)
+                        pool = self._pool(self.jobs)
+                        self._isolate(pending, codes, unit, keep)
+                        continue
                 pending.popleft()
-                yield row
+                row, m = job
+                yield (task, row, m) if measurements else row
             clean = True
         finally:
             if clean:
@@ -462,7 +489,7 @@ class LocalRunner:
             else:
                 _terminate(pool)
 
-    def _isolate(self, pending, codes, unit) -> None:
+    def _isolate(self, pending, codes, unit, keep) -> None:
         """Measure again, one at a time, the frames a dead worker took with it."""
         from concurrent.futures.process import BrokenProcessPool
 
@@ -470,7 +497,7 @@ class LocalRunner:
         try:
             for entry in pending:
                 job = entry[1]
-                if isinstance(job, dict):
+                if isinstance(job, tuple):
                     continue
                 if job.exception() is None:
                     entry[1] = job.result()
@@ -478,21 +505,35 @@ class LocalRunner:
                 task = entry[0]
                 pool = pool or self._pool(1)
                 try:
-                    entry[1] = pool.submit(_worker_measure, task).result()
+                    entry[1] = pool.submit(_worker_measure, task, keep).result()
                 except BrokenProcessPool:
                     code = _exit_codes(pool) or codes
                     pool.shutdown(wait=True)
                     pool = None
                     detail = f" (exit status {code[0]})" if code else ""
-                    entry[1] = fault_row(task.file, task.frame, task.time,
-                                         f"{WORKER_DIED}: the process measuring this frame "
-                                         f"ended abruptly{detail}", unit)
+                    entry[1] = (fault_row(task.file, task.frame, task.time,
+                                          f"{WORKER_DIED}: the process measuring this frame "
+                                          f"ended abruptly{detail}", unit), None)
         except BaseException:
             if pool is not None:
                 _terminate(pool)
             raise
         if pool is not None:
             pool.shutdown(wait=True)
+
+
+def _submit(pool, task: FrameTask, keep: bool):
+    """Submit a frame; a pool that a worker's death already broke gives a
+    future that says so, which the runner handles like any other."""
+    from concurrent.futures import Future
+    from concurrent.futures.process import BrokenProcessPool
+
+    try:
+        return pool.submit(_worker_measure, task, keep)
+    except BrokenProcessPool as exc:
+        future = Future()
+        future.set_exception(exc)
+        return future
 
 
 def _exit_codes(pool) -> list[int]:
@@ -544,7 +585,7 @@ class DaskRunner:
         self.settings = settings
         self.address = address
 
-    def run(self, tasks: Iterable[FrameTask]) -> Iterator[dict]:
+    def run(self, tasks: Iterable[FrameTask], *, measurements: bool = False) -> Iterator:
         from distributed import Client
 
         own = not isinstance(self.address, Client)
@@ -566,39 +607,39 @@ class DaskRunner:
                     if task is None:
                         exhausted = True
                     elif task.fault is not None:
-                        pending.append([task, fault_row(task.file, task.frame, task.time,
-                                                        task.fault, unit), 0])
+                        pending.append([task, (fault_row(task.file, task.frame, task.time,
+                                                         task.fault, unit), None), 0])
                     else:
-                        pending.append([task, self._submit(client, task), 0])
+                        pending.append([task, self._submit(client, task, measurements), 0])
                 if not pending:
                     break
                 entry = pending[0]
                 task, job, tries = entry
-                if isinstance(job, dict):
-                    pending.popleft()
-                    yield job
-                    continue
-                try:
-                    row = job.result()
-                except Exception as exc:
-                    if type(exc).__name__ == "KilledWorker":
-                        if tries == 0:
-                            entry[1], entry[2] = self._submit(client, task), 1
-                            continue
-                        row = fault_row(task.file, task.frame, task.time,
-                                        f"{WORKER_DIED}: the Dask workers measuring this frame "
-                                        "died", unit)
-                    elif isinstance(exc, (OSError, TimeoutError)) or \
-                            type(exc).__name__ in ("CancelledError", "CommClosedError"):
-                        raise ValueError(f"lost the Dask cluster at {self.address} "
-                                         f"({type(exc).__name__}: {exc})") from None
-                    else:
-                        row = fault_row(task.file, task.frame, task.time,
-                                        f"{ERROR}: {type(exc).__name__}: {exc}", unit)
+                if isinstance(job, tuple):
+                    row, m = job
+                else:
+                    m = None
+                    try:
+                        row, m = job.result()
+                    except Exception as exc:
+                        if type(exc).__name__ == "KilledWorker":
+                            if tries == 0:
+                                entry[1], entry[2] = self._submit(client, task, measurements), 1
+                                continue
+                            row = fault_row(task.file, task.frame, task.time,
+                                            f"{WORKER_DIED}: the Dask workers measuring this "
+                                            "frame died", unit)
+                        elif isinstance(exc, (OSError, TimeoutError)) or \
+                                type(exc).__name__ in ("CancelledError", "CommClosedError"):
+                            raise ValueError(f"lost the Dask cluster at {self.address} "
+                                             f"({type(exc).__name__}: {exc})") from None
+                        else:
+                            row = fault_row(task.file, task.frame, task.time,
+                                            f"{ERROR}: {type(exc).__name__}: {exc}", unit)
                 pending.popleft()
-                yield row
+                yield (task, row, m) if measurements else row
         finally:
-            futures = [e[1] for e in pending if not isinstance(e[1], dict)]
+            futures = [e[1] for e in pending if not isinstance(e[1], tuple)]
             if futures:
                 try:
                     client.cancel(futures)
@@ -607,8 +648,8 @@ class DaskRunner:
             if own:
                 client.close()
 
-    def _submit(self, client, task):
-        return client.submit(_dask_measure, self.settings, task, pure=False)
+    def _submit(self, client, task, keep):
+        return client.submit(_dask_measure, self.settings, task, keep, pure=False)
 
 
 # -- progress ----------------------------------------------------------------------------
@@ -677,9 +718,10 @@ class Progress:
         self.clear()
         if summary is not None:
             rate = summary.measured / summary.seconds if summary.seconds > 0 else 0.0
+            tracked = f" ({summary.tracked} tracked)" if summary.tracked else ""
             self.stream.write(f"phasepose: {summary.measured} frames measured in "
                               f"{_clock(summary.seconds)} ({rate:.1f} frames/s), "
-                              f"{summary.skipped} already done; {summary.valid} valid, "
+                              f"{summary.skipped} already done; {summary.valid} valid{tracked}, "
                               f"{summary.not_valid} not valid, {summary.unreadable} "
                               "unreadable\n")
             self.stream.flush()
@@ -698,7 +740,9 @@ class CampaignSummary:
     """Counts of a campaign run.
 
     ``measured`` frames were measured by this run, ``skipped`` were already in
-    the tables; ``valid``, ``not_valid`` and ``unreadable`` count both.
+    the tables; ``valid``, ``not_valid`` and ``unreadable`` count both;
+    ``tracked`` counts the valid frames of this run whose position was
+    tracked (``track=True``).
     """
 
     measured: int = 0
@@ -706,6 +750,7 @@ class CampaignSummary:
     valid: int = 0
     not_valid: int = 0
     unreadable: int = 0
+    tracked: int = 0
     seconds: float = 0.0
 
     @property
@@ -729,7 +774,7 @@ class CampaignSummary:
 
 
 def run_campaign(inputs, settings: DetectorSettings, *, tables=(), jobs: int | None = None,
-                 dask=None, on_row: Callable[[dict], None] | None = None,
+                 dask=None, track=False, on_row: Callable[[dict], None] | None = None,
                  progress: Progress | None = None, sync_interval: float = 1.0,
                  sync_rows: int = 1000) -> CampaignSummary:
     """Measure every frame of ``inputs`` that the tables do not hold yet.
@@ -748,8 +793,17 @@ def run_campaign(inputs, settings: DetectorSettings, *, tables=(), jobs: int | N
         this process.  Ignored with ``dask``.
     dask : str or distributed.Client, optional
         Send the frames to this Dask cluster instead.
+    track : bool or TrackingPolicy
+        Track, through each sequence (a stack, a video, the images of a
+        folder), the frames whose code cannot be read but whose lattice
+        phase follows on from the previous frames' (:mod:`phasepose.tracking`,
+        with this policy, or the default one for True).  Frames are still
+        measured in parallel; the tracking itself runs here, in frame order.
+        After a resume, tracking starts cold at the first frame measured.
     on_row : callable, optional
-        Called with each row, in frame order, as soon as it is known.
+        Called with each row, in frame order, as soon as it is known (with
+        ``track``, the rows of a run of tracked frames once the run is kept
+        or refused).
     progress : Progress, optional
     sync_interval, sync_rows : float, int
         Rows are made durable at least this often (seconds) and every this
@@ -790,7 +844,14 @@ def run_campaign(inputs, settings: DetectorSettings, *, tables=(), jobs: int | N
             runner = InlineRunner(settings)
         else:
             runner = LocalRunner(settings, jobs)
-        rows = runner.run(source)
+        if track:
+            from .tracking import SequenceTracker, TrackingPolicy
+
+            policy = track if isinstance(track, TrackingPolicy) else None
+            tracker = SequenceTracker(settings.build(), policy)
+            rows = tracker.run(runner.run(source, measurements=True))
+        else:
+            rows = runner.run(source)
         last_sync = time.monotonic()
         try:
             for row in rows:
@@ -798,6 +859,7 @@ def run_campaign(inputs, settings: DetectorSettings, *, tables=(), jobs: int | N
                     t.append(row)
                 summary.measured += 1
                 summary._count(row_status(row))
+                summary.tracked += bool(row["tracked"])
                 if on_row is not None:
                     on_row(row)
                 now = time.monotonic()

@@ -189,7 +189,8 @@ def _cmd_measure(args) -> int:
         old_term = None
     try:
         summary = campaign.run_campaign(paths, settings, tables=tables, jobs=args.jobs,
-                                        dask=args.dask, on_row=on_row, progress=progress)
+                                        dask=args.dask, track=args.track, on_row=on_row,
+                                        progress=progress)
     except KeyboardInterrupt:
         progress.clear()
         where = "; ".join(f"{t.rows_written} rows are in {t.path}" for t in tables)
@@ -210,7 +211,7 @@ def _human(row: dict) -> str:
         return (f"{name}: x = {row['x']:.4f} {row['unit']}, y = {row['y']:.4f} {row['unit']}, "
                 f"theta = {row['theta']:.6f} rad, pixel size = {row['pixel_size']:.6f} "
                 f"{row['unit']}/px (u(x) = {row['u_x']:.2g}, u(y) = {row['u_y']:.2g} "
-                f"{row['unit']})")
+                f"{row['unit']})" + (", tracked" if row["tracked"] else ""))
     return f"{name}: not valid: {row['reason']}"
 
 
@@ -329,8 +330,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="image files, folders, glob patterns, TIFF stacks, videos")
     _add_target_options(m)
     m.add_argument("--mirrored", action="store_true", help="the target is seen from its back")
-    m.add_argument("--polarity", choices=("auto", "bright", "dark"), default="auto",
-                   help="bright dots on dark, dark on bright, or decide per image")
+    m.add_argument("--polarity", choices=("auto", "bright", "dark"), default="bright",
+                   help="bright dots on dark (default), dark on bright, or decide per image "
+                        "(auto: not safe under very strong defocus, see docs/DECODER.md)")
     out = m.add_mutually_exclusive_group()
     out.add_argument("--json", action="store_true", help="one JSON object per image")
     out.add_argument("--csv", metavar="FILE", help="write a CSV table (resumable)")
@@ -343,6 +345,10 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--dask", metavar="ADDRESS",
                    help="measure on the Dask cluster of this scheduler, e.g. "
                    "tcp://10.0.0.1:8786 (optional 'dask' extra)")
+    m.add_argument("--track", action="store_true",
+                   help="in sequences (stacks, videos, a folder's images), carry the absolute "
+                   "position over frames whose code cannot be read when their phase follows "
+                   "on from the frames before (tracked rows; see docs/CAMPAIGNS.md)")
     m.set_defaults(func=_cmd_measure)
 
     r = sub.add_parser("render", help="render the camera image of a target at a pose")
@@ -393,7 +399,7 @@ def _parser() -> argparse.ArgumentParser:
     ins.add_argument("image", metavar="IMAGE", help="an image, TIFF stack or video")
     _add_target_options(ins)
     ins.add_argument("--mirrored", action="store_true", help="the target is seen from its back")
-    ins.add_argument("--polarity", choices=("auto", "bright", "dark"), default="auto")
+    ins.add_argument("--polarity", choices=("auto", "bright", "dark"), default="bright")
     ins.add_argument("--frame", type=int, default=0, help="frame of a stack or video")
     ins.add_argument("-o", "--output", help="OUT.png|svg|pdf (default: IMAGE-inspect.png)")
     ins.set_defaults(func=_cmd_inspect)

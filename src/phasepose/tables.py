@@ -37,8 +37,10 @@ __all__ = [
 #: stack or a video (empty when the file does not say).  ``u_*`` are the
 #: standard uncertainties, ``bit_errors_*`` the decoded bits that disagree
 #: with the code at the decoded place, ``margin_*`` that place's log-odds
-#: (nats) over the second best.  ``tracked`` is reserved for tracking
-#: (always False for now).
+#: (nats) over the second best.  ``tracked`` says that the position was
+#: carried over from the previous frames by phase continuity (``measure
+#: --track``, :mod:`phasepose.tracking`), not decoded from the frame's code:
+#: its ``bit_errors_*`` and ``margin_*`` are then empty.
 COLUMNS = ("file", "found", "valid", "x", "y", "theta", "pixel_size", "unit",
            "u_x", "u_y", "u_theta", "frame", "time", "bit_errors_x", "bit_errors_y",
            "margin_x", "margin_y", "tracked", "reason")
@@ -70,8 +72,12 @@ def _one_line(text: str) -> str:
 
 
 def measurement_row(file: str, frame: int, time_s: float | None, m) -> dict:
-    """The table row of one :class:`~phasepose.measurement.Measurement`."""
-    codes = {c.axis: c for c in m.bits}
+    """The table row of one :class:`~phasepose.measurement.Measurement`.
+
+    A tracked measurement (:meth:`~phasepose.Detector.track`) has no bits of
+    its own: its ``bit_errors_*`` and ``margin_*`` are empty.
+    """
+    codes = {} if m.tracked else {c.axis: c for c in m.bits}
     row = {"file": file, "found": bool(m.found), "valid": bool(m.valid), "x": _num(m.x),
            "y": _num(m.y), "theta": _num(m.theta), "pixel_size": _num(m.pixel_size),
            "unit": m.unit, "u_x": _num(m.uncertainty.x), "u_y": _num(m.uncertainty.y),
@@ -81,7 +87,7 @@ def measurement_row(file: str, frame: int, time_s: float | None, m) -> dict:
         row["bit_errors_" + axis] = None if c is None or c.disagreements is None \
             else int(c.disagreements)
         row["margin_" + axis] = None if c is None else _num(c.margin)
-    row["tracked"] = False
+    row["tracked"] = bool(m.tracked)
     row["reason"] = None if m.reason is None else _one_line(m.reason)
     return row
 

@@ -2,14 +2,19 @@
 
 Protocol: a random pose over the whole target, measured noise-free for the
 reference bits; then three progressions of 100 images each (one trial each,
-``trial = 3 pose + case``), step ``k`` at ``t = k / 99``:
+``trial = 3 pose + case``), step ``k`` at ``t = k / 99``, from the nominal
+camera (grey levels 0 - 3754 of 12 bits, shot and read noise) to beyond
+what decodes:
 
-* ``noise``: white noise of standard deviation ``1 + 999 t`` grey levels
-  (up to 27 % of the 0 - 3754 dynamics) over the nominal camera;
-* ``light``: a non-uniform illumination of amplitude ``0.98 t`` (the
-  darkest part of the image gets 2 % of the light) with the nominal noise;
-* ``noise+light``: both, illumination ``0.98 t`` and white noise
-  ``1 + 499 t``.
+* ``noise``: white noise of standard deviation ``1 + 2999 t`` grey levels
+  (up to 80 % of the dynamics, clipped by the 12-bit range as a camera is);
+* ``light``: poor and uneven light: the dot level falls to
+  ``3754 (1 - 0.99 t)`` (1 % of the dynamics at the end) under a
+  non-uniform illumination of amplitude ``0.95 t``, with the sensor's own
+  shot and read noise;
+* ``noise+light``: both: the dot level falls to ``3754 (1 - 0.9 t)``
+  under illumination ``0.95 t``, with white noise ``1 + 749 t`` (twice the
+  remaining dynamics at the end).
 
 Every image has its own noise and illumination bump.  Every coding line of
 every image is recorded with its coding ratio and LLR (``Measurement.bits``)
@@ -27,7 +32,8 @@ import numpy as np
 
 from ..detector import Detector
 from ..simulator import render
-from .common import TARGET, camera, is_right, random_pose, trial_rng
+from .common import NOMINAL, TARGET, camera, is_right, random_pose, trial_rng
+from .occlusion import _reason_kind
 from .runner import Experiment, Summary
 
 __all__ = ["EXPERIMENT", "CASES", "STEPS", "run_trial", "summarise"]
@@ -46,12 +52,14 @@ FIELDS = ("pose", "case", "step", "read_noise", "illumination", "render_seed", "
 def degradations(case: str, step: int):
     """The camera of step ``step`` of a progression."""
     t = step / (STEPS - 1)
+    white = NOMINAL.white_level
     if case == "noise":
-        return camera(read_noise=1.0 + 999.0 * t)
+        return camera(read_noise=1.0 + 2999.0 * t)
     if case == "light":
-        return camera(illumination=0.98 * t)
+        return camera(white=white * (1 - 0.99 * t), illumination=0.95 * t)
     if case == "noise+light":
-        return camera(illumination=0.98 * t, read_noise=1.0 + 499.0 * t)
+        return camera(white=white * (1 - 0.9 * t), illumination=0.95 * t,
+                      read_noise=1.0 + 749.0 * t)
     raise ValueError(f"unknown case {case!r}: use one of {', '.join(CASES)}")
 
 
@@ -160,7 +168,11 @@ def summarise(rows, config, trials) -> Summary:
     for case in CASES:
         ci = [r for r in images if r["case"] == case]
         cc = [r for r in comp if r["case"] == case]
-        per_case[case] = {"images": len(ci), "right": sum(bool(r["right"]) for r in ci),
+        fails = sorted(r["step"] for r in ci if not r["right"])
+        first = fails[0] if fails else None
+        per_case[case] = {"first_failure_step": first,
+                          "first_failure": _describe(degradations(case, first)) if fails else "-",
+                          "images": len(ci), "right": sum(bool(r["right"]) for r in ci),
                           "wrong_valid": sum(bool(r["wrong_valid"]) for r in ci),
                           "bits": len(cc), "wrong_bits": sum(r["bit"] != r["ref_bit"] for r in cc)}
     fig["cases"] = per_case
@@ -182,17 +194,23 @@ def summarise(rows, config, trials) -> Summary:
         f"erasure, not an error): {fig['erasures']}; lines that could not be matched to the "
         f"reference (the run's span changed in an image not decoded right): {fig['unaligned']}.",
         "",
-        "| case | images | decoded right | wrong valid | bits compared | wrong bits |",
-        "|---|---|---|---|---|---|",
+        "| case | images | decoded right | first not decoded right at | wrong valid | "
+        "bits compared | wrong bits |",
+        "|---|---|---|---|---|---|---|",
     ]
     for case, c in per_case.items():
-        text.append(f"| {case} | {c['images']} | {c['right']} | {c['wrong_valid']} | "
+        step = "-" if c["first_failure_step"] is None else \
+            f"step {c['first_failure_step']} ({c['first_failure']})"
+        text.append(f"| {case} | {c['images']} | {c['right']} | {step} | {c['wrong_valid']} | "
                     f"{c['bits']} | {c['wrong_bits']} |")
     failed = [r for r in images if not r["right"]]
     if failed:
-        text += ["", "Images not decoded right:", ""]
-        text += [f"- {r['case']} step {r['step']} (noise {r['read_noise']:.0f}, light "
-                 f"{r['illumination']:.2f}): {r['reason'] or 'valid but wrong'}" for r in failed]
+        text += ["", f"Images not decoded right ({len(failed)}), by reason:", ""]
+        kinds = {}
+        for r in failed:
+            key = _reason_kind(r["reason"]) or "valid but wrong"
+            kinds[key] = kinds.get(key, 0) + 1
+        text += [f"- {k}: {v}" for k, v in sorted(kinds.items(), key=lambda kv: -kv[1])]
     critical = [f"trial {r['trial']} {r['case']} step {r['step']} render seed {r['render_seed']} "
                 f"pose x={r['x_true']!r} y={r['y_true']!r} theta={r['theta_true']!r} "
                 f"mirrored={r['mirrored']}" for r in images if r["wrong_valid"]]
@@ -201,6 +219,11 @@ def summarise(rows, config, trials) -> Summary:
     return Summary(fig, "\n".join(text), critical)
 
 
+def _describe(d) -> str:
+    return (f"dots at {d.white_level:.0f} grey levels, illumination {d.illumination:.2f}, "
+            f"white noise {d.read_noise:.0f}")
+
+
 EXPERIMENT = Experiment(
     name="noise-light", title="Noise and non-uniform illumination (paper Section IV-D)",
-    fields=FIELDS, run_trial=run_trial, summarise=summarise, default_trials=3)
+    fields=FIELDS, run_trial=run_trial, summarise=summarise, default_trials=3, protocol=2)

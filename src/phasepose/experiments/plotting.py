@@ -15,7 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["plot", "has_plot"]
+__all__ = ["plot", "has_plot", "compare_occlusion"]
 
 
 def has_plot(name: str) -> bool:
@@ -41,9 +41,9 @@ def _occlusion(rows, config):
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     ax.plot(f, [lv["success"] * 100 for lv in table], "o-", label="success (valid and right)")
     ax.plot(f, [lv["valid"] * 100 for lv in table], "s--", ms=3, label="valid")
-    wrong = [(x, lv["wrong_valid"]) for x, lv in zip(f, table) if lv["wrong_valid"]]
+    wrong = [x for x, lv in zip(f, table, strict=True) if lv["wrong_valid"]]
     if wrong:
-        ax.plot(*zip(*[(x, 0) for x, _ in wrong]), "rx", ms=10, label="wrong valid (critical)")
+        ax.plot(wrong, [0] * len(wrong), "rx", ms=10, label="wrong valid (critical)")
     for lim, style, label in ((PAPER["all_right_up_to"], ":", "paper: 100 % up to"),
                               (PAPER["ninety_up_to"], "-.", "paper: 90 % up to")):
         ax.axvline(lim * 100, color="grey", ls=style, lw=1, label=f"{label} {lim:.0%}")
@@ -55,6 +55,25 @@ def _occlusion(rows, config):
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower left")
     return fig
+
+
+def compare_occlusion(runs: dict, path, title: str = "Occlusion") -> None:
+    """Success against occlusion of several runs (label -> CSV rows) on one figure."""
+    from .occlusion import PAPER, levels
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for label, rows in runs.items():
+        table = levels(rows)
+        ax.plot([lv["achieved"] * 100 for lv in table], [lv["success"] * 100 for lv in table],
+                "o-", ms=4, label=label)
+    ax.plot([PAPER["all_right_up_to"] * 100, PAPER["ninety_up_to"] * 100], [100, 90], "k*",
+            ms=10, label="paper: 100 % up to 15 %, 90 % up to 55 %")
+    ax.set(xlabel="occluded fraction of the image (%)", ylabel="success (%)", ylim=(-3, 103),
+           xlim=(0, 100), title=title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower left")
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
 
 
 def _noise_light(rows, config):
@@ -108,7 +127,7 @@ def _resolution(rows, config):
 
     crb = bounds(config)
     fig, axes = plt.subplots(1, 2, figsize=(9.6, 4.2))
-    for ax, c in zip(axes, CONDITIONS):
+    for ax, c in zip(axes, CONDITIONS, strict=True):
         sel = [r for r in rows if r["condition"] == c]
         ex = np.array([r["error_x_px"] for r in sel], float)
         ey = np.array([r["error_y_px"] for r in sel], float)

@@ -139,6 +139,8 @@ def run(experiment: Experiment, *, trials: int | None = None, seed: int = 0, siz
     columns = _KEY_FIELDS + tuple(experiment.fields)
     _check_meta(meta_path, config, columns)
 
+    # The source is stamped before any trial runs: the code imported now is what runs.
+    version = _code_version()
     done = _complete_trials(csv_path, columns)
     _rewrite(csv_path, columns, [r for i in sorted(done) for r in done[i]])
     todo = [i for i in range(trials) if i not in done]
@@ -170,7 +172,7 @@ def run(experiment: Experiment, *, trials: int | None = None, seed: int = 0, siz
                f"--size {size}")
     text = (f"# {experiment.title}\n\n`{command}` (protocol {config.protocol}; "
             f"{len(rows)} rows in `{csv_path.name}`; {plot_note}; phasepose "
-            f"{_code_version()})\n\n{summary.markdown}\n")
+            f"{version})\n\n{summary.markdown}\n")
     atomic_write(stem.with_suffix(".md"), text)
     return summary
 

@@ -44,10 +44,13 @@ __all__ = [
     "CodingLines",
     "coding_lines",
     "DOT_LLR_CLIP",
+    "UNDECIDED_LLR",
 ]
 
 #: Largest |LLR| (nats) one coding dot may contribute to its line's decision.
 DOT_LLR_CLIP = 3.0
+#: Lines with |LLR| (nats) below this are undecided (odds under e : 1).
+UNDECIDED_LLR = 1.0
 
 _CENTRE_SITE = math.pi / 3  # eq. (4)
 _BACKGROUND_SITE = 3 * math.pi / 4  # eq. (5)
@@ -360,6 +363,12 @@ class CodingLines:
         """Hard decisions (eq. 17): 1 where the LLR is positive."""
         return (self.llr > 0).astype(np.uint8)
 
+    @property
+    def decided(self) -> np.ndarray:
+        """Lines whose |LLR| reaches :data:`UNDECIDED_LLR`; the others are
+        coin flips, left out of the placement and reported as undecided."""
+        return np.abs(self.llr) >= UNDECIDED_LLR
+
     def locate(self, depth: int) -> CodeMatch | None:
         """Place the run in the code by maximum likelihood (None if too few lines)."""
         if self.groups.size == 0:
@@ -369,7 +378,7 @@ class CodingLines:
         weight = np.zeros(span)
         idx = self.groups - self.groups[0]
         run[idx] = self.bits
-        weight[idx] = np.abs(self.llr)
+        weight[idx] = np.where(self.decided, np.abs(self.llr), 0.0)
         return locate_run(run, depth, weight)
 
 
@@ -437,7 +446,11 @@ def coding_lines(th: Thumbnails, sync: GlobalCell) -> tuple[CodingLines, CodingL
     # their cell's background.
     lit = (present - ref_bg[..., None])[(n_present > 0) & np.isfinite(present)
                                         & np.isfinite(ref_bg)[..., None]]
-    hidden = float(np.mean(lit < 0.5 * typical)) if lit.size and typical > 0 else 0.0
+    dark = float(np.mean(lit < 0.5 * typical)) if lit.size and typical > 0 else 0.0
+    # Noise alone darkens that many lit dots (a dot minus its background has
+    # twice the variance of one site): only the excess is hidden.
+    by_noise = 0.5 * math.erfc(0.5 * typical / (2.0 * sigma)) if typical > 0 else 0.0
+    hidden = max(0.0, dark - by_noise) / max(1e-9, 1.0 - by_noise)
     eps = min(max(hidden, 0.01), 0.9)
 
     def axis_lines(coding, coding_n, fg_ref, bg_ref, g_min, k_of_group, sign, corner):

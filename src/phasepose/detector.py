@@ -390,7 +390,7 @@ class Detector:
         llr = np.zeros(span)
         if span:
             idx = ln.groups - ln.groups[0]
-            decided = np.abs(ln.llr) > 0
+            decided = ln.decided
             bits[idx[decided]] = ln.bits[decided]
             ratios[idx] = ln.ratio
             llr[idx] = ln.llr

@@ -43,6 +43,13 @@ FIELDS = ("condition", "frame", "render_seed", "valid", "right", "error_x_px", "
           "error_theta", "u_x_px", "u_theta", "pcc_x_px", "pcc_y_px", "measure_s", "pcc_s")
 
 
+
+def _median_or_nan(values) -> float:
+    """Median of the finite values, NaN when there is none."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    return float(np.median(v)) if v.size else float("nan")
+
 def the_pose(seed: int, size: int):
     """The one pose of a run."""
     return random_pose(trial_rng(seed, 0, 7), size)
@@ -135,7 +142,8 @@ def summarise(rows, config, trials) -> Summary:
              "crb_x_px": b.x_px, "crb_y_px": b.y_px, "crb_theta": b.theta,
              "median_u_x_px": float(np.nanmedian([r["u_x_px"] for r in sel])),
              "measure_s": float(np.median([r["measure_s"] for r in sel])),
-             "pcc_s": float(np.nanmedian([r["pcc_s"] for r in sel]))}
+             # NaN without scikit-image (no cross-correlation was timed).
+             "pcc_s": _median_or_nan([r["pcc_s"] for r in sel])}
         f["ratio_x"] = f["std_x_px"] / b.x_px
         f["ratio_y"] = f["std_y_px"] / b.y_px
         f["ratio_theta"] = f["std_theta"] / b.theta

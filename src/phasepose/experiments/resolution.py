@@ -43,7 +43,6 @@ FIELDS = ("condition", "frame", "render_seed", "valid", "right", "error_x_px", "
           "error_theta", "u_x_px", "u_theta", "pcc_x_px", "pcc_y_px", "measure_s", "pcc_s")
 
 
-
 def _median_or_nan(values) -> float:
     """Median of the finite values, NaN when there is none."""
     v = np.asarray(values, dtype=float)

@@ -453,7 +453,7 @@ def coding_lines(th: Thumbnails, sync: GlobalCell) -> tuple[CodingLines, CodingL
     hidden = max(0.0, dark - by_noise) / max(1e-9, 1.0 - by_noise)
     eps = min(max(hidden, 0.01), 0.9)
 
-    def axis_lines(coding, coding_n, fg_ref, bg_ref, g_min, k_of_group, sign, corner):
+    def axis_lines(coding, coding_n, fg_ref, bg_ref, g_min, sign, corner):
         # coding: [m_axis, m_other, 2] intensities of the two coding dots per cell.
         contrast = fg_ref - bg_ref
         ok = (coding_n > 0) & np.isfinite(coding) & np.isfinite(contrast)[..., None] \
@@ -485,10 +485,10 @@ def coding_lines(th: Thumbnails, sync: GlobalCell) -> tuple[CodingLines, CodingL
 
     c1 = np.stack([fg[..., 1, 0], fg[..., 1, 2]], axis=-1)
     n1 = np.stack([cnt[..., 1, 0], cnt[..., 1, 2]], axis=-1)
-    lines1 = axis_lines(c1, n1, ref_fg, ref_bg, g1_min, None, sync.sign[0], sync.corner[0])
+    lines1 = axis_lines(c1, n1, ref_fg, ref_bg, g1_min, sync.sign[0], sync.corner[0])
     c2 = np.stack([fg[..., 0, 1], fg[..., 2, 1]], axis=-1).transpose(1, 0, 2)
     n2 = np.stack([cnt[..., 0, 1], cnt[..., 2, 1]], axis=-1).transpose(1, 0, 2)
-    lines2 = axis_lines(c2, n2, ref_fg.T, ref_bg.T, g2_min, None, sync.sign[1], sync.corner[1])
+    lines2 = axis_lines(c2, n2, ref_fg.T, ref_bg.T, g2_min, sync.sign[1], sync.corner[1])
     diag = {"sigma": sigma, "typical_contrast": typical, "hidden": eps, "fg": fg, "cnt": cnt,
             "ref_fg": ref_fg, "ref_bg": ref_bg, "g_min": (g1_min, g2_min)}
     return lines1, lines2, diag

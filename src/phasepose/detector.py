@@ -184,7 +184,7 @@ class Detector:
         diag = base.pop("diagnostics")
         diag.update({"peak_strength": peaks.strength, "fit_rms": (p1.rms, p2.rms),
                      "periods_px": (p1.period, p2.period), "axis_skew": skew})
-        period_px = float(np.pi / np.linalg.norm(g1) + np.pi / np.linalg.norm(g2))
+        period_px = _period_px(planes)
         if skew > self.policy.max_axis_skew or abs(p1.period / p2.period - 1) > 0.1:
             return Measurement(False, False, reason="the two spectral peaks do not form a "
                                f"square lattice (axes {math.degrees(math.pi / 2 - skew):.1f} "
@@ -275,9 +275,7 @@ class Detector:
         shape = img.shape
         prepared, _ = phase.prepare(img)
         spec = phase.spectrum(prepared, workers=self.workers)
-        dot_fraction = self.target.dot_size / self.target.period
-        lobes = [phase.lobe(spec, shape, f, self.bandwidth * math.hypot(*f) / 3.0,
-                            dot_fraction=dot_fraction) for f in state.freqs]
+        lobes = [self._lobe(spec, shape, f) for f in state.freqs]
         planes = phase.fit_phase_planes(lobes, state.freqs, model=self.phase_model)
         if planes is None:
             return self.measure(img)
@@ -292,18 +290,14 @@ class Detector:
         planes = tuple(moved)
         pose = state.frame.pose(planes, self.target.period, state.offsets)
         if state.correction:
-            for key in ("x", "y", "pixel_size"):
-                pose[key] -= state.correction[key]
-            pose["theta"] = wrap_angle(pose["theta"] - state.correction["theta"])
-            pose["fine"] = tuple(v % (3 * self.target.period) for v in (pose["x"], pose["y"]))
+            pose = _corrected(pose, state.correction, self.target.period)
         unc = Uncertainty(x=pose["u_x"], y=pose["u_y"], theta=_theta_uncertainty(planes),
                           pixel_size=previous.uncertainty.pixel_size)
         diag = {"fit_rms": (planes[0].rms, planes[1].rms), "refine_correction": state.correction,
                 "track_state": replace(state, freqs=tuple(pl.frequency for pl in planes),
                                        c=tuple(pl.c for pl in planes),
                                        amplitude=tuple(pl.amplitude for pl in planes))}
-        period_px = float(np.pi / np.linalg.norm(planes[0].mean_gradient())
-                          + np.pi / np.linalg.norm(planes[1].mean_gradient()))
+        period_px = _period_px(planes)
         return Measurement(True, True, x=pose["x"], y=pose["y"], theta=pose["theta"],
                            pixel_size=pose["pixel_size"], unit=self.target.unit,
                            mirrored=self.mirrored, uncertainty=unc, bits=previous.bits,
@@ -338,23 +332,15 @@ class Detector:
         m_planes = tuple(replace(m, c=pl.c + math.remainder(m.c - pl.c, 2 * math.pi))
                          for m, pl in zip(m_planes, planes))
         m_pose = frame.pose(m_planes, self.target.period, offsets)
-        out = dict(pose)
-        corr = {}
-        for key in ("x", "y", "pixel_size"):
-            corr[key] = m_pose[key] - (model_pose.x if key == "x" else model_pose.y
-                                       if key == "y" else model_pose.pixel_size)
-            out[key] = pose[key] - corr[key]
+        corr = {"x": m_pose["x"] - model_pose.x, "y": m_pose["y"] - model_pose.y,
+                "pixel_size": m_pose["pixel_size"] - model_pose.pixel_size,
+                "theta": math.remainder(m_pose["theta"] - model_pose.theta, 2 * math.pi)}
         # The bias is a few thousandths of a pixel; a correction of more than
         # a twentieth means the model measurement went wrong: keep the
         # unrefined pose rather than move it by that much.
         if max(abs(corr["x"]), abs(corr["y"])) > 0.05 * pose["pixel_size"]:
             return {**pose, "correction": None}
-        corr["theta"] = math.remainder(m_pose["theta"] - model_pose.theta, 2 * math.pi)
-        out["theta"] = wrap_angle(pose["theta"] - corr["theta"])
-        p = self.target.period
-        out["fine"] = tuple(v % (3 * p) for v in (out["x"], out["y"]))
-        out["correction"] = corr
-        return out
+        return {**_corrected(pose, corr, self.target.period), "correction": corr}
 
     # ------------------------------------------------------------------
     def _phase_planes(self, spec, shape, peaks):
@@ -369,16 +355,18 @@ class Detector:
         samples, :func:`phasepose.phase.start_gradient`), and the lobe that
         is fitted is filtered there.
         """
-        dot_fraction = self.target.dot_size / self.target.period
         lobes, freqs = [], []
         for f in (peaks.f1, peaks.f2):
-            first = phase.lobe(spec, shape, f, self.bandwidth * math.hypot(*f) / 3.0,
-                               dot_fraction=None, cut=2.0)
+            first = self._lobe(spec, shape, f, dot_fraction=None, cut=2.0)
             f = np.array(phase.start_gradient(first)) / (2 * np.pi)
-            lobes.append(phase.lobe(spec, shape, f, self.bandwidth * math.hypot(*f) / 3.0,
-                                    dot_fraction=dot_fraction))
+            lobes.append(self._lobe(spec, shape, f))
             freqs.append(f)
         return tuple(lobes), phase.fit_phase_planes(lobes, freqs, model=self.phase_model)
+
+    def _lobe(self, spec, shape, f, **options):
+        """The band-pass lobe at ``f`` with this detector's bandwidth and dot size."""
+        options.setdefault("dot_fraction", self.target.dot_size / self.target.period)
+        return phase.lobe(spec, shape, f, self.bandwidth * math.hypot(*f) / 3.0, **options)
 
     def _locate(self, name: str, ln: decoding.CodingLines):
         """Place one axis's run in the code; return its AxisCode, a reason if
@@ -415,6 +403,21 @@ class Detector:
             return code, (f"{name}: {match.disagreements} decoded bits disagree with the "
                           f"code, more than the {radius} it can correct"), None
         return code, None, match.start - int(ln.groups[0])
+
+
+def _corrected(pose: dict, corr: dict, period: float) -> dict:
+    """The pose less a bias correction (x, y, pixel size, theta), fine part recomputed."""
+    out = dict(pose)
+    for key in ("x", "y", "pixel_size"):
+        out[key] = pose[key] - corr[key]
+    out["theta"] = wrap_angle(pose["theta"] - corr["theta"])
+    out["fine"] = tuple(v % (3 * period) for v in (out["x"], out["y"]))
+    return out
+
+
+def _period_px(planes) -> float:
+    """Mean lattice period (pixels) over the central half of the field, both axes."""
+    return float(sum(np.pi / np.linalg.norm(pl.mean_gradient()) for pl in planes))
 
 
 @dataclass(frozen=True)

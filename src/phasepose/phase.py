@@ -216,10 +216,6 @@ def spectrum(prepared: np.ndarray, workers: int | None = None) -> np.ndarray:
     return sfft.rfft2(prepared, workers=workers)
 
 
-def _signed_rows(h: int) -> np.ndarray:
-    return sfft.fftfreq(h, 1.0 / h)
-
-
 def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
                        max_period: float = 40.0, candidates: int = 16) -> LatticePeaks | None:
     """Find the two fundamental peaks of the dot lattice.

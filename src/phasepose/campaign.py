@@ -103,12 +103,13 @@ class DetectorSettings:
     descriptor: str
     mirrored: bool = False
     polarity: str = "bright"
+    profile: bool = False
 
     @classmethod
-    def from_target(cls, target, *, mirrored: bool = False,
-                    polarity: str = "bright") -> "DetectorSettings":
+    def from_target(cls, target, *, mirrored: bool = False, polarity: str = "bright",
+                    profile: bool = False) -> "DetectorSettings":
         return cls(json.dumps(target.to_descriptor(), sort_keys=True, ensure_ascii=False),
-                   bool(mirrored), polarity)
+                   bool(mirrored), polarity, bool(profile))
 
     @property
     def target(self):
@@ -120,7 +121,8 @@ class DetectorSettings:
         """A new detector with these settings."""
         from .detector import Detector
 
-        return Detector(self.target, mirrored=self.mirrored, polarity=self.polarity)
+        return Detector(self.target, mirrored=self.mirrored, polarity=self.polarity,
+                        profile=self.profile)
 
 
 # -- frames ------------------------------------------------------------------------

@@ -153,7 +153,8 @@ def _cmd_measure(args) -> int:
     if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs must be at least 1, got {args.jobs}")
     settings = campaign.DetectorSettings.from_target(target, mirrored=args.mirrored,
-                                                     polarity=args.polarity)
+                                                     polarity=args.polarity,
+                                                     profile=args.profile)
     paths = campaign.expand_inputs(args.images)  # ValueError: exit 2
     tables = []
     try:
@@ -333,6 +334,9 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--polarity", choices=("auto", "bright", "dark"), default="bright",
                    help="bright dots on dark (default), dark on bright, or decide per image "
                         "(auto: not safe under very strong defocus, see docs/DECODER.md)")
+    m.add_argument("--profile", action="store_true",
+                   help="add the dot-profile fit: 2 to 3 times finer static resolution on "
+                        "noisy images, near the Cramer-Rao bound (docs/ROBUSTNESS.md)")
     out = m.add_mutually_exclusive_group()
     out.add_argument("--json", action="store_true", help="one JSON object per image")
     out.add_argument("--csv", metavar="FILE", help="write a CSV table (resumable)")

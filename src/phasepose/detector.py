@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from . import decoding, phase
+from . import decoding, dotprofile, phase
 from .frames import wrap_angle
 from .measurement import AxisCode, Measurement, Uncertainty
 from .sequence import code_bits
@@ -82,6 +82,16 @@ class Detector:
         the mean over the central half of the field, the region on which the
         published reference implementation defines them (for planes, the
         same everywhere).
+    profile : bool
+        After a valid decoding, refine the phase planes by a fit of the
+        symmetric dot profile to every pixel of every present dot, weighted
+        by its noise (:func:`phasepose.dotprofile.fit_profile`): the
+        resolution step.  On noise-limited images its standard deviations
+        are 2 to 3 times smaller than those of the lobes' planes, near the
+        Cramér-Rao bound (``docs/ROBUSTNESS.md``).  Off by default: its own
+        bias on noise-free images is up to about 4e-4 pixel on small images
+        (256 pixels at 6 pixels per period), against 7e-5 for the default,
+        and it costs about 0.1 s at 1024 x 1024.
     refine : bool
         After a valid decoding, measure an exact rendering of the target at
         the measured pose and subtract the bias this reveals (see
@@ -104,7 +114,8 @@ class Detector:
 
     def __init__(self, target: Target, *, mirrored: bool = False, polarity: str = "bright",
                  bandwidth: float = 0.35, period_range: tuple[float, float] = (4.0, 40.0),
-                 phase_model: str = "radial", refine: bool = True, max_step: float = 0.25,
+                 phase_model: str = "radial", profile: bool = False, refine: bool = True,
+                 max_step: float = 0.25,
                  policy: DecodingPolicy | None = None, workers: int | None = None):
         if not isinstance(target, Target):
             raise ValueError(f"target must be a phasepose.Target, got {type(target).__name__}")
@@ -127,6 +138,7 @@ class Detector:
             raise ValueError(f"phase model must be one of {', '.join(phase.PHASE_MODELS)}, "
                              f"got {phase_model!r}")
         self.phase_model = phase_model
+        self.profile = bool(profile)
         self.refine = bool(refine)
         if not (isinstance(max_step, (int, float)) and 0 < max_step < 0.5):
             raise ValueError(f"max_step must be between 0 and 0.5 period, got {max_step!r}")
@@ -228,6 +240,12 @@ class Detector:
             offsets[name] = offset
             if why:
                 reasons.append(why)
+        fit = None
+        if not reasons and self.profile:
+            planes, fit = self._profiled(img, planes, frame, offsets)
+            diag["profile"] = None if fit is None else {
+                "bins": fit.bins, "tiles": fit.tiles, "chi2": fit.chi2, "noise": fit.noise,
+                "correction_px": tuple(float(v) * period_px for v in fit.correction[[0, 3]])}
         pose = frame.pose(planes, self.target.period, offsets)
         unc = Uncertainty(x=pose["u_x"], y=pose["u_y"], theta=_theta_uncertainty(planes),
                           pixel_size=pose["pixel_size"] * 0.5 * math.hypot(
@@ -239,7 +257,7 @@ class Detector:
             return Measurement(valid=False, reason="; ".join(reasons), **found_base)
         correction = None
         if self.refine:
-            pose = self._refine(pose, planes, peaks, frame, offsets, shape)
+            pose = self._refine(pose, planes, peaks, frame, offsets, shape, fit)
             found_base.update(theta=pose["theta"], pixel_size=pose["pixel_size"],
                               fine=pose["fine"])
             correction = diag["refine_correction"] = pose["correction"]
@@ -288,6 +306,8 @@ class Detector:
                 return self.measure(img)
             moved.append(replace(pl, c=c_prev + step))
         planes = tuple(moved)
+        if self.profile:
+            planes, _ = self._profiled(img, planes, state.frame, state.offsets)
         pose = state.frame.pose(planes, self.target.period, state.offsets)
         if state.correction:
             pose = _corrected(pose, state.correction, self.target.period)
@@ -304,7 +324,7 @@ class Detector:
                            fine=pose["fine"], period_px=period_px, image_shape=shape,
                            tracked=True, diagnostics=diag)
 
-    def _refine(self, pose, planes, peaks, frame, offsets, shape):
+    def _refine(self, pose, planes, peaks, frame, offsets, shape, fit=None):
         """Remove the estimator's own bias, computed on the model image.
 
         The phase step is biased by what the Fourier model leaves out: the
@@ -327,6 +347,16 @@ class Detector:
         _, m_planes = self._phase_planes(spec, shape, peaks)
         if m_planes is None:
             return {**pose, "correction": None}
+        if fit is not None:
+            # The model at the image's grey levels, weighted as the image was,
+            # so that the profile step errs on both alike.
+            _, _, low, high = fit.noise
+            if high > low:
+                model = low + (high - low) * model
+            m_planes, m_fit = self._profiled(model, m_planes, frame, offsets, bins=fit.bins,
+                                             tiles=fit.tiles, noise=fit.noise)
+            if m_fit is None:
+                return {**pose, "correction": None}
         # The model's phases are only known modulo 2 pi: take each the turn
         # nearest the measured one, which the model was rendered from.
         m_planes = tuple(replace(m, c=pl.c + math.remainder(m.c - pl.c, 2 * math.pi))
@@ -362,6 +392,20 @@ class Detector:
             lobes.append(self._lobe(spec, shape, f))
             freqs.append(f)
         return tuple(lobes), phase.fit_phase_planes(lobes, freqs, model=self.phase_model)
+
+    def _profiled(self, image, planes, frame, offsets, **options):
+        """The planes refined by the profile step, and its fit (None: kept as they were)."""
+        def present(n1, n2):
+            n = (n1, n2)
+            cols = frame.sign[frame.x_axis] * (n[frame.x_axis] - frame.corner[frame.x_axis]) \
+                + 3 * offsets["x"]
+            rows = frame.sign[frame.y_axis] * (n[frame.y_axis] - frame.corner[frame.y_axis]) \
+                + 3 * offsets["y"]
+            return self.target.dot_present(rows, cols)
+
+        fit = dotprofile.fit_profile(image, planes, present,
+                                     shift=0.0 if frame.polarity > 0 else 0.5, **options)
+        return (planes, None) if fit is None else (fit.planes, fit)
 
     def _lobe(self, spec, shape, f, **options):
         """The band-pass lobe at ``f`` with this detector's bandwidth and dot size."""

@@ -40,7 +40,9 @@ TARGETS = {"crb_ratio": 1.3}
 UPSAMPLE = 1000
 
 FIELDS = ("condition", "frame", "render_seed", "valid", "right", "error_x_px", "error_y_px",
-          "error_theta", "u_x_px", "u_theta", "pcc_x_px", "pcc_y_px", "measure_s", "pcc_s")
+          "error_theta", "u_x_px", "u_theta", "pcc_x_px", "pcc_y_px", "measure_s", "pcc_s",
+          "profile_valid", "profile_right", "profile_error_x_px", "profile_error_y_px",
+          "profile_error_theta", "profile_u_x_px", "profile_u_theta", "profile_s")
 
 
 def _median_or_nan(values) -> float:
@@ -88,22 +90,35 @@ def run_trial(spec) -> list[dict]:
     rows = []
     for condition in CONDITIONS:
         pose, seed, image = _frame(cfg, condition, spec.index)
-        det = Detector(TARGET, mirrored=pose.mirrored)
-        t0 = time.perf_counter()
-        m = det.measure(image)
-        seconds = time.perf_counter() - t0
+        row = {"condition": condition, "frame": spec.index, "render_seed": seed}
+        for prefix, profile in (("", False), ("profile_", True)):
+            det = Detector(TARGET, mirrored=pose.mirrored, profile=profile)
+            t0 = time.perf_counter()
+            m = det.measure(image)
+            row.update(_errors(m, pose, prefix, time.perf_counter() - t0))
         px, py, pcc_s = _pcc(cfg, condition, image, pose)
-        s = pose.pixel_size
-        rows.append({
-            "condition": condition, "frame": spec.index, "render_seed": seed,
-            "valid": bool(m.valid), "right": is_right(m, pose),
-            "error_x_px": (m.x - pose.x) / s if m.valid else math.nan,
-            "error_y_px": (m.y - pose.y) / s if m.valid else math.nan,
-            "error_theta": math.remainder(m.theta - pose.theta, 2 * math.pi)
-            if math.isfinite(m.theta) else math.nan,
-            "u_x_px": m.uncertainty.x / s, "u_theta": m.uncertainty.theta,
-            "pcc_x_px": px, "pcc_y_px": py, "measure_s": seconds, "pcc_s": pcc_s})
+        row.update(pcc_x_px=px, pcc_y_px=py, pcc_s=pcc_s)
+        rows.append(row)
     return rows
+
+
+def _errors(m, pose, prefix, seconds) -> dict:
+    """The columns of one measurement of a frame (names prefixed by ``prefix``)."""
+    s = pose.pixel_size
+    out = {"valid": bool(m.valid), "right": is_right(m, pose),
+           "error_x_px": (m.x - pose.x) / s if m.valid else math.nan,
+           "error_y_px": (m.y - pose.y) / s if m.valid else math.nan,
+           "error_theta": math.remainder(m.theta - pose.theta, 2 * math.pi)
+           if math.isfinite(m.theta) else math.nan,
+           "u_x_px": m.uncertainty.x / s, "u_theta": m.uncertainty.theta}
+    out = {prefix + k: v for k, v in out.items()}
+    out["profile_s" if prefix else "measure_s"] = seconds
+    return out
+
+
+def _is_true(value) -> bool:
+    """A flag as written (bool) or read back from the CSV ("True")."""
+    return value is True or str(value) == "True"
 
 
 def _std(values) -> float:
@@ -146,6 +161,24 @@ def summarise(rows, config, trials) -> Summary:
         f["ratio_x"] = f["std_x_px"] / b.x_px
         f["ratio_y"] = f["std_y_px"] / b.y_px
         f["ratio_theta"] = f["std_theta"] / b.theta
+        # The same frames measured with the profile step (Detector(profile=True)).
+        if all("profile_error_x_px" in r for r in sel):
+            f.update({
+                "profile_valid": sum(_is_true(r["profile_valid"]) for r in sel),
+                "profile_wrong_valid": sum(_is_true(r["profile_valid"])
+                                           and not _is_true(r["profile_right"]) for r in sel),
+                "profile_std_x_px": _std(r["profile_error_x_px"] for r in sel),
+                "profile_std_y_px": _std(r["profile_error_y_px"] for r in sel),
+                "profile_std_theta": _std(r["profile_error_theta"] for r in sel),
+                "profile_mean_x_px": float(np.nanmean([r["profile_error_x_px"] for r in sel])),
+                "profile_mean_y_px": float(np.nanmean([r["profile_error_y_px"] for r in sel])),
+                "profile_median_u_x_px": float(np.nanmedian([r["profile_u_x_px"] for r in sel])),
+                "profile_median_u_theta": float(np.nanmedian([r["profile_u_theta"]
+                                                              for r in sel])),
+                "profile_s": _median_or_nan([r["profile_s"] for r in sel])})
+            f["profile_ratio_x"] = f["profile_std_x_px"] / b.x_px
+            f["profile_ratio_y"] = f["profile_std_y_px"] / b.y_px
+            f["profile_ratio_theta"] = f["profile_std_theta"] / b.theta
         fig[c] = f
     n, lo = fig["nominal"], fig["low light"]
     fig["degradation_translation"] = 0.5 * (lo["std_x_px"] / n["std_x_px"]
@@ -177,6 +210,16 @@ def summarise(rows, config, trials) -> Summary:
             f"| | phase cross-correlation | {f['pcc_std_x_px']:.3g} px | "
             f"{f['pcc_std_y_px']:.3g} px | (no angle) |",
         ]
+        if "profile_ratio_x" in f:
+            text += [
+                f"| | Detector(profile=True) | {f['profile_std_x_px']:.3g} px "
+                f"({f['profile_std_x_px'] * nm:.3g} nm) | {f['profile_std_y_px']:.3g} px "
+                f"({f['profile_std_y_px'] * nm:.3g} nm) | {f['profile_std_theta']:.3g} rad "
+                f"({f['profile_std_theta'] * 1e6:.3g} µrad) |",
+                f"| | profile / bound (target <= {TARGETS['crb_ratio']}) | "
+                f"{f['profile_ratio_x']:.2f} | {f['profile_ratio_y']:.2f} | "
+                f"{f['profile_ratio_theta']:.2f} |",
+            ]
     text += [
         "",
         f"Degradation from nominal to low light: {fig['degradation_translation']:.1f} x in "
@@ -188,8 +231,22 @@ def summarise(rows, config, trials) -> Summary:
         f"Detector's own uncertainty u(x) (median): {n['median_u_x_px']:.3g} px nominal, "
         f"{lo['median_u_x_px']:.3g} px low light.",
     ]
+    if "profile_ratio_x" in n:
+        text += [
+            "",
+            f"With the profile step: median time per frame {n['profile_s']:.2f} s; mean errors "
+            f"(px) nominal {n['profile_mean_x_px']:.2g}, {n['profile_mean_y_px']:.2g}; low light "
+            f"{lo['profile_mean_x_px']:.2g}, {lo['profile_mean_y_px']:.2g}; valid "
+            f"{n['profile_valid']} and {lo['profile_valid']}, wrong valid "
+            f"{n['profile_wrong_valid'] + lo['profile_wrong_valid']}; u(x) (median) "
+            f"{n['profile_median_u_x_px']:.3g} px nominal, {lo['profile_median_u_x_px']:.3g} "
+            "px low light.",
+        ]
     critical = [f"{r['condition']} frame {r['frame']} render seed {r['render_seed']}: valid "
-                f"but wrong" for r in rows if r["valid"] and not r["right"]]
+                f"but wrong" for r in rows if _is_true(r["valid"]) and not _is_true(r["right"])]
+    critical += [f"{r['condition']} frame {r['frame']} render seed {r['render_seed']}: valid "
+                 f"but wrong with the profile step" for r in rows
+                 if _is_true(r.get("profile_valid")) and not _is_true(r.get("profile_right"))]
     return Summary(fig, "\n".join(text), critical)
 
 

@@ -1,0 +1,366 @@
+"""The profile step: every pixel of every present dot against one symmetric dot.
+
+The phase planes of :mod:`phasepose.phase` come from the two fundamental
+lobes of the spectrum.  That leaves most of the information of a sharp image
+unused: the harmonics of the dots, the knowledge of which dots the code has
+removed (42 % of them, whose pixels only add noise to a lobe), and the noise
+level of each pixel (with shot noise, the dark pixels beside a dot edge are
+the precise ones).  Once the image is decoded all of that is known, and this
+step uses it, in the spirit of the paper's conclusion (weight by the local
+signal-to-noise ratio):
+
+1. every pixel of a present dot's cell is given its lattice coordinates from
+   the planes, its offset ``f = t - round(t)`` (periods) from its dot centre,
+   and a tile of the image;
+2. the pixels are accumulated, per tile, into ``B x B`` bins of ``f``
+   (sums, squares, counts and the mean offset from the bin centre, to which
+   each bin's mean is moved to first order), a few ``bincount`` passes;
+3. the binned tiles are fitted by weighted least squares (Gauss-Newton) with
+   one dot profile ``D``, the same for every tile and centro-symmetric
+   (``D(f) = D(-f)``: a dot, the pixel and any symmetric blur are), scaled
+   and offset per tile and shifted by ``eps(tile)``, the phase planes' error
+   at the tile; ``eps`` is affine in the tile's position, so the fit gives a
+   correction of ``c``, ``a`` and ``b`` of both planes.  The weights are the
+   counts over the noise variance of the model level, the variance being
+   ``gain * level + offset`` fitted on the bins where the profile is flat.
+
+The symmetry is what ties the dot centre, hence the absolute position, to
+the data: the profile itself is estimated from the image, so its blur and
+dot size need not be known.  Shifts between bins are done by Fourier phase
+ramps over the bin torus.
+
+This is a maximum-likelihood fit of the image model up to the binning; on
+the simulator's images it reaches about 1.2 to 1.4 times the Cramér-Rao bound
+(``docs/ROBUSTNESS.md``), against 2.5 to 4 for the planes of the lobes alone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .phase import PhasePlane
+
+__all__ = ["ProfileFit", "fit_profile"]
+
+#: Largest error (periods) of the planes that the step corrects, 50 times the
+#: lobes' noise in low light; more means the planes, the decoding or the fit
+#: went wrong, and the step declines.
+MAX_CORRECTION = 0.02
+#: Least mean number of pixels in a bin.
+MIN_PER_BIN = 8
+
+
+@dataclass(frozen=True)
+class ProfileFit:
+    """The planes refined by the profile step.
+
+    Attributes
+    ----------
+    planes : (PhasePlane, PhasePlane)
+        The input planes with ``c``, ``a`` and ``b`` corrected and their
+        covariance replaced by that of the fit.
+    correction : ndarray (6,)
+        What was subtracted from the planes, in periods and periods per
+        pixel: ``(c1, a1, b1, c2, a2, b2) / 2 pi``.
+    bins, tiles : int
+        ``B`` (bins per period and axis) and ``T`` (tiles per image side).
+    chi2 : float
+        Reduced chi-square of the fit (about 1 when the noise model holds).
+    noise : (float, float, float, float)
+        ``(gain, offset, low, high)`` of the fitted noise variance
+        ``gain * clip(level, low, high) + offset`` (grey levels squared).
+    """
+
+    planes: tuple
+    correction: np.ndarray
+    bins: int
+    tiles: int
+    chi2: float
+    noise: tuple
+
+
+def fit_profile(image: np.ndarray, planes, present, *, shift: float = 0.0,
+                bins: int | None = None, tiles: int | None = None,
+                noise: tuple | None = None, iterations: int = 3) -> ProfileFit | None:
+    """Refine two phase planes by a fit of the symmetric dot profile.
+
+    Parameters
+    ----------
+    image : ndarray (H, W)
+        The image (grey levels, not prepared).
+    planes : (PhasePlane, PhasePlane)
+        The planes of the lobes, right to a small fraction of a period.
+    present : callable
+        ``present(n1, n2)`` is True where the dot at integer lattice
+        indices ``(n1, n2)`` (``n_i = round(Phi_i / 2 pi - shift)``) is on
+        the target; broadcasting arrays.
+    shift : float
+        Where the dot centres are in the planes' phases, in periods: 0 for
+        bright dots (centres at integer phases), 0.5 for dark ones.
+    bins, tiles : int, optional
+        ``B`` and ``T``; by default the largest that leave at least
+        :data:`MIN_PER_BIN` pixels a bin (``B`` of 64 or 32, ``T`` from 2
+        to 4).
+    noise : tuple, optional
+        The noise model (:attr:`ProfileFit.noise`) to weight by instead of
+        the one fitted on this image: to measure a model image exactly as
+        the image it stands for.
+    iterations : int
+        Gauss-Newton iterations.
+
+    Returns
+    -------
+    ProfileFit or None
+        None when the image holds too few present dots, or when its
+        sampling of the dot profile leaves bins empty at every ``B`` (a
+        lattice aligned with the pixels at an integer period), or when the
+        fit would move the planes by more than :data:`MAX_CORRECTION`, or
+        the phase at the centre by more than six standard deviations (of
+        both estimates) and 2e-3 pixel from the lobes' planes.
+    """
+    h, w = image.shape
+    du = np.arange(w, dtype=np.float64) - (w - 1) / 2.0
+    dv = np.arange(h, dtype=np.float64) - (h - 1) / 2.0
+    t1 = planes[0](du[None, :], dv[:, None]) / (2 * np.pi) - shift
+    t2 = planes[1](du[None, :], dv[:, None]) / (2 * np.pi) - shift
+    n1 = np.floor(t1 + 0.5)
+    n2 = np.floor(t2 + 0.5)
+    f1 = (t1 - n1).astype(np.float32)
+    f2 = (t2 - n2).astype(np.float32)
+    del t1, t2
+    lo1, lo2 = int(n1.min()), int(n2.min())
+    i1 = (n1 - lo1).astype(np.intp)
+    i2 = (n2 - lo2).astype(np.intp)
+    table = np.asarray(present(np.arange(lo1, int(n1.max()) + 1)[:, None],
+                               np.arange(lo2, int(n2.max()) + 1)[None, :]), dtype=bool)
+    mask = table[i1, i2]
+    n_present = int(np.count_nonzero(mask))
+    if bins is None:
+        bins = 64 if n_present >= MIN_PER_BIN * 4 * 64 * 64 else 32
+    if tiles is None:
+        tiles = int(np.clip(math.isqrt(n_present // (MIN_PER_BIN * bins * bins)), 2, 4))
+    if n_present < MIN_PER_BIN * bins * bins * tiles * tiles:
+        return None
+    tile = ((np.arange(h) * tiles) // h)[:, None] * tiles + ((np.arange(w) * tiles) // w)[None, :]
+    values = np.asarray(image, dtype=np.float64)
+    while True:
+        binned = _bin(values, f1, f2, mask, tile, tiles, bins)
+        # Every tile must sample the whole profile: a lattice nearly aligned
+        # with the pixels at a near-integer period fills the bins over the
+        # image but not within a tile.
+        held = binned.counts.sum(axis=(1, 2)) > 0
+        empty = np.mean(binned.counts[held] == 0, axis=(1, 2)).max()
+        if empty <= 0.01:
+            break
+        if bins <= 32:
+            # Fewer bins would each hold several of the few phases a lattice
+            # nearly aligned with the pixels is sampled at, which the
+            # first-order move to the bin centre cannot undo.
+            return None
+        bins //= 2
+    nt = tiles * tiles
+    used = binned.counts.sum(axis=(1, 2))
+    tu = np.bincount(np.where(mask, tile, nt).ravel(), np.broadcast_to(du[None, :], (h, w)).ravel(),
+                     minlength=nt + 1)[:nt] / np.maximum(used, 1)
+    tv = np.bincount(np.where(mask, tile, nt).ravel(), np.broadcast_to(dv[:, None], (h, w)).ravel(),
+                     minlength=nt + 1)[:nt] / np.maximum(used, 1)
+    if noise is None:
+        noise = _noise_model(binned)
+    fit = _fit(binned, tu, tv, noise, iterations)
+    if fit is None:
+        return None
+    params, cov, chi2 = fit
+    eps = np.concatenate([params[0] + params[1] * tu + params[2] * tv,
+                          params[3] + params[4] * tu + params[5] * tv])
+    if not np.all(np.isfinite(eps)) or np.max(np.abs(eps[np.r_[used, used] > 0])) > MAX_CORRECTION:
+        return None
+    # The lobes' planes are right to their noise and a small bias (up to
+    # about 2e-3 pixel): a fit that disagrees by more went wrong.
+    for i, pl in enumerate(planes):
+        period_px = 2 * np.pi / math.hypot(pl.a, pl.b)
+        sigma = math.sqrt(max(pl.cov[2, 2], 0.0) / (2 * np.pi) ** 2 + max(cov[3 * i, 3 * i], 0.0))
+        if abs(params[3 * i]) > 6 * sigma + 2e-3 / period_px:
+            return None
+    refined = []
+    for i, pl in enumerate(planes):
+        p = params[3 * i:3 * i + 3]
+        # Plane covariance order is (a, b, c); the fit's is (c, a, b), in periods.
+        order = 3 * i + np.array([1, 2, 0])
+        refined.append(replace(pl, c=pl.c - 2 * np.pi * p[0], a=pl.a - 2 * np.pi * p[1],
+                               b=pl.b - 2 * np.pi * p[2],
+                               cov=(2 * np.pi) ** 2 * cov[np.ix_(order, order)]))
+    return ProfileFit(tuple(refined), params, bins, tiles, chi2, noise)
+
+
+@dataclass(frozen=True)
+class _Binned:
+    """Per tile and bin: count, mean (moved to the bin centre) and raw variance."""
+
+    counts: np.ndarray
+    mean: np.ndarray
+    variance: np.ndarray
+    slope: np.ndarray
+
+
+def _bin(values, f1, f2, mask, tile, tiles, bins) -> _Binned:
+    nt = tiles * tiles
+    size = nt * bins * bins
+    b1 = np.minimum(((f1 + 0.5) * bins).astype(np.intp), bins - 1)
+    b2 = np.minimum(((f2 + 0.5) * bins).astype(np.intp), bins - 1)
+    idx = (tile * bins + b1) * bins + b2
+    idx[~mask] = size  # absent dots go to a bin of their own, dropped
+    idx = idx.ravel()
+    shape = (nt, bins, bins)
+
+    def acc(weights=None):
+        return np.bincount(idx, weights, minlength=size + 1)[:size].reshape(shape)
+
+    counts = acc()
+    vals = values.ravel()
+    sums = acc(vals)
+    squares = acc(vals * vals)
+    o1 = acc((f1 - ((b1 + 0.5) / bins - 0.5)).ravel())
+    o2 = acc((f2 - ((b2 + 0.5) / bins - 0.5)).ravel())
+    inv = 1.0 / np.maximum(counts, 1)
+    mean = sums * inv
+    var = np.maximum(squares * inv - mean * mean, 0.0) * counts / np.maximum(counts - 1, 1)
+    # Empty bins: the tile's mean, until the fit puts its model there.
+    tile_mean = sums.sum(axis=(1, 2)) / np.maximum(counts.sum(axis=(1, 2)), 1)
+    mean = np.where(counts > 0, mean, tile_mean[:, None, None])
+    # Move each bin's mean from its pixels' mean offset to the bin centre
+    # (first order, with the slope from the neighbouring bins).
+    g1 = (np.roll(mean, -1, axis=1) - np.roll(mean, 1, axis=1)) * (bins / 2.0)
+    g2 = (np.roll(mean, -1, axis=2) - np.roll(mean, 1, axis=2)) * (bins / 2.0)
+    mean = mean - g1 * o1 * inv - g2 * o2 * inv
+    return _Binned(counts, mean, var, np.hypot(g1, g2))
+
+
+def _noise_model(b: _Binned) -> tuple[float, float, float, float]:
+    """``(gain, offset, low, high)``: the pixel noise variance against the grey level.
+
+    The variance is ``gain * clip(level, low, high) + offset``, fitted on the
+    bins where the profile is flat enough that the spread of the pixels'
+    positions in the bin adds less than a quarter of the noise variance to
+    their scatter; ``low`` and ``high`` are the range of levels of those
+    bins, beyond which the line is not extrapolated.
+    """
+    bins = b.counts.shape[1]
+    spread = (b.slope / (bins * math.sqrt(12.0))) ** 2
+    flat = (b.counts >= 4) & (spread < 0.25 * b.variance)
+    ok = b.counts >= 2
+    span = float(np.ptp(b.mean[ok])) if np.any(ok) else 0.0
+    # No variance below (1e-4 of the signal range)^2: on a noise-free image
+    # the flat bins' scatter is nil (or float rounding) and only the
+    # binning's own error is left, the same in every bin.
+    least = max((1e-4 * span) ** 2, 1e-30)
+    if np.count_nonzero(flat) < 10:
+        level = float(np.median(b.variance[ok])) if np.any(ok) else 1.0
+        return 0.0, max(level, least), 0.0, 0.0
+    x, y, wt = b.mean[flat], b.variance[flat], b.counts[flat]
+    low, high = float(x.min()), float(x.max())
+    gain = -1.0
+    if high - low > 0.5 * span:  # a line needs levels across the range
+        a = np.stack([x, np.ones_like(x)], axis=1)
+        gain, offset = np.linalg.lstsq(a * np.sqrt(wt)[:, None], y * np.sqrt(wt), rcond=None)[0]
+    if gain < 0 or gain * low + offset < least:
+        # No rising line fits: one variance for all levels.
+        gain, offset = 0.0, float(np.average(y, weights=wt))
+    return float(gain), float(max(offset, least - gain * low)), low, high
+
+
+def _fit(b: _Binned, tu, tv, noise, iterations):
+    """Gauss-Newton fit of one symmetric profile to all tiles; see the module notes.
+
+    Parameters: the six plane corrections (periods, periods/pixel) and a
+    scale and an offset per tile.  Returns ``(params, cov, chi2)``.
+    """
+    nt, bins, _ = b.mean.shape
+    k = np.fft.fftfreq(bins, 1.0 / bins)
+    k[bins // 2] = 0.0  # the Nyquist term is neither shifted nor differentiated
+    k1, k2 = k[None, :, None], k[None, None, :]
+    counts = b.counts
+    data = b.mean.copy()
+    empty = counts == 0
+    weight_tile = counts.sum(axis=(1, 2))
+    weight_tile = weight_tile / weight_tile.sum()
+    design = np.stack([np.ones(nt), tu, tv], axis=1)  # eps of a tile from the params
+    params = np.zeros(6)
+    scale = np.ones(nt)
+    level = data.mean(axis=(1, 2))
+    gain, offset, low, high = noise
+    npar = 6 + 2 * nt
+    for it in range(iterations):
+        e1 = design @ params[:3]
+        e2 = design @ params[3:]
+        ramp = np.exp(2j * np.pi * (k1 * e1[:, None, None] + k2 * e2[:, None, None]))
+        aligned = np.fft.ifft2(np.fft.fft2(data) * ramp).real
+        profile = np.tensordot(weight_tile * scale, aligned - level[:, None, None], axes=1) \
+            / np.sum(weight_tile * scale**2)
+        profile = 0.5 * (profile + profile[::-1, ::-1])
+        spec = np.fft.fft2(profile)[None] * np.conj(ramp)
+        shifted = np.fft.ifft2(spec).real
+        g1 = np.fft.ifft2(spec * (2j * np.pi * k1)).real
+        g2 = np.fft.ifft2(spec * (2j * np.pi * k2)).real
+        model = scale[:, None, None] * shifted + level[:, None, None]
+        data = np.where(empty, model, b.mean)  # empty bins: no data, the model
+        resid = data - model
+        # The Fourier-shifted profile rings beyond the data's range at sharp
+        # edges: the variance is that of the nearest level it was fitted on.
+        wt = counts / (gain * np.clip(model, low, high) + offset)
+        normal, rhs = _normal_equations(g1, g2, shifted, scale, design, wt, resid)
+        norm = np.sqrt(np.maximum(np.diag(normal), 1e-300))
+        try:
+            step = np.linalg.solve(normal / np.outer(norm, norm), rhs / norm) / norm
+        except np.linalg.LinAlgError:
+            return None
+        params = params + step[:6]
+        scale = scale + step[6:6 + nt]
+        level = level + step[6 + nt:]
+    dof = max(int(np.count_nonzero(counts)) - npar, 1)
+    chi2 = float(np.sum(wt * resid**2)) / dof
+    try:
+        cov = np.linalg.inv(normal / np.outer(norm, norm)) / np.outer(norm, norm)
+    except np.linalg.LinAlgError:
+        return None
+    return params, cov[:6, :6], chi2
+
+
+def _normal_equations(g1, g2, shifted, scale, design, wt, resid):
+    """Weighted normal equations of :func:`_fit`, from sums over each tile's bins.
+
+    Parameters are the six plane corrections (the Jacobian of tile ``t`` is
+    ``-scale_t * grad D * design_t``), then a scale per tile (``D`` shifted)
+    and a level per tile (1).
+    """
+    nt = scale.size
+    cols = [-scale[:, None, None] * g1, -scale[:, None, None] * g2, shifted, np.ones_like(shifted)]
+
+    def tsum(x, y):  # sum over bins, per tile, of wt x y
+        return np.einsum("tij,tij->t", wt * x, y)
+
+    m = np.zeros((4, 4, nt))
+    for i in range(4):
+        for j in range(i, 4):
+            m[i, j] = m[j, i] = tsum(cols[i], cols[j])
+    r = np.array([tsum(c, resid) for c in cols])  # (4, nt)
+    npar = 6 + 2 * nt
+    normal = np.zeros((npar, npar))
+    rhs = np.zeros(npar)
+    dd = design[:, :, None] * design[:, None, :]  # (nt, 3, 3)
+    for a in range(2):
+        for b in range(2):
+            normal[3 * a:3 * a + 3, 3 * b:3 * b + 3] = np.einsum("t,tjk->jk", m[a, b], dd)
+        rhs[3 * a:3 * a + 3] = design.T @ r[a]
+        for c in range(2):  # plane corrections against the tiles' scale and level
+            block = design * m[a, 2 + c][:, None]  # (nt, 3)
+            normal[3 * a:3 * a + 3, 6 + c * nt:6 + (c + 1) * nt] = block.T
+            normal[6 + c * nt:6 + (c + 1) * nt, 3 * a:3 * a + 3] = block
+    t = np.arange(nt)
+    for c in range(2):
+        for d in range(2):
+            normal[6 + c * nt + t, 6 + d * nt + t] = m[2 + c, 2 + d]
+        rhs[6 + c * nt:6 + (c + 1) * nt] = r[2 + c]
+    return normal, rhs

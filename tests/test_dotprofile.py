@@ -1,0 +1,104 @@
+"""The profile step: known poses measured back, finer resolution on noisy frames, honest
+uncertainty, and declining when the planes it is given are far off."""
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from phasepose import Pose, Target
+from phasepose import dotprofile
+from phasepose.cli import main
+from phasepose.detector import Detector
+from phasepose.imageio import write_image
+from phasepose.simulator import Degradations, render
+
+TARGET = Target(bits=12, period=9.0, unit="µm")
+#: The paper's nominal camera (experiments.common.NOMINAL).
+NOMINAL = Degradations(black=0.0, white=3754.0, bit_depth=12, shot_noise=True, read_noise=1.0)
+
+
+def error_px(m, pose):
+    return max(abs(m.x - pose.x), abs(m.y - pose.y)) / pose.pixel_size
+
+
+@pytest.mark.parametrize("size, ppp, theta, mirrored", [
+    ((1024, 1024), 14.7, -0.62, True),
+    ((768, 512), 8.9, 2.2, False),
+    ((512, 512), 10.0, 0.0, False),   # aligned with the pixels at an integer period
+    ((512, 512), 10.02, 0.0005, False),  # nearly so
+    ((256, 256), 6.5, 0.9, False),
+])
+def test_noise_free_poses_measured_back(size, ppp, theta, mirrored):
+    w, h = size
+    pose = Pose(41234.5, 38765.25, theta, TARGET.period / ppp, mirrored)
+    image = render(TARGET, pose, (h, w))
+    m = Detector(TARGET, mirrored=mirrored, profile=True).measure(image)
+    assert m.valid
+    assert error_px(m, pose) < 5e-4
+    assert abs(math.remainder(m.theta - pose.theta, 2 * math.pi)) < 1e-5
+    fit = m.diagnostics["profile"]
+    if abs(theta) < 1e-3 and abs(ppp - 10) < 0.1:  # ten phases a period: the lobes' planes kept
+        assert fit is None
+    else:
+        assert fit["bins"] in (32, 64) and 2 <= fit["tiles"] <= 4
+
+
+def test_finer_resolution_and_honest_uncertainty_on_noisy_frames():
+    pose = Pose(52345.6, 61234.5, 0.37, TARGET.period / 7.35, False)
+    lobes, profile, u = [], [], []
+    for seed in range(8):
+        image = render(TARGET, pose, (512, 512), NOMINAL, seed=seed)
+        a = Detector(TARGET, refine=False).measure(image)
+        b = Detector(TARGET, refine=False, profile=True).measure(image)
+        assert a.valid and b.valid
+        lobes.append(((a.x - pose.x) / pose.pixel_size, (a.y - pose.y) / pose.pixel_size))
+        profile.append(((b.x - pose.x) / pose.pixel_size, (b.y - pose.y) / pose.pixel_size))
+        u.append(b.uncertainty.x / pose.pixel_size)
+    sd_lobes = np.std(lobes, axis=0, ddof=1)
+    sd_profile = np.std(profile, axis=0, ddof=1)
+    # About 2.5 times finer (docs/ROBUSTNESS.md); 8 frames leave a wide margin.
+    assert np.all(sd_profile < 0.75 * sd_lobes)
+    # The stated uncertainty is the scatter, within what 8 frames can tell.
+    assert 0.4 < np.median(u) / sd_profile.mean() < 2.5
+    assert np.all(np.abs(np.mean(profile, axis=0)) < 5 * sd_profile + 2e-4)
+
+
+def test_dark_dots():
+    pose = Pose(33333.3, 44444.4, -1.1, TARGET.period / 12.0, False)
+    image = 1.0 - render(TARGET, pose, (512, 512))
+    m = Detector(TARGET, polarity="dark", profile=True).measure(image)
+    assert m.valid and m.diagnostics["profile"] is not None
+    assert error_px(m, pose) < 5e-4
+
+
+def test_declines_planes_far_off():
+    pose = Pose(41234.5, 38765.25, 0.3, TARGET.period / 11.0, False)
+    image = render(TARGET, pose, (512, 512))
+    det = Detector(TARGET, refine=False)
+    m = det.measure(image, keep_steps=True)
+    state = m.diagnostics["track_state"]
+    planes = m.diagnostics["steps"]["planes"]
+    fine, fit = det._profiled(image, planes, state.frame, state.offsets)
+    assert fit is not None and np.max(np.abs(fit.correction[[0, 3]])) < 1e-3
+    # A twentieth of a period off: far more than the lobes ever err, not a
+    # correction the step makes.
+    off = (replace(planes[0], c=planes[0].c + 2 * np.pi * 0.05), planes[1])
+    assert det._profiled(image, off, state.frame, state.offsets)[1] is None
+    # Too few present dots (a corner of the image): declined.
+    def present(n1, n2):
+        return np.zeros(np.broadcast(n1, n2).shape, dtype=bool)
+    assert dotprofile.fit_profile(image, planes, present) is None
+
+
+def test_cli_measure_with_profile(tmp_path, capsys):
+    pose = Pose(5000.0, 7000.0, 0.3, TARGET.period / 10.0, False)
+    path = tmp_path / "a.tif"
+    write_image(path, render(TARGET, pose, (512, 512), NOMINAL, seed=1).astype(np.uint16))
+    code = main(["measure", str(path), "--bits", "12", "--period", "9", "--json", "--profile"])
+    out = capsys.readouterr().out
+    assert code == 0
+    row = json.loads(out.strip())
+    assert row["valid"] and abs(row["x"] - 5000) < 0.01 and abs(row["y"] - 7000) < 0.01

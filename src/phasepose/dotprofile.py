@@ -41,7 +41,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .phase import PhasePlane
 
 __all__ = ["ProfileFit", "fit_profile"]
 
@@ -292,7 +291,7 @@ def _fit(b: _Binned, tu, tv, noise, iterations):
     level = data.mean(axis=(1, 2))
     gain, offset, low, high = noise
     npar = 6 + 2 * nt
-    for it in range(iterations):
+    for _ in range(iterations):
         e1 = design @ params[:3]
         e2 = design @ params[3:]
         ramp = np.exp(2j * np.pi * (k1 * e1[:, None, None] + k2 * e2[:, None, None]))

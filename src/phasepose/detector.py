@@ -404,7 +404,8 @@ class Detector:
             return self.target.dot_present(rows, cols)
 
         fit = dotprofile.fit_profile(image, planes, present,
-                                     shift=0.0 if frame.polarity > 0 else 0.5, **options)
+                                     shift=0.0 if frame.polarity > 0 else 0.5,
+                                     radial=self.phase_model == "radial", **options)
         return (planes, None) if fit is None else (fit.planes, fit)
 
     def _lobe(self, spec, shape, f, **options):

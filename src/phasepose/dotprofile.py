@@ -82,7 +82,7 @@ class ProfileFit:
 
 
 def fit_profile(image: np.ndarray, planes, present, *, shift: float = 0.0,
-                bins: int | None = None, tiles: int | None = None,
+                radial: bool = False, bins: int | None = None, tiles: int = 2,
                 noise: tuple | None = None, iterations: int = 3) -> ProfileFit | None:
     """Refine two phase planes by a fit of the symmetric dot profile.
 
@@ -99,26 +99,39 @@ def fit_profile(image: np.ndarray, planes, present, *, shift: float = 0.0,
     shift : float
         Where the dot centres are in the planes' phases, in periods: 0 for
         bright dots (centres at integer phases), 0.5 for dark ones.
+    radial : bool
+        Refit the planes' shared radial distortion coefficient too (the
+        ``radial`` phase model); other distortion terms are kept as given.
     bins, tiles : int, optional
-        ``B`` and ``T``; by default the largest that leave at least
-        :data:`MIN_PER_BIN` pixels a bin (``B`` of 64 or 32, ``T`` from 2
-        to 4).
+        ``B`` (64 when every bin then holds :data:`MIN_PER_BIN` pixels on
+        average, else 32) and ``T``, the tiles per side of the binned fit.
     noise : tuple, optional
         The noise model (:attr:`ProfileFit.noise`) to weight by instead of
         the one fitted on this image: to measure a model image exactly as
         the image it stands for.
     iterations : int
-        Gauss-Newton iterations.
+        Gauss-Newton iterations of the binned fit; the pixel fit that
+        follows takes one more step from it.
 
     Returns
     -------
     ProfileFit or None
         None when the image holds too few present dots, or when its
-        sampling of the dot profile leaves bins empty at every ``B`` (a
-        lattice aligned with the pixels at an integer period), or when the
-        fit would move the planes by more than :data:`MAX_CORRECTION`, or
-        the phase at the centre by more than six standard deviations (of
+        sampling of the dot profile leaves bins of a tile empty (a lattice
+        nearly aligned with the pixels at a near-integer period), or when
+        the fit would move the planes by more than :data:`MAX_CORRECTION`,
+        or the phase at the centre by more than six standard deviations (of
         both estimates) and 2e-3 pixel from the lobes' planes.
+
+    Notes
+    -----
+    The binned fit gives the profile and a start; the result is one
+    Gauss-Newton step on the pixels themselves, with the profile
+    interpolated (bilinearly, which keeps it symmetric) at each pixel's
+    exact lattice offset.  Binning alone leaves a bias of up to a few 1e-4
+    pixel, because the pixels of a bin and of its mirror bin do not sit
+    alike; the pixel step leaves only what the profile's own small,
+    symmetric error makes of an uneven sampling.
     """
     h, w = image.shape
     du = np.arange(w, dtype=np.float64) - (w - 1) / 2.0
@@ -127,26 +140,27 @@ def fit_profile(image: np.ndarray, planes, present, *, shift: float = 0.0,
     t2 = planes[1](du[None, :], dv[:, None]) / (2 * np.pi) - shift
     n1 = np.floor(t1 + 0.5)
     n2 = np.floor(t2 + 0.5)
-    f1 = (t1 - n1).astype(np.float32)
-    f2 = (t2 - n2).astype(np.float32)
-    del t1, t2
     lo1, lo2 = int(n1.min()), int(n2.min())
-    i1 = (n1 - lo1).astype(np.intp)
-    i2 = (n2 - lo2).astype(np.intp)
     table = np.asarray(present(np.arange(lo1, int(n1.max()) + 1)[:, None],
                                np.arange(lo2, int(n2.max()) + 1)[None, :]), dtype=bool)
-    mask = table[i1, i2]
+    mask = table[(n1 - lo1).astype(np.intp), (n2 - lo2).astype(np.intp)]
     n_present = int(np.count_nonzero(mask))
     if bins is None:
-        bins = 64 if n_present >= MIN_PER_BIN * 4 * 64 * 64 else 32
-    if tiles is None:
-        tiles = int(np.clip(math.isqrt(n_present // (MIN_PER_BIN * bins * bins)), 2, 4))
+        bins = 64 if n_present >= MIN_PER_BIN * tiles * tiles * 64 * 64 else 32
     if n_present < MIN_PER_BIN * bins * bins * tiles * tiles:
         return None
-    tile = ((np.arange(h) * tiles) // h)[:, None] * tiles + ((np.arange(w) * tiles) // w)[None, :]
-    values = np.asarray(image, dtype=np.float64)
+    # The present dots' pixels only, as flat arrays.
+    px = _Pixels(
+        f1=(t1 - n1)[mask], f2=(t2 - n2)[mask],
+        du=np.broadcast_to(du[None, :], (h, w))[mask],
+        dv=np.broadcast_to(dv[:, None], (h, w))[mask],
+        value=np.asarray(image, dtype=np.float64)[mask],
+        tile=(((np.arange(h) * tiles) // h)[:, None] * tiles
+              + ((np.arange(w) * tiles) // w)[None, :])[mask])
+    del t1, t2, n1, n2
+    nt = tiles * tiles
     while True:
-        binned = _bin(values, f1, f2, mask, tile, tiles, bins)
+        binned = _bin(px, nt, bins)
         # Every tile must sample the whole profile: a lattice nearly aligned
         # with the pixels at a near-integer period fills the bins over the
         # image but not within a tile.
@@ -160,18 +174,19 @@ def fit_profile(image: np.ndarray, planes, present, *, shift: float = 0.0,
             # first-order move to the bin centre cannot undo.
             return None
         bins //= 2
-    nt = tiles * tiles
     used = binned.counts.sum(axis=(1, 2))
-    tu = np.bincount(np.where(mask, tile, nt).ravel(), np.broadcast_to(du[None, :], (h, w)).ravel(),
-                     minlength=nt + 1)[:nt] / np.maximum(used, 1)
-    tv = np.bincount(np.where(mask, tile, nt).ravel(), np.broadcast_to(dv[:, None], (h, w)).ravel(),
-                     minlength=nt + 1)[:nt] / np.maximum(used, 1)
+    tu = np.bincount(px.tile, px.du, minlength=nt) / np.maximum(used, 1)
+    tv = np.bincount(px.tile, px.dv, minlength=nt) / np.maximum(used, 1)
     if noise is None:
         noise = _noise_model(binned)
     fit = _fit(binned, tu, tv, noise, iterations)
     if fit is None:
         return None
-    params, cov, chi2 = fit
+    params, profile, scale, level = fit
+    step = _pixel_step(px, params, profile, scale, level, noise, planes, radial, (h, w))
+    if step is None:
+        return None
+    params, cov, chi2 = step
     eps = np.concatenate([params[0] + params[1] * tu + params[2] * tv,
                           params[3] + params[4] * tu + params[5] * tv])
     if not np.all(np.isfinite(eps)) or np.max(np.abs(eps[np.r_[used, used] > 0])) > MAX_CORRECTION:
@@ -190,8 +205,22 @@ def fit_profile(image: np.ndarray, planes, present, *, shift: float = 0.0,
         order = 3 * i + np.array([1, 2, 0])
         refined.append(replace(pl, c=pl.c - 2 * np.pi * p[0], a=pl.a - 2 * np.pi * p[1],
                                b=pl.b - 2 * np.pi * p[2],
+                               radial=pl.radial - params[6] if radial else pl.radial,
                                cov=(2 * np.pi) ** 2 * cov[np.ix_(order, order)]))
     return ProfileFit(tuple(refined), params, bins, tiles, chi2, noise)
+
+
+@dataclass(frozen=True)
+class _Pixels:
+    """The pixels of the present dots: lattice offsets (periods), position
+    (pixels from the centre), grey level and tile."""
+
+    f1: np.ndarray
+    f2: np.ndarray
+    du: np.ndarray
+    dv: np.ndarray
+    value: np.ndarray
+    tile: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -204,25 +233,23 @@ class _Binned:
     slope: np.ndarray
 
 
-def _bin(values, f1, f2, mask, tile, tiles, bins) -> _Binned:
-    nt = tiles * tiles
+def _bin(px: _Pixels, nt: int, bins: int) -> _Binned:
     size = nt * bins * bins
-    b1 = np.minimum(((f1 + 0.5) * bins).astype(np.intp), bins - 1)
-    b2 = np.minimum(((f2 + 0.5) * bins).astype(np.intp), bins - 1)
-    idx = (tile * bins + b1) * bins + b2
-    idx[~mask] = size  # absent dots go to a bin of their own, dropped
-    idx = idx.ravel()
+    x1 = (px.f1 + 0.5) * bins
+    x2 = (px.f2 + 0.5) * bins
+    b1 = np.minimum(x1.astype(np.intp), bins - 1)
+    b2 = np.minimum(x2.astype(np.intp), bins - 1)
+    idx = (px.tile * bins + b1) * bins + b2
     shape = (nt, bins, bins)
 
     def acc(weights=None):
-        return np.bincount(idx, weights, minlength=size + 1)[:size].reshape(shape)
+        return np.bincount(idx, weights, minlength=size).reshape(shape)
 
     counts = acc()
-    vals = values.ravel()
-    sums = acc(vals)
-    squares = acc(vals * vals)
-    o1 = acc((f1 - ((b1 + 0.5) / bins - 0.5)).ravel())
-    o2 = acc((f2 - ((b2 + 0.5) / bins - 0.5)).ravel())
+    sums = acc(px.value)
+    squares = acc(px.value * px.value)
+    o1 = acc(x1 - b1 - 0.5) / bins  # offsets from the bin centre, periods
+    o2 = acc(x2 - b2 - 0.5) / bins
     inv = 1.0 / np.maximum(counts, 1)
     mean = sums * inv
     var = np.maximum(squares * inv - mean * mean, 0.0) * counts / np.maximum(counts - 1, 1)
@@ -235,6 +262,79 @@ def _bin(values, f1, f2, mask, tile, tiles, bins) -> _Binned:
     g2 = (np.roll(mean, -1, axis=2) - np.roll(mean, 1, axis=2)) * (bins / 2.0)
     mean = mean - g1 * o1 * inv - g2 * o2 * inv
     return _Binned(counts, mean, var, np.hypot(g1, g2))
+
+
+def _pixel_step(px: _Pixels, params, profile, scale, level, noise, planes, radial, shape):
+    """One Gauss-Newton step of the profile fit on the pixels themselves.
+
+    Starts from the binned fit's plane corrections ``params`` and its
+    profile, scales and levels (kept); returns the corrections (six, and
+    the radial coefficient's if ``radial``), their covariance and the
+    reduced chi-square.
+    """
+    h, w = shape
+    bins = profile.shape[0]
+    k = np.fft.fftfreq(bins, 1.0 / bins)
+    k[bins // 2] = 0.0
+    spec = np.fft.fft2(profile)
+    # Profile and gradient tables, flat, in float32: the step is a small
+    # correction, and single precision halves the memory traffic.
+    tables = [t.astype(np.float32).ravel() for t in (
+        profile, np.fft.ifft2(spec * (2j * np.pi * k[:, None])).real,
+        np.fft.ifft2(spec * (2j * np.pi * k[None, :])).real)]
+    f32 = np.float32
+    e1 = params[0] + params[1] * px.du + params[2] * px.dv
+    e2 = params[3] + params[4] * px.du + params[5] * px.dv
+    # Bin centres are at (j + 0.5) / B - 0.5: grid coordinate of an offset.
+    x1 = ((px.f1 - e1 + 0.5) * bins - 0.5).astype(f32)
+    x2 = ((px.f2 - e2 + 0.5) * bins - 0.5).astype(f32)
+    j1 = np.floor(x1)
+    j2 = np.floor(x2)
+    a1 = x1 - j1
+    a2 = x2 - j2
+    j1 = j1.astype(np.intp) % bins
+    j2 = j2.astype(np.intp) % bins
+    k1 = (j1 + 1) % bins
+    k2 = (j2 + 1) % bins
+    corners = (j1 * bins + j2, j1 * bins + k2, k1 * bins + j2, k1 * bins + k2)
+    weights = ((1 - a1) * (1 - a2), (1 - a1) * a2, a1 * (1 - a2), a1 * a2)
+    n = px.f1.size
+    radial = bool(radial)
+    jac = np.empty((n, 7 if radial else 6), dtype=f32)
+    d, g1, g2 = (sum(wc * np.take(t, c) for wc, c in zip(weights, corners)) for t in tables)
+    s = scale.astype(f32)[px.tile]
+    model = s * d + level.astype(f32)[px.tile]
+    resid = px.value.astype(f32) - model
+    gain, offset, low, high = noise
+    wt = 1.0 / (f32(gain) * np.clip(model, low, high) + f32(offset))
+    du, dv = px.du.astype(f32), px.dv.astype(f32)
+    sg1, sg2 = -s * g1, -s * g2
+    for col, sg in ((0, sg1), (3, sg2)):
+        jac[:, col] = sg
+        np.multiply(sg, du, out=jac[:, col + 1])
+        np.multiply(sg, dv, out=jac[:, col + 2])
+    if radial:
+        su, sv = w / 2.0, h / 2.0
+        rho = (du * du + dv * dv) * f32(1.0 / ((su * su + sv * sv) * 2 * np.pi))
+        jac[:, 6] = rho * (sg1 * (f32(planes[0].a) * du + f32(planes[0].b) * dv)
+                           + sg2 * (f32(planes[1].a) * du + f32(planes[1].b) * dv))
+    weighted = jac * wt[:, None]
+    normal = (weighted.T @ jac).astype(np.float64)
+    rhs = (weighted.T @ resid).astype(np.float64)
+    norm = np.sqrt(np.maximum(np.diag(normal), 1e-300))
+    try:
+        inv = np.linalg.inv(normal / np.outer(norm, norm)) / np.outer(norm, norm)
+    except np.linalg.LinAlgError:
+        return None
+    step = inv @ rhs
+    out = np.zeros(7)
+    out[:6] = params + step[:6]
+    if radial:
+        out[6] = step[6]
+    dof = max(n - jac.shape[1], 1)
+    after = resid - jac @ step.astype(f32)
+    chi2 = float(np.dot(wt * after, after)) / dof
+    return out, inv, chi2
 
 
 def _noise_model(b: _Binned) -> tuple[float, float, float, float]:
@@ -274,7 +374,8 @@ def _fit(b: _Binned, tu, tv, noise, iterations):
     """Gauss-Newton fit of one symmetric profile to all tiles; see the module notes.
 
     Parameters: the six plane corrections (periods, periods/pixel) and a
-    scale and an offset per tile.  Returns ``(params, cov, chi2)``.
+    scale and an offset per tile.  Returns ``(params, profile, scale,
+    level)``, the profile on the bin centres.
     """
     nt, bins, _ = b.mean.shape
     k = np.fft.fftfreq(bins, 1.0 / bins)
@@ -290,7 +391,6 @@ def _fit(b: _Binned, tu, tv, noise, iterations):
     scale = np.ones(nt)
     level = data.mean(axis=(1, 2))
     gain, offset, low, high = noise
-    npar = 6 + 2 * nt
     for _ in range(iterations):
         e1 = design @ params[:3]
         e2 = design @ params[3:]
@@ -318,13 +418,16 @@ def _fit(b: _Binned, tu, tv, noise, iterations):
         params = params + step[:6]
         scale = scale + step[6:6 + nt]
         level = level + step[6 + nt:]
-    dof = max(int(np.count_nonzero(counts)) - npar, 1)
-    chi2 = float(np.sum(wt * resid**2)) / dof
-    try:
-        cov = np.linalg.inv(normal / np.outer(norm, norm)) / np.outer(norm, norm)
-    except np.linalg.LinAlgError:
+    # The profile of the tiles aligned by the final corrections.
+    ramp = np.exp(2j * np.pi * (k1 * (design @ params[:3])[:, None, None]
+                                + k2 * (design @ params[3:])[:, None, None]))
+    aligned = np.fft.ifft2(np.fft.fft2(data) * ramp).real
+    profile = np.tensordot(weight_tile * scale, aligned - level[:, None, None], axes=1) \
+        / np.sum(weight_tile * scale**2)
+    profile = 0.5 * (profile + profile[::-1, ::-1])
+    if not (np.all(np.isfinite(params)) and np.all(np.isfinite(profile))):
         return None
-    return params, cov[:6, :6], chi2
+    return params, profile, scale, level
 
 
 def _normal_equations(g1, g2, shifted, scale, design, wt, resid):

@@ -36,14 +36,21 @@ def test_noise_free_poses_measured_back(size, ppp, theta, mirrored):
     pose = Pose(41234.5, 38765.25, theta, TARGET.period / ppp, mirrored)
     image = render(TARGET, pose, (h, w))
     m = Detector(TARGET, mirrored=mirrored, profile=True).measure(image)
-    assert m.valid
-    assert error_px(m, pose) < 5e-4
-    assert abs(math.remainder(m.theta - pose.theta, 2 * math.pi)) < 1e-5
+    fast = Detector(TARGET, mirrored=mirrored, profile=True, refine=False).measure(image)
+    assert m.valid and fast.valid
     fit = m.diagnostics["profile"]
-    if abs(theta) < 1e-3 and abs(ppp - 10) < 0.1:  # ten phases a period: the lobes' planes kept
-        assert fit is None
-    else:
-        assert fit["bins"] in (32, 64) and 2 <= fit["tiles"] <= 4
+    if abs(theta) < 1e-3 and abs(ppp - 10) < 0.1:
+        # Ten phases a period: declined, the lobes' planes (and their
+        # accuracy) kept.
+        assert fit is None and fast.diagnostics["profile"] is None
+        assert error_px(m, pose) < 3e-4 and error_px(fast, pose) < 3e-3
+        return
+    assert fit["bins"] in (32, 64) and fit["tiles"] == 2
+    # Measured over 24 random poses: 2e-6 px at most, and 5e-5 px without
+    # the model-based refinement (docs/ROBUSTNESS.md).
+    assert error_px(m, pose) < 2e-5
+    assert error_px(fast, pose) < 1e-4
+    assert abs(math.remainder(m.theta - pose.theta, 2 * math.pi)) < 1e-6
 
 
 def test_finer_resolution_and_honest_uncertainty_on_noisy_frames():
@@ -71,7 +78,7 @@ def test_dark_dots():
     image = 1.0 - render(TARGET, pose, (512, 512))
     m = Detector(TARGET, polarity="dark", profile=True).measure(image)
     assert m.valid and m.diagnostics["profile"] is not None
-    assert error_px(m, pose) < 5e-4
+    assert error_px(m, pose) < 2e-5
 
 
 def test_declines_planes_far_off():

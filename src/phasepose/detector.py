@@ -87,11 +87,15 @@ class Detector:
         symmetric dot profile to every pixel of every present dot, weighted
         by its noise (:func:`phasepose.dotprofile.fit_profile`): the
         resolution step.  On noise-limited images its standard deviations
-        are 2 to 3 times smaller than those of the lobes' planes, near the
-        Cramér-Rao bound (``docs/ROBUSTNESS.md``).  Off by default: its own
-        bias on noise-free images is up to about 4e-4 pixel on small images
-        (256 pixels at 6 pixels per period), against 7e-5 for the default,
-        and it costs about 0.1 s at 1024 x 1024.
+        are within about 1.1 to 1.3 times the Cramér-Rao bound, 2.5 to 4
+        times smaller than those of the lobes' planes, and its stated
+        uncertainty is the scatter (``docs/ROBUSTNESS.md``).  Noise-free, it
+        is right to 5e-5 pixel without ``refine`` and 2e-6 with it.  Off by
+        default because it weighs the whole field by its signal: where the
+        optics distort more than the phase model describes (the real image
+        of ``../shared/data``), the position it gives differs from the
+        lobes' by a fraction of a pixel (0.2 px there), and it costs about
+        0.15 s at 1024 x 1024 (twice with ``refine``).
     refine : bool
         After a valid decoding, measure an exact rendering of the target at
         the measured pose and subtract the bias this reveals (see

@@ -5,7 +5,8 @@
 Random poses over the whole 12-bit target, all angles, both handednesses,
 sizes 256 to 2048 (square and not), 6 to 30 pixels per period (at least 42
 periods across the smaller side, what a 12-bit code needs); every image is
-measured with the default detector and in fast mode (refine=False).
+measured with the default detector, in fast mode (refine=False), and both
+with the profile step (profile=True).
 Prints the fraction valid, the worst absolute-position error, and the
 distribution of fine errors in pixels and of theta errors in rad.
 """
@@ -29,7 +30,9 @@ def main():
     args = ap.parse_args()
     target = Target(bits=12, period=9.0)
     rng = np.random.default_rng(args.seed)
-    rows = {"default": [], "fast": []}
+    modes = {"default": {}, "fast": {"refine": False},
+             "profile": {"profile": True}, "profile, fast": {"profile": True, "refine": False}}
+    rows = {mode: [] for mode in modes}
     for i in range(args.poses):
         w, h = SIZES[i % len(SIZES)]
         ppp = rng.uniform(6.0, max(6.0, min(30.0, min(w, h) / 42.0)))
@@ -38,8 +41,8 @@ def main():
         pose = Pose(*rng.uniform(margin, target.size - margin, 2),
                     rng.uniform(-math.pi, math.pi), s, bool(rng.integers(2)))
         image = render(target, pose, (h, w))
-        for mode, refine in (("default", True), ("fast", False)):
-            m = Detector(target, mirrored=pose.mirrored, refine=refine).measure(image)
+        for mode, options in modes.items():
+            m = Detector(target, mirrored=pose.mirrored, **options).measure(image)
             if m.valid:
                 e = max(abs(m.x - pose.x), abs(m.y - pose.y)) / s
                 t = abs(math.remainder(m.theta - pose.theta, 2 * math.pi))

@@ -20,9 +20,9 @@ def moving(n, step_periods, size=512, start=(40000.0, 30000.0, 0.5)):
     return poses, [render(TARGET, p, (size, size), CAMERA, seed=i) for i, p in enumerate(poses)]
 
 
-@pytest.mark.parametrize("refine", [False, True])
-def test_track_matches_cold_measurements(refine):
-    det = Detector(TARGET, refine=refine)
+@pytest.mark.parametrize("refine, profile", [(False, False), (True, False), (False, True)])
+def test_track_matches_cold_measurements(refine, profile):
+    det = Detector(TARGET, refine=refine, profile=profile)
     poses, frames = moving(8, 0.11)
     prev = None
     for i, (p, img) in enumerate(zip(poses, frames)):

@@ -11,7 +11,7 @@ signal-to-noise ratio):
 
 1. every pixel of a present dot's cell is given its lattice coordinates from
    the planes, its offset ``f = t - round(t)`` (periods) from its dot centre,
-   and a tile of the image;
+   and one of 2 x 2 tiles of the image;
 2. the pixels are accumulated, per tile, into ``B x B`` bins of ``f``
    (sums, squares, counts and the mean offset from the bin centre, to which
    each bin's mean is moved to first order), a few ``bincount`` passes;
@@ -19,19 +19,24 @@ signal-to-noise ratio):
    one dot profile ``D``, the same for every tile and centro-symmetric
    (``D(f) = D(-f)``: a dot, the pixel and any symmetric blur are), scaled
    and offset per tile and shifted by ``eps(tile)``, the phase planes' error
-   at the tile; ``eps`` is affine in the tile's position, so the fit gives a
-   correction of ``c``, ``a`` and ``b`` of both planes.  The weights are the
-   counts over the noise variance of the model level, the variance being
-   ``gain * level + offset`` fitted on the bins where the profile is flat.
+   at the tile, affine in the tile's position.  The weights are the counts
+   over the noise variance of the model level, the variance being
+   ``gain * level + offset`` fitted on the bins where the profile is flat;
+4. from there, one Gauss-Newton step on the pixels themselves, with the
+   profile interpolated at each pixel's exact offset, gives the corrections
+   of ``c``, ``a`` and ``b`` of both planes (and of their shared radial
+   term), their covariance and a chi-square.
 
 The symmetry is what ties the dot centre, hence the absolute position, to
 the data: the profile itself is estimated from the image, so its blur and
 dot size need not be known.  Shifts between bins are done by Fourier phase
-ramps over the bin torus.
+ramps over the bin torus.  Step 4 is there because binning alone is biased
+by up to a few 1e-4 pixel: the pixels of a bin and those of its mirror bin
+do not sit alike within them.
 
-This is a maximum-likelihood fit of the image model up to the binning; on
-the simulator's images it reaches about 1.2 to 1.4 times the Cramér-Rao bound
-(``docs/ROBUSTNESS.md``), against 2.5 to 4 for the planes of the lobes alone.
+This is a maximum-likelihood fit of the image model; on the simulator's
+images its standard deviations are 1.0 to 1.3 times the Cramér-Rao bound
+(``docs/ROBUSTNESS.md``), against 3 to 4 for the planes of the lobes alone.
 """
 
 from __future__ import annotations
@@ -40,7 +45,6 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-
 
 __all__ = ["ProfileFit", "fit_profile"]
 
@@ -143,7 +147,7 @@ def fit_profile(image: np.ndarray, planes, present, *, shift: float = 0.0,
     lo1, lo2 = int(n1.min()), int(n2.min())
     table = np.asarray(present(np.arange(lo1, int(n1.max()) + 1)[:, None],
                                np.arange(lo2, int(n2.max()) + 1)[None, :]), dtype=bool)
-    mask = table[(n1 - lo1).astype(np.intp), (n2 - lo2).astype(np.intp)]
+    mask = np.take(table.ravel(), ((n1 - lo1) * table.shape[1] + (n2 - lo2)).astype(np.intp))
     n_present = int(np.count_nonzero(mask))
     if bins is None:
         bins = 64 if n_present >= MIN_PER_BIN * tiles * tiles * 64 * 64 else 32
@@ -154,7 +158,7 @@ def fit_profile(image: np.ndarray, planes, present, *, shift: float = 0.0,
         f1=(t1 - n1)[mask], f2=(t2 - n2)[mask],
         du=np.broadcast_to(du[None, :], (h, w))[mask],
         dv=np.broadcast_to(dv[:, None], (h, w))[mask],
-        value=np.asarray(image, dtype=np.float64)[mask],
+        value=np.asarray(image)[mask].astype(np.float64),
         tile=(((np.arange(h) * tiles) // h)[:, None] * tiles
               + ((np.arange(w) * tiles) // w)[None, :])[mask])
     del t1, t2, n1, n2
@@ -277,11 +281,13 @@ def _pixel_step(px: _Pixels, params, profile, scale, level, noise, planes, radia
     k = np.fft.fftfreq(bins, 1.0 / bins)
     k[bins // 2] = 0.0
     spec = np.fft.fft2(profile)
-    # Profile and gradient tables, flat, in float32: the step is a small
-    # correction, and single precision halves the memory traffic.
-    tables = [t.astype(np.float32).ravel() for t in (
-        profile, np.fft.ifft2(spec * (2j * np.pi * k[:, None])).real,
-        np.fft.ifft2(spec * (2j * np.pi * k[None, :])).real)]
+    # Profile and gradient tables in float32 (the step is a small
+    # correction), with the first row and column repeated after the last so
+    # that the four corners of a cell need no wrapping: (3, (B+1)^2).
+    tables = np.stack([profile, np.fft.ifft2(spec * (2j * np.pi * k[:, None])).real,
+                       np.fft.ifft2(spec * (2j * np.pi * k[None, :])).real]).astype(np.float32)
+    tables = np.concatenate([tables, tables[:, :1]], axis=1)
+    tables = np.concatenate([tables, tables[:, :, :1]], axis=2).reshape(3, -1)
     f32 = np.float32
     e1 = params[0] + params[1] * px.du + params[2] * px.dv
     e2 = params[3] + params[4] * px.du + params[5] * px.dv
@@ -292,16 +298,17 @@ def _pixel_step(px: _Pixels, params, profile, scale, level, noise, planes, radia
     j2 = np.floor(x2)
     a1 = x1 - j1
     a2 = x2 - j2
-    j1 = j1.astype(np.intp) % bins
-    j2 = j2.astype(np.intp) % bins
-    k1 = (j1 + 1) % bins
-    k2 = (j2 + 1) % bins
-    corners = (j1 * bins + j2, j1 * bins + k2, k1 * bins + j2, k1 * bins + k2)
-    weights = ((1 - a1) * (1 - a2), (1 - a1) * a2, a1 * (1 - a2), a1 * a2)
+    base = (j1.astype(np.int32) % bins) * (bins + 1) + j2.astype(np.int32) % bins
     n = px.f1.size
     radial = bool(radial)
     jac = np.empty((n, 7 if radial else 6), dtype=f32)
-    d, g1, g2 = (sum(wc * np.take(t, c) for wc, c in zip(weights, corners)) for t in tables)
+    b1 = 1 - a1
+    val = np.take(tables, base, axis=1) * (b1 * (1 - a2))
+    val += np.take(tables, base + 1, axis=1) * (b1 * a2)
+    base += bins + 1
+    val += np.take(tables, base, axis=1) * (a1 * (1 - a2))
+    val += np.take(tables, base + 1, axis=1) * (a1 * a2)
+    d, g1, g2 = val
     s = scale.astype(f32)[px.tile]
     model = s * d + level.astype(f32)[px.tile]
     resid = px.value.astype(f32) - model

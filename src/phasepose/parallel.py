@@ -41,6 +41,18 @@ def _measure_in_worker(image: np.ndarray) -> Measurement:
     return _WORKER_DETECTOR.measure(image)
 
 
+def _compact(image):
+    """The image as the detector will read it, in as few bytes.
+
+    The detector measures in float32 (``detector._as_image``), so a float64
+    image is sent as float32: the same result, half the bytes to pickle and
+    pipe, which the parent process otherwise spends most of its time on.
+    """
+    if isinstance(image, np.ndarray) and image.dtype.kind == "f" and image.dtype.itemsize > 4:
+        return image.astype(np.float32)
+    return image
+
+
 class MeasurementPool:
     """A pool of worker processes, each holding a copy of one detector.
 
@@ -64,7 +76,8 @@ class MeasurementPool:
 
     def map(self, images: Iterable[np.ndarray], chunksize: int = 1) -> Iterator[Measurement]:
         """Measure images in parallel, yielding their measurements in order."""
-        return self._executor.map(_measure_in_worker, images, chunksize=chunksize)
+        return self._executor.map(_measure_in_worker, map(_compact, images),
+                                  chunksize=chunksize)
 
     def close(self) -> None:
         self._executor.shutdown(wait=True, cancel_futures=True)

@@ -131,6 +131,11 @@ def test_resolution_small(tmp_path):
         # The bound is a floor (loosely, over 6 frames) and the detector is not far above it.
         assert 0.3 < f["ratio_x"] < 30 and 0.3 < f["ratio_theta"] < 30
         assert abs(f["mean_x_px"]) < 0.05
+        # The same frames with the profile step: valid and right alike, and
+        # nearer the bound (about 1.1 against 3 at 400 frames; loosely here).
+        assert f["profile_valid"] == 6 and f["profile_wrong_valid"] == 0
+        assert 0.3 < f["profile_ratio_x"] < 3 and 0.3 < f["profile_ratio_theta"] < 3
+        assert f["profile_std_x_px"] < f["std_x_px"]
     assert s.figures["low light"]["std_x_px"] > 5 * s.figures["nominal"]["std_x_px"]
 
 

@@ -180,7 +180,7 @@ def sample_sites(image: np.ndarray, plane1: PhasePlane, plane2: PhasePlane,
     i1, i2, u0, v0 = i1[ok], i2[ok], u0[ok], v0[ok]
     offsets = (np.arange(box)[:, None] * w + np.arange(box)[None, :]).ravel()
     flat = np.ascontiguousarray(image, dtype=np.float32).ravel()
-    sums = flat[(v0 * w + u0)[:, None] + offsets[None, :]].sum(axis=1, dtype=np.float64)
+    sums = flat[(v0 * w + u0)[:, None] + offsets[None, :]].sum(axis=1).astype(np.float64)
     values = np.full((n1, n2), np.nan)
     values[i1, i2] = sums / (box * box)
     inside = np.zeros((n1, n2), dtype=bool)

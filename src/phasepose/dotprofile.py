@@ -170,7 +170,7 @@ def fit_profile(image: np.ndarray, planes, present, *, shift: float = 0.0,
         # image but not within a tile.
         held = binned.counts.sum(axis=(1, 2)) > 0
         empty = np.mean(binned.counts[held] == 0, axis=(1, 2)).max()
-        if empty <= 0.01:
+        if empty <= 0.01 and not _on_few_lines(px, nt, bins, held):
             break
         if bins <= 32:
             # Fewer bins would each hold several of the few phases a lattice
@@ -212,6 +212,26 @@ def fit_profile(image: np.ndarray, planes, present, *, shift: float = 0.0,
                                radial=pl.radial - params[6] if radial else pl.radial,
                                cov=(2 * np.pi) ** 2 * cov[np.ix_(order, order)]))
     return ProfileFit(tuple(refined), params, bins, tiles, chi2, noise)
+
+
+def _on_few_lines(px, nt: int, bins: int, held) -> bool:
+    """Do the pixels' offsets lie on a few lines of the cell rather than fill it?
+
+    A lattice turned by an angle of small rational slope (or nearly aligned
+    with the pixels) samples the profile along a few lines only: the bins
+    are all hit, but half their area never is, and the binned profile is
+    then biased by up to 1e-3 pixel.  Seen as bins of half the size left
+    empty far more often than for pixels spread at random (a quarter of the
+    mean count each, so ``exp(-mean / 4)`` of them).
+    """
+    fine = 2 * bins
+    i1 = np.minimum(((px.f1 + 0.5) * fine).astype(np.intp), fine - 1)
+    i2 = np.minimum(((px.f2 + 0.5) * fine).astype(np.intp), fine - 1)
+    counts = np.bincount((px.tile * fine + i1) * fine + i2,
+                         minlength=nt * fine * fine).reshape(nt, fine, fine)[held]
+    empty = np.mean(counts == 0, axis=(1, 2))
+    chance = np.exp(-counts.mean(axis=(1, 2)))
+    return bool(np.any((empty > 0.25) & (empty > 4 * chance)))
 
 
 @dataclass(frozen=True)
@@ -417,6 +437,13 @@ def _fit(b: _Binned, tu, tv, noise, iterations):
         # edges: the variance is that of the nearest level it was fitted on.
         wt = counts / (gain * np.clip(model, low, high) + offset)
         normal, rhs = _normal_equations(g1, g2, shifted, scale, design, wt, resid)
+        if nt == 1:
+            # One tile: no gradient from the bins (the pixel step fits it).
+            for j in (1, 2, 4, 5):
+                normal[j, :] = 0.0
+                normal[:, j] = 0.0
+                normal[j, j] = 1.0
+                rhs[j] = 0.0
         norm = np.sqrt(np.maximum(np.diag(normal), 1e-300))
         try:
             step = np.linalg.solve(normal / np.outer(norm, norm), rhs / norm) / norm

@@ -189,7 +189,8 @@ def prepare(image: np.ndarray, taper: float = TAPER) -> tuple[np.ndarray, float]
     and wrap into the lobes.  Returns the float32 array and the mean level.
     """
     img = np.asarray(image, dtype=np.float32)
-    mean = float(img.mean(dtype=np.float64))
+    # Pairwise summation keeps a float32 mean to about 1e-7: the DC term only.
+    mean = float(img.mean())
     h, w = img.shape
     out = img - np.float32(mean)
     # The taper is 1 inside: multiply the border strips only.
@@ -271,7 +272,11 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     n_cols = min((spec.shape[1] // blk) * blk, blk * int(math.ceil((hi * w + 2) / blk)))
     amp = np.abs(spec[kept, :n_cols])
     nb_v, nb_u = kept.size // blk, n_cols // blk
-    bamp = amp.reshape(nb_v, blk, nb_u, blk).max(axis=3).max(axis=1)
+    # Block maxima: over each block's rows (contiguous), then its columns.
+    rows_max = amp.reshape(nb_v, blk, n_cols).max(axis=1)
+    bamp = rows_max[:, 0::blk].copy()
+    for j in range(1, blk):
+        np.maximum(bamp, rows_max[:, j::blk], out=bamp)
     # Frequencies of the block centres.
     rows = kept[::blk][:, None] + (blk - 1) / 2.0
     cols = np.arange(nb_u)[None, :] * blk + (blk - 1) / 2.0
@@ -294,8 +299,7 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     # radius, not above the median of the whole annulus.
     ring_edges = np.linspace(0.0, float(radius.max()) + 1e-9, 33)
     ring = np.clip(np.digitize(radius, ring_edges) - 1, 0, 31)
-    ring_level = np.array([np.median(bamp[ring == i]) if np.any(ring == i) else clutter
-                           for i in range(32)]) + 1e-30
+    ring_level = _medians(bamp.ravel(), ring.ravel(), 32, clutter) + 1e-30
 
     def clutter_at(f):
         r = np.hypot(f[..., 0], f[..., 1])
@@ -363,6 +367,16 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
         f2 = -f2
     strength = 0.5 * float(vals[j, m, 0] + vals[j, m, 1]) / clutter
     return LatticePeaks(f1, f2, strength)
+
+
+def _medians(values: np.ndarray, labels: np.ndarray, n: int, empty: float) -> np.ndarray:
+    """Median of ``values`` for each label ``0 .. n - 1`` (``empty`` where none), one sort."""
+    ordered = values[np.lexsort((values, labels))]
+    counts = np.bincount(labels, minlength=n)[:n]
+    start = np.cumsum(counts) - counts
+    lo = np.minimum(start + (counts - 1) // 2, values.size - 1)
+    hi = np.minimum(start + counts // 2, values.size - 1)
+    return np.where(counts > 0, 0.5 * (ordered[np.maximum(lo, 0)] + ordered[hi]), empty)
 
 
 def _refine_peak(spec: np.ndarray, shape, f: np.ndarray, reach: int = 1) -> np.ndarray:
@@ -558,7 +572,10 @@ def fit_phase_planes(lobes, freqs, *, model: str = "radial",
     for lb, f in zip(lobes, freqs):
         du = np.broadcast_to((lb.u_grid - cu)[None, :], lb.field.shape).ravel()
         dv = np.broadcast_to((lb.v_grid - cv)[:, None], lb.field.shape).ravel()
-        z = (lb.field * np.exp(1j * lb.carrier())).ravel()
+        h_, w_ = lb.shape
+        # The carrier is separable: two 1-D complex exponentials.
+        z = (lb.field * np.exp(2j * np.pi * lb.kv * lb.v_grid / h_)[:, None]
+             * np.exp(2j * np.pi * lb.ku * lb.u_grid / w_)[None, :]).ravel()
         mag = np.abs(z)
         if not np.isfinite(mag).all() or mag.sum() <= 0:
             return None
@@ -571,14 +588,16 @@ def fit_phase_planes(lobes, freqs, *, model: str = "radial",
         coef = np.zeros(n_free)
         coef[:3] = a, b, c
         per_axis.append(dict(du=du, dv=dv, z=z, mag=mag, design=np.stack(cols, axis=1),
-                             coef=coef, robust=np.ones(du.size), lb=lb))
+                             coef=coef, robust=np.ones(du.size), lb=lb, angle=np.angle(z),
+                             rho=(du * du + dv * dv) / r2))
     k = 0.0
 
     def residual(ax):
         co = ax["coef"]
         model_phase = ax["design"] @ co
-        rad = (co[0] * ax["du"] + co[1] * ax["dv"]) * (ax["du"] ** 2 + ax["dv"] ** 2) / r2
-        return np.angle(ax["z"] * np.exp(-1j * (model_phase + k * rad))), rad
+        rad = (co[0] * ax["du"] + co[1] * ax["dv"]) * ax["rho"]
+        # The wrapped phase of z against the model, without a complex exponential.
+        return np.remainder(ax["angle"] - (model_phase + k * rad) + np.pi, 2 * np.pi) - np.pi, rad
 
     for it in range(iterations):
         blocks, rhs, wts = [], [], []

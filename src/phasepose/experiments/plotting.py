@@ -134,6 +134,11 @@ def _resolution(rows, config):
         px = np.array([r["pcc_x_px"] for r in sel if r["frame"] > 0], float)
         py = np.array([r["pcc_y_px"] for r in sel if r["frame"] > 0], float)
         ax.plot(ex - np.nanmean(ex), ey - np.nanmean(ey), ".", ms=3, label="Detector")
+        if all("profile_error_x_px" in r for r in sel):
+            qx = np.array([r["profile_error_x_px"] for r in sel], float)
+            qy = np.array([r["profile_error_y_px"] for r in sel], float)
+            ax.plot(qx - np.nanmean(qx), qy - np.nanmean(qy), ".", ms=3,
+                    label="Detector(profile=True)")
         if np.isfinite(px).any():
             ax.plot(px - np.nanmean(px), py - np.nanmean(py), "x", ms=3, alpha=0.5,
                     label="phase cross-correlation (1/1000 px)")

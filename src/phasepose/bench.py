@@ -4,7 +4,8 @@ Times, in one process and one run, for square images of a 12-bit target at
 about 10 pixels per period (6.5 at 256 x 256, so that the 36 periods a
 12-bit code needs are in view): one ``scipy.fft.rfft2`` of a float32 image
 of the same size (the yardstick), the full measurement in its fast mode
-(``refine=False``) and in the default mode (bias refinement), the tracking
+(``refine=False``), in the default mode (bias refinement) and with the
+profile step (``profile=True, refine=False``), the tracking
 mode on a slowly moving sequence, and the peak extra memory of a
 measurement.  Then the throughput of a two-process pool against one
 process.  Medians over ``frames`` different poses; nothing here is asserted.
@@ -81,14 +82,15 @@ def run_benchmark(sizes=(256, 512, 1024, 2048), frames: int = 20, seed: int = 1,
     rng = np.random.default_rng(seed)
     fast = Detector(TARGET, refine=False)
     default = Detector(TARGET)
+    profile = Detector(TARGET, refine=False, profile=True)
     results = {}
     out(f"machine: {machine_description()}")
     out(f"target: 12 bits, period 9 µm; camera: 12-bit, grey levels 150-3600, shot and read "
         f"noise; {frames} poses per size, seed {seed}\n")
     out("| size | px/period | rfft2 (ms) | measure fast (ms) | ratio | fps | measure default "
-        "(ms) | ratio | track (ms) | track speed-up | peak memory (x image) | valid | "
-        "max error (px) |")
-    out("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        "(ms) | ratio | profile (ms) | track (ms) | track speed-up | peak memory (x image) | "
+        "valid | max error (px) |")
+    out("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for size in sizes:
         ppp = 6.5 if size <= 256 else 10.0
         poses = _poses(rng, size, ppp, frames)
@@ -97,7 +99,7 @@ def run_benchmark(sizes=(256, 512, 1024, 2048), frames: int = 20, seed: int = 1,
         f32 = images[0].astype(np.float32)
         t_fft = _median_time(lambda: sfft.rfft2(f32), max(20, frames))
         fast.measure(images[0])  # warm caches
-        t_fast, t_def, errors, valid = [], [], [], 0
+        t_fast, t_def, t_prof, errors, valid = [], [], [], [], 0
         for p, im in zip(poses, images):
             t0 = time.perf_counter()
             fast.measure(im)
@@ -105,6 +107,9 @@ def run_benchmark(sizes=(256, 512, 1024, 2048), frames: int = 20, seed: int = 1,
             t0 = time.perf_counter()
             md = default.measure(im)
             t_def.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            profile.measure(im)
+            t_prof.append(time.perf_counter() - t0)
             valid += md.valid
             if md.valid:
                 errors.append(max(abs(md.x - p.x), abs(md.y - p.y)) / p.pixel_size)
@@ -123,13 +128,14 @@ def run_benchmark(sizes=(256, 512, 1024, 2048), frames: int = 20, seed: int = 1,
             t_cold.append(time.perf_counter() - t0)
         mem = _peak_memory(lambda: fast.measure(images[0]))
         r = dict(size=size, ppp=ppp, fft=t_fft, fast=statistics.median(t_fast),
-                 default=statistics.median(t_def), track=statistics.median(t_track),
+                 default=statistics.median(t_def), profile=statistics.median(t_prof),
+                 track=statistics.median(t_track),
                  track_cold=statistics.median(t_cold), memory=mem / (4.0 * size * size),
                  valid=valid, frames=frames, max_error=max(errors) if errors else math.nan)
         results[size] = r
         out(f"| {size} | {ppp:g} | {r['fft'] * 1e3:.2f} | {r['fast'] * 1e3:.2f} | "
             f"{r['fast'] / r['fft']:.1f} | {1 / r['fast']:.0f} | {r['default'] * 1e3:.1f} | "
-            f"{r['default'] / r['fft']:.1f} | {r['track'] * 1e3:.2f} | "
+            f"{r['default'] / r['fft']:.1f} | {r['profile'] * 1e3:.1f} | {r['track'] * 1e3:.2f} | "
             f"{r['track_cold'] / r['track']:.2f} | {r['memory']:.1f} | {valid}/{frames} | "
             f"{r['max_error']:.1e} |")
     if pool_frames:

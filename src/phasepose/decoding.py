@@ -171,7 +171,8 @@ def sample_sites(image: np.ndarray, plane1: PhasePlane, plane2: PhasePlane,
     slack = 2.0
     near = (du >= half - cu - slack) & (du <= cu - half + slack) \
         & (dv >= half - cv - slack) & (dv <= cv - half + slack)
-    near[(np.arange(n1)[:, None] + np.arange(n2)[None, :]) % 2 == 1] = False
+    near[0::2, 1::2] = False  # i + j odd: neither a lattice point nor a cell corner
+    near[1::2, 0::2] = False
     i1, i2 = np.nonzero(near)
     du, dv = lattice_points(plane1, plane2, t1[i1], t2[i2])
     u0 = np.rint(du + cu - half).astype(np.intp)  # first column of the box

@@ -370,8 +370,11 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
 
 
 def _medians(values: np.ndarray, labels: np.ndarray, n: int, empty: float) -> np.ndarray:
-    """Median of ``values`` for each label ``0 .. n - 1`` (``empty`` where none), one sort."""
-    ordered = values[np.lexsort((values, labels))]
+    """Median of ``values`` (>= 0) for each label ``0 .. n - 1`` (``empty`` where none), one sort."""
+    # One float sort: the label plus the value scaled into [0, 1).
+    top = float(values.max()) if values.size else 0.0
+    key = labels + (values / (top * (1 + 1e-9)) if top > 0 else 0.0)
+    ordered = values[np.argsort(key, kind="stable")]
     counts = np.bincount(labels, minlength=n)[:n]
     start = np.cumsum(counts) - counts
     lo = np.minimum(start + (counts - 1) // 2, values.size - 1)

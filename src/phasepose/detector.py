@@ -87,15 +87,16 @@ class Detector:
         symmetric dot profile to every pixel of every present dot, weighted
         by its noise (:func:`phasepose.dotprofile.fit_profile`): the
         resolution step.  On noise-limited images its standard deviations
-        are within about 1.1 to 1.3 times the Cramér-Rao bound, 2.5 to 4
-        times smaller than those of the lobes' planes, and its stated
-        uncertainty is the scatter (``docs/ROBUSTNESS.md``).  Noise-free, it
-        is right to 5e-5 pixel without ``refine`` and 2e-6 with it.  Off by
-        default because it weighs the whole field by its signal: where the
+        are 1.05 to 1.12 times the Cramér-Rao bound, 3 to 3.5 times smaller
+        than those of the lobes' planes, and its stated uncertainty is the
+        scatter (``docs/ROBUSTNESS.md``).  Noise-free, its median error is
+        1e-7 pixel with ``refine`` and 1e-5 without (worst 1.4e-4 and 7e-4,
+        on 256-pixel images at 6 pixels per period).  Off by default
+        because it weighs the whole field by its signal: where the
         optics distort more than the phase model describes (the real image
         of ``../shared/data``), the position it gives differs from the
         lobes' by a fraction of a pixel (0.2 px there), and it costs about
-        0.15 s at 1024 x 1024 (twice with ``refine``).
+        0.17 s at 1024 x 1024 (twice with ``refine``).
     refine : bool
         After a valid decoding, measure an exact rendering of the target at
         the measured pose and subtract the bias this reveals (see

@@ -35,7 +35,7 @@ by up to a few 1e-4 pixel: the pixels of a bin and those of its mirror bin
 do not sit alike within them.
 
 This is a maximum-likelihood fit of the image model; on the simulator's
-images its standard deviations are 1.0 to 1.3 times the Cramér-Rao bound
+images its standard deviations are 1.05 to 1.12 times the Cramér-Rao bound
 (``docs/ROBUSTNESS.md``), against 3 to 4 for the planes of the lobes alone.
 """
 
@@ -321,7 +321,7 @@ def _pixel_step(px: _Pixels, params, profile, scale, level, noise, planes, radia
     base = (j1.astype(np.int32) % bins) * (bins + 1) + j2.astype(np.int32) % bins
     n = px.f1.size
     radial = bool(radial)
-    jac = np.empty((n, 7 if radial else 6), dtype=f32)
+    jac = np.empty((7 if radial else 6, n), dtype=f32)  # one row a parameter: contiguous
     b1 = 1 - a1
     val = np.take(tables, base, axis=1) * (b1 * (1 - a2))
     val += np.take(tables, base + 1, axis=1) * (b1 * a2)
@@ -336,18 +336,18 @@ def _pixel_step(px: _Pixels, params, profile, scale, level, noise, planes, radia
     wt = 1.0 / (f32(gain) * np.clip(model, low, high) + f32(offset))
     du, dv = px.du.astype(f32), px.dv.astype(f32)
     sg1, sg2 = -s * g1, -s * g2
-    for col, sg in ((0, sg1), (3, sg2)):
-        jac[:, col] = sg
-        np.multiply(sg, du, out=jac[:, col + 1])
-        np.multiply(sg, dv, out=jac[:, col + 2])
+    for row, sg in ((0, sg1), (3, sg2)):
+        jac[row] = sg
+        np.multiply(sg, du, out=jac[row + 1])
+        np.multiply(sg, dv, out=jac[row + 2])
     if radial:
         su, sv = w / 2.0, h / 2.0
         rho = (du * du + dv * dv) * f32(1.0 / ((su * su + sv * sv) * 2 * np.pi))
-        jac[:, 6] = rho * (sg1 * (f32(planes[0].a) * du + f32(planes[0].b) * dv)
-                           + sg2 * (f32(planes[1].a) * du + f32(planes[1].b) * dv))
-    weighted = jac * wt[:, None]
-    normal = (weighted.T @ jac).astype(np.float64)
-    rhs = (weighted.T @ resid).astype(np.float64)
+        jac[6] = rho * (sg1 * (f32(planes[0].a) * du + f32(planes[0].b) * dv)
+                        + sg2 * (f32(planes[1].a) * du + f32(planes[1].b) * dv))
+    weighted = jac * wt
+    normal = (weighted @ jac.T).astype(np.float64)
+    rhs = (weighted @ resid).astype(np.float64)
     norm = np.sqrt(np.maximum(np.diag(normal), 1e-300))
     try:
         inv = np.linalg.inv(normal / np.outer(norm, norm)) / np.outer(norm, norm)
@@ -358,8 +358,8 @@ def _pixel_step(px: _Pixels, params, profile, scale, level, noise, planes, radia
     out[:6] = params + step[:6]
     if radial:
         out[6] = step[6]
-    dof = max(n - jac.shape[1], 1)
-    after = resid - jac @ step.astype(f32)
+    dof = max(n - jac.shape[0], 1)
+    after = resid - step.astype(f32) @ jac
     chi2 = float(np.dot(wt * after, after)) / dof
     return out, inv, chi2
 

@@ -422,6 +422,37 @@ class InlineRunner:
             yield (task, row, m) if measurements else row
 
 
+class _Window:
+    """The frames in flight of a runner, at most ``size``, oldest first.
+
+    Each entry is ``[task, job, tries]``: ``job`` is what ``submit(task)``
+    returned (a future), or ``(row, None)`` already for a frame that could
+    not be read.  The runners resolve ``pending[0]`` and pop it, so rows
+    come out in frame order whatever order the workers finish in.
+    """
+
+    def __init__(self, tasks: Iterable[FrameTask], size: int, submit, unit: str):
+        self.pending: collections.deque = collections.deque()
+        self._tasks = iter(tasks)
+        self._size = size
+        self._submit = submit
+        self._unit = unit
+        self._exhausted = False
+
+    def fill(self) -> bool:
+        """Submit frames until the window is full; False when nothing is left."""
+        while not self._exhausted and len(self.pending) < self._size:
+            task = next(self._tasks, None)
+            if task is None:
+                self._exhausted = True
+            elif task.fault is not None:
+                self.pending.append([task, (fault_row(task.file, task.frame, task.time,
+                                                      task.fault, self._unit), None), 0])
+            else:
+                self.pending.append([task, self._submit(task), 0])
+        return bool(self.pending)
+
+
 class LocalRunner:
     """Measure frames in a pool of worker processes on this machine.
 
@@ -452,26 +483,14 @@ class LocalRunner:
 
         unit = self.settings.target.unit
         pool = self._pool(self.jobs)
-        window = 4 * self.jobs
         keep = measurements
-        pending: collections.deque = collections.deque()  # [task, future or (row, m)]
-        it = iter(tasks)
-        exhausted = False
+        # The pool is rebuilt when a worker dies: submit to the current one.
+        window = _Window(tasks, 4 * self.jobs, lambda task: _submit(pool, task, keep), unit)
+        pending = window.pending
         clean = False
         try:
-            while True:
-                while not exhausted and len(pending) < window:
-                    task = next(it, None)
-                    if task is None:
-                        exhausted = True
-                    elif task.fault is not None:
-                        pending.append([task, (fault_row(task.file, task.frame, task.time,
-                                                         task.fault, unit), None)])
-                    else:
-                        pending.append([task, _submit(pool, task, keep)])
-                if not pending:
-                    break
-                task, job = pending[0]
+            while window.fill():
+                task, job, _ = pending[0]
                 if not isinstance(job, tuple):
                     try:
                         job = job.result()
@@ -598,23 +617,11 @@ class DaskRunner:
                              f"({exc})") from None
         unit = self.settings.target.unit
         threads = sum(client.nthreads().values()) or 1
-        window = 4 * threads
-        pending: collections.deque = collections.deque()
-        it = iter(tasks)
-        exhausted = False
+        window = _Window(tasks, 4 * threads,
+                         lambda task: self._submit(client, task, measurements), unit)
+        pending = window.pending
         try:
-            while True:
-                while not exhausted and len(pending) < window:
-                    task = next(it, None)
-                    if task is None:
-                        exhausted = True
-                    elif task.fault is not None:
-                        pending.append([task, (fault_row(task.file, task.frame, task.time,
-                                                         task.fault, unit), None), 0])
-                    else:
-                        pending.append([task, self._submit(client, task, measurements), 0])
-                if not pending:
-                    break
+            while window.fill():
                 entry = pending[0]
                 task, job, tries = entry
                 if isinstance(job, tuple):

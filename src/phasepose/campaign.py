@@ -633,6 +633,16 @@ class DaskRunner:
                     except Exception as exc:
                         if type(exc).__name__ == "KilledWorker":
                             if tries == 0:
+                                # Try it again on its own: let the other frames in flight
+                                # settle first (none is submitted meanwhile, the window
+                                # being full), so that if this frame is the culprit it
+                                # takes no innocent one with it a second time.
+                                for other in pending:
+                                    if other is not entry and not isinstance(other[1], tuple):
+                                        try:
+                                            other[1].result()  # read again when its turn comes
+                                        except Exception:
+                                            pass
                                 entry[1], entry[2] = self._submit(client, task, measurements), 1
                                 continue
                             row = fault_row(task.file, task.frame, task.time,

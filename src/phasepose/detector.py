@@ -400,16 +400,18 @@ class Detector:
 
     def _profiled(self, image, planes, frame, offsets, **options):
         """The planes refined by the profile step, and its fit (None: kept as they were)."""
+        shift = 0.0 if frame.polarity > 0 else 0.5
+        lit = _lit_dots(image, planes, frame.polarity, shift)
+
         def present(n1, n2):
             n = (n1, n2)
             cols = frame.sign[frame.x_axis] * (n[frame.x_axis] - frame.corner[frame.x_axis]) \
                 + 3 * offsets["x"]
             rows = frame.sign[frame.y_axis] * (n[frame.y_axis] - frame.corner[frame.y_axis]) \
                 + 3 * offsets["y"]
-            return self.target.dot_present(rows, cols)
+            return self.target.dot_present(rows, cols) & lit(n1, n2)
 
-        fit = dotprofile.fit_profile(image, planes, present,
-                                     shift=0.0 if frame.polarity > 0 else 0.5,
+        fit = dotprofile.fit_profile(image, planes, present, shift=shift,
                                      radial=self.phase_model == "radial", **options)
         return (planes, None) if fit is None else (fit.planes, fit)
 
@@ -453,6 +455,39 @@ class Detector:
             return code, (f"{name}: {match.disagreements} decoded bits disagree with the "
                           f"code, more than the {radius} it can correct"), None
         return code, None, match.start - int(ln.groups[0])
+
+
+def _lit_dots(image, planes, polarity: int, shift: float):
+    """``lit(n1, n2)``: is the dot at lattice indices ``(n1, n2)`` seen lit?
+
+    A dot hidden by an occluding object or dust reads, at its centre, no
+    brighter than the four cell corners around it (:func:`decoding.sample_sites`).
+    Its pixels would only bias the profile step, which takes the code's
+    dots as they are drawn: a dot counts as lit when its contrast over its
+    corners is at least a quarter of the typical dot's.  Dots too near the
+    border to be sampled count as lit.
+    """
+    period_px = _period_px(planes)
+    samples = decoding.sample_sites(image, planes[0], planes[1], period_px)
+    v = samples.values
+    corners = 0.25 * (v[:-2, :-2] + v[2:, :-2] + v[:-2, 2:] + v[2:, 2:])
+    contrast = np.full(v.shape, np.nan)
+    contrast[1:-1, 1:-1] = polarity * (v[1:-1, 1:-1] - corners)
+    # Dot centres sit at half-grid index 2 (n + shift - t_lo).
+    off1 = int(round(2 * (shift - samples.t1_lo)))
+    off2 = int(round(2 * (shift - samples.t2_lo)))
+    dots = contrast[off1 % 2::2, off2 % 2::2]
+    finite = dots[np.isfinite(dots)]
+    typical = float(np.median(finite)) if finite.size else 0.0
+
+    def lit(n1, n2):
+        i = 2 * np.asarray(n1) + off1
+        j = 2 * np.asarray(n2) + off2
+        inside = (i >= 0) & (i < v.shape[0]) & (j >= 0) & (j < v.shape[1])
+        c = contrast[np.clip(i, 0, v.shape[0] - 1), np.clip(j, 0, v.shape[1] - 1)]
+        return ~inside | ~np.isfinite(c) | (c >= 0.25 * typical) | (typical <= 0)
+
+    return lit
 
 
 def _corrected(pose: dict, corr: dict, period: float) -> dict:

@@ -125,3 +125,18 @@ def test_occluded_dots_left_out_and_error_bounded():
     # Measured on 8 poses at 20 to 40 % occlusion: 1e-3 to 9e-3 px at most.
     assert error_px(m, pose) < 0.02
     assert abs(m.x - lobes.x) / pose.pixel_size < 0.02 * 14.7  # never beyond 0.02 period
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"bins": 7}, "bins must be an even integer"),
+    ({"tiles": 0}, "tiles must be an integer"),
+    ({"iterations": 0}, "iterations must be a positive integer"),
+])
+def test_absurd_parameters_rejected(options, message):
+    pose = Pose(41234.5, 38765.25, 0.3, TARGET.period / 11.0, False)
+    image = render(TARGET, pose, (256, 256))
+    m = Detector(TARGET, refine=False).measure(image, keep_steps=True)
+    planes = m.diagnostics["steps"]["planes"]
+    with pytest.raises(ValueError, match=message):
+        dotprofile.fit_profile(image, planes, lambda n1, n2: np.ones(np.broadcast(n1, n2).shape,
+                                                                     dtype=bool), **options)

@@ -65,9 +65,10 @@ class ProfileFit:
     planes : (PhasePlane, PhasePlane)
         The input planes with ``c``, ``a`` and ``b`` corrected and their
         covariance replaced by that of the fit.
-    correction : ndarray (6,)
-        What was subtracted from the planes, in periods and periods per
-        pixel: ``(c1, a1, b1, c2, a2, b2) / 2 pi``.
+    correction : ndarray (7,)
+        What was subtracted from the planes: ``(c1, a1, b1, c2, a2, b2) / 2 pi``
+        in periods and periods per pixel, then the radial coefficient's
+        change (0 unless refitted).
     bins, tiles : int
         ``B`` (bins per period and axis) and ``T`` (tiles per image side).
     chi2 : float
@@ -121,8 +122,9 @@ def fit_profile(image: np.ndarray, planes, present, *, shift: float = 0.0,
     -------
     ProfileFit or None
         None when the image holds too few present dots, or when its
-        sampling of the dot profile leaves bins of a tile empty (a lattice
-        nearly aligned with the pixels at a near-integer period), or when
+        sampling of the dot profile leaves bins of a tile empty or lies on a
+        few lines of the cell (a lattice nearly aligned with the pixels at a
+        near-integer period, or turned by an angle of small rational slope), or when
         the fit would move the planes by more than :data:`MAX_CORRECTION`,
         or the phase at the centre by more than six standard deviations (of
         both estimates) and 2e-3 pixel from the lobes' planes.
@@ -137,6 +139,12 @@ def fit_profile(image: np.ndarray, planes, present, *, shift: float = 0.0,
     alike; the pixel step leaves only what the profile's own small,
     symmetric error makes of an uneven sampling.
     """
+    if bins is not None and not (isinstance(bins, int) and 8 <= bins <= 256 and bins % 2 == 0):
+        raise ValueError(f"bins must be an even integer from 8 to 256, got {bins!r}")
+    if not (isinstance(tiles, int) and 1 <= tiles <= 16):
+        raise ValueError(f"tiles must be an integer from 1 to 16, got {tiles!r}")
+    if not (isinstance(iterations, int) and iterations >= 1):
+        raise ValueError(f"iterations must be a positive integer, got {iterations!r}")
     h, w = image.shape
     du = np.arange(w, dtype=np.float64) - (w - 1) / 2.0
     dv = np.arange(h, dtype=np.float64) - (h - 1) / 2.0

@@ -148,8 +148,7 @@ def fit_profile(image: np.ndarray, planes, present, *, shift: float = 0.0,
     h, w = image.shape
     du = np.arange(w, dtype=np.float64) - (w - 1) / 2.0
     dv = np.arange(h, dtype=np.float64) - (h - 1) / 2.0
-    t1 = planes[0](du[None, :], dv[:, None]) / (2 * np.pi) - shift
-    t2 = planes[1](du[None, :], dv[:, None]) / (2 * np.pi) - shift
+    t1, t2 = _lattice_coordinates(planes, du, dv, shift)
     n1 = np.floor(t1 + 0.5)
     n2 = np.floor(t2 + 0.5)
     lo1, lo2 = int(n1.min()), int(n2.min())
@@ -220,6 +219,30 @@ def fit_profile(image: np.ndarray, planes, present, *, shift: float = 0.0,
                                radial=pl.radial - params[6] if radial else pl.radial,
                                cov=(2 * np.pi) ** 2 * cov[np.ix_(order, order)]))
     return ProfileFit(tuple(refined), params, bins, tiles, chi2, noise)
+
+
+def _lattice_coordinates(planes, du, dv, shift):
+    """``Phi_i / 2 pi - shift`` at every pixel, for both planes.
+
+    The same as calling the planes, in fewer passes over the image: the
+    affine part as one broadcast sum, the radial term with the squared
+    radius shared by both axes.
+    """
+    r2 = None
+    out = []
+    for pl in planes:
+        if pl.higher:  # the free polynomial: the plane's own evaluation
+            out.append(pl(du[None, :], dv[:, None]) / (2 * np.pi) - shift)
+            continue
+        t = (pl.a / (2 * np.pi)) * du[None, :] + ((pl.b * dv + pl.c) / (2 * np.pi) - shift)[:, None]
+        if pl.radial:
+            if r2 is None:
+                r2 = (du * du)[None, :] + (dv * dv)[:, None]
+            su, sv = pl.half_size
+            k = pl.radial / ((su * su + sv * sv) * 2 * np.pi)
+            t += ((k * pl.a) * du[None, :] + ((k * pl.b) * dv)[:, None]) * r2
+        out.append(t)
+    return out
 
 
 def _on_few_lines(px, nt: int, bins: int, held) -> bool:

@@ -499,3 +499,30 @@ def test_progress_bar_on_a_terminal_only():
     assert term.text.endswith("unreadable\n")
     piped = cp.Progress(open(os.devnull, "w"))
     assert not piped.enabled
+
+
+# -- settings of a resumed table ---------------------------------------------------------------
+@pytest.mark.parametrize("ext", ["csv", "parquet"])
+def test_resume_with_other_settings_is_refused(data, tmp_path, capsys, ext):
+    if ext == "parquet":
+        pytest.importorskip("pyarrow")
+    files = [str(data["folder"] / f"frame{i}.png") for i in range(2)]
+    table = tmp_path / f"t.{ext}"
+    argv = ["measure", *files, *TARGET_ARGS, f"--{ext}", str(table), "--jobs", "1"]
+    assert main(argv) == 0
+    settings = json.loads((tmp_path / f"t.{ext}.settings.json").read_text(encoding="utf-8"))
+    assert settings["polarity"] == "bright" and settings["profile"] is False
+    before = table.read_bytes()
+    capsys.readouterr()
+    # Another polarity, or the profile step, would mix two kinds of rows: refused.
+    for extra, name in ((["--polarity", "dark"], "polarity"), (["--profile"], "profile"),
+                        (["--period", "8"], "target")):
+        assert main(argv + extra) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and name in err and "--overwrite" in err
+        assert table.read_bytes() == before
+    # The same options resume (nothing to add); --overwrite starts again.
+    assert main(argv) == 0 and table.read_bytes() == before
+    assert main(argv + ["--profile", "--overwrite"]) == 0
+    settings = json.loads((tmp_path / f"t.{ext}.settings.json").read_text(encoding="utf-8"))
+    assert settings["profile"] is True

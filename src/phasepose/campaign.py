@@ -65,6 +65,7 @@ from .tables import (
 __all__ = [
     "COLUMNS",
     "DetectorSettings",
+    "claim_table",
     "FrameTask",
     "FrameSource",
     "expand_inputs",
@@ -123,6 +124,36 @@ class DetectorSettings:
 
         return Detector(self.target, mirrored=self.mirrored, polarity=self.polarity,
                         profile=self.profile)
+
+
+def claim_table(path, settings: DetectorSettings, *, track: bool = False,
+                overwrite: bool = False) -> None:
+    """Record beside a table the settings it is measured with, or check them on resume.
+
+    The settings (target descriptor, side, polarity, profile step, tracking)
+    go to ``TABLE.settings.json``.  Resuming a table that holds rows measured
+    with other settings would mix two kinds of measurement in one table: it
+    is refused with a :class:`TableError` naming what differs, unless
+    ``overwrite`` (the table is then started again).  A table without the
+    file (written before it existed) is taken as it is.
+    """
+    from .target import atomic_write
+
+    side = Path(str(path) + ".settings.json")
+    record = {"target": json.loads(settings.descriptor), "mirrored": settings.mirrored,
+              "polarity": settings.polarity, "profile": settings.profile, "track": bool(track)}
+    held = Path(path).exists() or Path(str(path) + ".partial.csv").exists()  # Parquet journal
+    if not overwrite and side.exists() and held:
+        try:
+            old = json.loads(side.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            old = None
+        if isinstance(old, dict) and old != record:
+            names = [k for k in record if old.get(k) != record[k]] or ["format"]
+            raise TableError(f"{path} holds measurements made with other settings "
+                             f"({', '.join(names)} differ, see {side.name}): give the same "
+                             "options, another table, or --overwrite")
+    atomic_write(side, json.dumps(record, indent=1, sort_keys=True, ensure_ascii=False) + "\n")
 
 
 # -- frames ------------------------------------------------------------------------

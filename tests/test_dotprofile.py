@@ -140,3 +140,18 @@ def test_absurd_parameters_rejected(options, message):
     with pytest.raises(ValueError, match=message):
         dotprofile.fit_profile(image, planes, lambda n1, n2: np.ones(np.broadcast(n1, n2).shape,
                                                                      dtype=bool), **options)
+
+
+def test_real_image_with_the_cubic_model(real_image):
+    """On the real image the free cubic polynomial fits the lens distortion (lobe phase
+    residuals 0.025 rad against 0.24 with the radial term); the profile step then agrees
+    with the lobes, and its chi-square says its noise model holds."""
+    image, truth = real_image
+    lobes = Detector(TARGET, refine=False, phase_model="cubic").measure(image)
+    m = Detector(TARGET, refine=False, phase_model="cubic", profile=True).measure(image)
+    assert lobes.valid and m.valid
+    fit = m.diagnostics["profile"]
+    assert fit is not None and 0.8 < fit["chi2"] < 1.3
+    assert abs(m.x - lobes.x) < 0.05 and abs(m.y - lobes.y) < 0.05  # µm
+    assert abs(m.x - truth["x"]) < 0.3 and abs(m.y - truth["y"]) < 0.3
+    assert 0 < m.uncertainty.x < 0.01

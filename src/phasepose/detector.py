@@ -95,8 +95,10 @@ class Detector:
         because it weighs the whole field by its signal: where the
         optics distort more than the phase model describes (the real image
         of ``../shared/data``), the position it gives differs from the
-        lobes' by a fraction of a pixel (0.2 px there), and it costs about
-        0.17 s at 1024 x 1024 (twice with ``refine``).
+        lobes' by a fraction of a pixel (0.2 px there; with
+        ``phase_model="cubic"``, which fits that lens, the two agree to
+        0.02 µm), and it costs about 0.17 s at 1024 x 1024 (twice with
+        ``refine``).
     refine : bool
         After a valid decoding, measure an exact rendering of the target at
         the measured pose and subtract the bias this reveals (see

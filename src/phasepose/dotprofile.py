@@ -46,6 +46,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .phase import _HIGHER_TERMS
+
 __all__ = ["ProfileFit", "fit_profile"]
 
 #: Largest error (periods) of the planes that the step corrects, 50 times the
@@ -65,10 +67,12 @@ class ProfileFit:
     planes : (PhasePlane, PhasePlane)
         The input planes with ``c``, ``a`` and ``b`` corrected and their
         covariance replaced by that of the fit.
-    correction : ndarray (7,)
+    correction : ndarray (7,) or (21,)
         What was subtracted from the planes: ``(c1, a1, b1, c2, a2, b2) / 2 pi``
         in periods and periods per pixel, then the radial coefficient's
-        change (0 unless refitted).
+        change (0 unless refitted), then, for planes with a free polynomial
+        (the ``cubic`` model), the change of its 7 terms for each plane
+        (periods).
     bins, tiles : int
         ``B`` (bins per period and axis) and ``T`` (tiles per image side).
     chi2 : float
@@ -106,7 +110,8 @@ def fit_profile(image: np.ndarray, planes, present, *, shift: float = 0.0,
         bright dots (centres at integer phases), 0.5 for dark ones.
     radial : bool
         Refit the planes' shared radial distortion coefficient too (the
-        ``radial`` phase model); other distortion terms are kept as given.
+        ``radial`` phase model).  The free polynomial terms of the ``cubic``
+        model, when the planes have them, are always refitted.
     bins, tiles : int, optional
         ``B`` (64 when every bin then holds :data:`MIN_PER_BIN` pixels on
         average, else 32) and ``T``, the tiles per side of the binned fit.
@@ -217,6 +222,7 @@ def fit_profile(image: np.ndarray, planes, present, *, shift: float = 0.0,
         refined.append(replace(pl, c=pl.c - 2 * np.pi * p[0], a=pl.a - 2 * np.pi * p[1],
                                b=pl.b - 2 * np.pi * p[2],
                                radial=pl.radial - params[6] if radial else pl.radial,
+                               higher=_less(pl.higher, params, i),
                                cov=(2 * np.pi) ** 2 * cov[np.ix_(order, order)]))
     return ProfileFit(tuple(refined), params, bins, tiles, chi2, noise)
 
@@ -263,6 +269,15 @@ def _on_few_lines(px, nt: int, bins: int, held) -> bool:
     empty = np.mean(counts == 0, axis=(1, 2))
     chance = np.exp(-counts.mean(axis=(1, 2)))
     return bool(np.any((empty > 0.25) & (empty > 4 * chance)))
+
+
+def _less(higher: tuple, params: np.ndarray, axis: int) -> tuple:
+    """A plane's free polynomial terms less their fitted corrections (periods to rad)."""
+    n = len(higher)
+    if not n or params.size < 7 + 2 * n:
+        return higher
+    delta = params[7 + axis * n:7 + (axis + 1) * n]
+    return tuple(float(h - 2 * np.pi * d) for h, d in zip(higher, delta, strict=True))
 
 
 @dataclass(frozen=True)
@@ -352,7 +367,10 @@ def _pixel_step(px: _Pixels, params, profile, scale, level, noise, planes, radia
     base = (j1.astype(np.int32) % bins) * (bins + 1) + j2.astype(np.int32) % bins
     n = px.f1.size
     radial = bool(radial)
-    jac = np.empty((7 if radial else 6, n), dtype=f32)  # one row a parameter: contiguous
+    n_higher = len(planes[0].higher) if planes[0].higher and planes[1].higher else 0
+    # One row a parameter (contiguous): the six plane corrections, the radial
+    # coefficient, then each plane's free polynomial terms.
+    jac = np.empty((7 + 2 * n_higher if (radial or n_higher) else 6, n), dtype=f32)
     b1 = 1 - a1
     val = np.take(tables, base, axis=1) * (b1 * (1 - a2))
     val += np.take(tables, base + 1, axis=1) * (b1 * a2)
@@ -371,24 +389,36 @@ def _pixel_step(px: _Pixels, params, profile, scale, level, noise, planes, radia
         jac[row] = sg
         np.multiply(sg, du, out=jac[row + 1])
         np.multiply(sg, dv, out=jac[row + 2])
+    if jac.shape[0] > 6:
+        jac[6] = 0.0
     if radial:
         su, sv = w / 2.0, h / 2.0
         rho = (du * du + dv * dv) * f32(1.0 / ((su * su + sv * sv) * 2 * np.pi))
         jac[6] = rho * (sg1 * (f32(planes[0].a) * du + f32(planes[0].b) * dv)
                         + sg2 * (f32(planes[1].a) * du + f32(planes[1].b) * dv))
+    if n_higher:
+        su, sv = planes[0].half_size
+        x, y = du * f32(1.0 / su), dv * f32(1.0 / sv)
+        for axis, sg in ((0, sg1), (1, sg2)):
+            for term, (i, j) in enumerate(_HIGHER_TERMS[:n_higher]):
+                jac[7 + axis * n_higher + term] = sg * (x**i) * (y**j)
     weighted = jac * wt
     normal = (weighted @ jac.T).astype(np.float64)
     rhs = (weighted @ resid).astype(np.float64)
+    if not radial and n_higher:  # the radial row is all zeros: keep it out of the solve
+        normal[6, :] = 0.0
+        normal[:, 6] = 0.0
+        normal[6, 6] = 1.0
+        rhs[6] = 0.0
     norm = np.sqrt(np.maximum(np.diag(normal), 1e-300))
     try:
         inv = np.linalg.inv(normal / np.outer(norm, norm)) / np.outer(norm, norm)
     except np.linalg.LinAlgError:
         return None
     step = inv @ rhs
-    out = np.zeros(7)
+    out = np.zeros(max(7, jac.shape[0]))
     out[:6] = params + step[:6]
-    if radial:
-        out[6] = step[6]
+    out[6:jac.shape[0]] = step[6:]
     dof = max(n - jac.shape[0], 1)
     after = resid - step.astype(f32) @ jac
     chi2 = float(np.dot(wt * after, after)) / dof

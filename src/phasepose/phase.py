@@ -374,7 +374,7 @@ def _medians(values: np.ndarray, labels: np.ndarray, n: int, empty: float) -> np
     # One float sort: the label plus the value scaled into [0, 1).
     top = float(values.max()) if values.size else 0.0
     key = labels + (values / (top * (1 + 1e-9)) if top > 0 else 0.0)
-    ordered = values[np.argsort(key, kind="stable")]
+    ordered = values[np.argsort(key)]
     counts = np.bincount(labels, minlength=n)[:n]
     start = np.cumsum(counts) - counts
     lo = np.minimum(start + (counts - 1) // 2, values.size - 1)

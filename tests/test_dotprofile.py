@@ -113,8 +113,8 @@ def test_cli_measure_with_profile(tmp_path, capsys):
 
 
 def test_occluded_dots_left_out_and_error_bounded():
-    """Dots hidden by black discs are left out of the profile (they read no
-    brighter than their cell corners); what the discs' edges leave is small."""
+    """Dots hidden by black discs (no brighter than their cell corners), and the
+    dots within two cells of them, are left out of the profile."""
     camera = Degradations(black=0.0, white=3754.0, bit_depth=12, shot_noise=True,
                           read_noise=1.0, occlusion=0.3)
     pose = Pose(45678.9, 34567.8, 2.1, TARGET.period / 14.7, False)
@@ -122,8 +122,10 @@ def test_occluded_dots_left_out_and_error_bounded():
     lobes = Detector(TARGET, refine=False).measure(image)
     m = Detector(TARGET, refine=False, profile=True).measure(image)
     assert lobes.valid and m.valid
-    # Measured on 8 poses at 20 to 40 % occlusion: 1e-3 to 9e-3 px at most.
-    assert error_px(m, pose) < 0.02
+    # 9.4e-5 px here, against 6.4e-4 for the lobes; on 16 poses at 20 to 40 %
+    # occlusion, 2.4e-3 px at most (docs/ROBUSTNESS.md).
+    assert m.diagnostics["profile"] is not None
+    assert error_px(m, pose) < 1e-3
     assert abs(m.x - lobes.x) / pose.pixel_size < 0.02 * 14.7  # never beyond 0.02 period
 
 

@@ -403,16 +403,16 @@ class Detector:
     def _profiled(self, image, planes, frame, offsets, **options):
         """The planes refined by the profile step, and its fit (None: kept as they were)."""
         shift = 0.0 if frame.polarity > 0 else 0.5
-        lit = _lit_dots(image, planes, frame.polarity, shift)
 
-        def present(n1, n2):
+        def drawn(n1, n2):
             n = (n1, n2)
             cols = frame.sign[frame.x_axis] * (n[frame.x_axis] - frame.corner[frame.x_axis]) \
                 + 3 * offsets["x"]
             rows = frame.sign[frame.y_axis] * (n[frame.y_axis] - frame.corner[frame.y_axis]) \
                 + 3 * offsets["y"]
-            return self.target.dot_present(rows, cols) & lit(n1, n2)
+            return self.target.dot_present(rows, cols)
 
+        present = _usable_dots(image, planes, frame.polarity, shift, drawn)
         fit = dotprofile.fit_profile(image, planes, present, shift=shift,
                                      radial=self.phase_model == "radial", **options)
         return (planes, None) if fit is None else (fit.planes, fit)
@@ -459,37 +459,52 @@ class Detector:
         return code, None, match.start - int(ln.groups[0])
 
 
-def _lit_dots(image, planes, polarity: int, shift: float):
-    """``lit(n1, n2)``: is the dot at lattice indices ``(n1, n2)`` seen lit?
+def _usable_dots(image, planes, polarity: int, shift: float, drawn):
+    """``usable(n1, n2)``: the drawn dots at lattice indices ``(n1, n2)`` fit to use.
 
-    A dot hidden by an occluding object or dust reads, at its centre, no
-    brighter than the four cell corners around it (:func:`decoding.sample_sites`).
-    Its pixels would only bias the profile step, which takes the code's
-    dots as they are drawn: a dot counts as lit when its contrast over its
-    corners is at least a quarter of the typical dot's.  Dots too near the
-    border to be sampled count as lit.
+    ``drawn(n1, n2)`` says which dots the code puts there.  A dot hidden by an
+    occluding object or dust reads, at its centre, no brighter than the four
+    cell corners around it (:func:`decoding.sample_sites`); a dot within two
+    cells of a hidden one is likely cut by the same object's edge.  Their
+    pixels would only bias the profile step, which takes the code's dots as
+    they are drawn, so both are left out.  A dot counts as hidden when its
+    contrast over its corners is under a quarter of the typical dot's; dots
+    too near the border to be sampled count as seen.  (With a margin of one
+    cell instead of two, the profile step's median error under 20 to 60 %
+    occlusion was 1.4 to 2.4 times larger; with three, larger too.)
     """
+    from scipy import ndimage
+
     period_px = _period_px(planes)
     samples = decoding.sample_sites(image, planes[0], planes[1], period_px)
     v = samples.values
     corners = 0.25 * (v[:-2, :-2] + v[2:, :-2] + v[:-2, 2:] + v[2:, 2:])
     contrast = np.full(v.shape, np.nan)
     contrast[1:-1, 1:-1] = polarity * (v[1:-1, 1:-1] - corners)
-    # Dot centres sit at half-grid index 2 (n + shift - t_lo).
+    # Dot centres sit at half-grid index 2 (n + shift - t_lo): one grid of dots.
     off1 = int(round(2 * (shift - samples.t1_lo)))
     off2 = int(round(2 * (shift - samples.t2_lo)))
     dots = contrast[off1 % 2::2, off2 % 2::2]
-    finite = dots[np.isfinite(dots)]
-    typical = float(np.median(finite)) if finite.size else 0.0
+    n1_0, n2_0 = (off1 % 2 - off1) // 2, (off2 % 2 - off2) // 2
+    there = np.asarray(drawn(n1_0 + np.arange(dots.shape[0])[:, None],
+                             n2_0 + np.arange(dots.shape[1])[None, :]), dtype=bool)
+    finite = np.isfinite(dots)
+    typical = float(np.median(dots[finite & there])) if np.any(finite & there) else 0.0
+    if typical > 0:
+        hidden = there & finite & (dots < 0.25 * typical)
+        near = ndimage.binary_dilation(hidden, structure=np.ones((5, 5), bool))
+        grid = there & ~near
+    else:
+        grid = there
 
-    def lit(n1, n2):
-        i = 2 * np.asarray(n1) + off1
-        j = 2 * np.asarray(n2) + off2
-        inside = (i >= 0) & (i < v.shape[0]) & (j >= 0) & (j < v.shape[1])
-        c = contrast[np.clip(i, 0, v.shape[0] - 1), np.clip(j, 0, v.shape[1] - 1)]
-        return ~inside | ~np.isfinite(c) | (c >= 0.25 * typical) | (typical <= 0)
+    def usable(n1, n2):
+        a = np.asarray(n1) - n1_0
+        b = np.asarray(n2) - n2_0
+        inside = (a >= 0) & (a < grid.shape[0]) & (b >= 0) & (b < grid.shape[1])
+        held = grid[np.clip(a, 0, grid.shape[0] - 1), np.clip(b, 0, grid.shape[1] - 1)]
+        return np.where(inside, held, drawn(n1, n2))
 
-    return lit
+    return usable
 
 
 def _corrected(pose: dict, corr: dict, period: float) -> dict:

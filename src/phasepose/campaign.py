@@ -126,31 +126,30 @@ class DetectorSettings:
                         profile=self.profile)
 
 
-def claim_table(path, settings: DetectorSettings, *, track: bool = False,
-                overwrite: bool = False) -> None:
+def claim_table(table, settings: DetectorSettings, *, track: bool = False) -> None:
     """Record beside a table the settings it is measured with, or check them on resume.
 
     The settings (target descriptor, side, polarity, profile step, tracking)
     go to ``TABLE.settings.json``.  Resuming a table that holds rows measured
     with other settings would mix two kinds of measurement in one table: it
-    is refused with a :class:`TableError` naming what differs, unless
-    ``overwrite`` (the table is then started again).  A table without the
-    file (written before it existed) is taken as it is.
+    is refused with a :class:`TableError` naming what differs.  A table that
+    holds no row yet (new, or opened with ``overwrite``) takes the settings
+    as they are, and so does one without the file (written before it
+    existed).
     """
     from .target import atomic_write
 
-    side = Path(str(path) + ".settings.json")
+    side = Path(str(table.path) + ".settings.json")
     record = {"target": json.loads(settings.descriptor), "mirrored": settings.mirrored,
               "polarity": settings.polarity, "profile": settings.profile, "track": bool(track)}
-    held = Path(path).exists() or Path(str(path) + ".partial.csv").exists()  # Parquet journal
-    if not overwrite and side.exists() and held:
+    if table.rows_written and side.exists():
         try:
             old = json.loads(side.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             old = None
         if isinstance(old, dict) and old != record:
             names = [k for k in record if old.get(k) != record[k]] or ["format"]
-            raise TableError(f"{path} holds measurements made with other settings "
+            raise TableError(f"{table.path} holds measurements made with other settings "
                              f"({', '.join(names)} differ, see {side.name}): give the same "
                              "options, another table, or --overwrite")
     atomic_write(side, json.dumps(record, indent=1, sort_keys=True, ensure_ascii=False) + "\n")
@@ -869,13 +868,16 @@ def run_campaign(inputs, settings: DetectorSettings, *, tables=(), jobs: int | N
         Bad inputs (an empty folder, a pattern that matches nothing), a
         Dask cluster that cannot be reached.
     TableError
-        A table cannot be written (a full disk); what was written is kept.
+        A table cannot be written (a full disk), or it holds rows measured
+        with other settings (:func:`claim_table`); what was written is kept.
     KeyboardInterrupt
         Passed on after the rows already measured are written.
     """
     start = time.monotonic()
     tables = list(tables)
     try:
+        for t in tables:
+            claim_table(t, settings, track=bool(track))
         paths = expand_inputs(inputs)
         summary = CampaignSummary()
         if tables:

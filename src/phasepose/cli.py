@@ -160,7 +160,6 @@ def _cmd_measure(args) -> int:
     try:
         for name in (args.csv, args.parquet):
             if name:
-                campaign.claim_table(name, settings, track=args.track, overwrite=args.overwrite)
                 tables.append(campaign.open_table(name, overwrite=args.overwrite))
     except campaign.TableError:
         for t in tables:

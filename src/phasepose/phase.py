@@ -421,7 +421,7 @@ class Lobe:
 
     ``field`` is the band-passed complex image at pixels ``(u, v)`` of
     ``u_grid`` x ``v_grid``, demodulated by the integer carrier ``(ku, kv)``
-    (bins); the lattice phase there is ``angle(field) + carrier``.
+    (bins); the lattice phase there is the angle of :meth:`with_carrier`.
     """
 
     field: np.ndarray
@@ -432,9 +432,12 @@ class Lobe:
     shape: tuple[int, int]
     sigma_f: float
 
-    def carrier(self) -> np.ndarray:
+    def with_carrier(self) -> np.ndarray:
+        """The band-passed image with its carrier put back: its angle is the lattice phase."""
         h, w = self.shape
-        return 2 * np.pi * (self.ku * self.u_grid[None, :] / w + self.kv * self.v_grid[:, None] / h)
+        # The carrier is separable: two 1-D complex exponentials.
+        return (self.field * np.exp(2j * np.pi * self.kv * self.v_grid / h)[:, None]
+                * np.exp(2j * np.pi * self.ku * self.u_grid / w)[None, :])
 
 
 def lobe(spec: np.ndarray, shape, f: np.ndarray, sigma_f: float, *,
@@ -575,10 +578,7 @@ def fit_phase_planes(lobes, freqs, *, model: str = "radial",
     for lb, f in zip(lobes, freqs):
         du = np.broadcast_to((lb.u_grid - cu)[None, :], lb.field.shape).ravel()
         dv = np.broadcast_to((lb.v_grid - cv)[:, None], lb.field.shape).ravel()
-        h_, w_ = lb.shape
-        # The carrier is separable: two 1-D complex exponentials.
-        z = (lb.field * np.exp(2j * np.pi * lb.kv * lb.v_grid / h_)[:, None]
-             * np.exp(2j * np.pi * lb.ku * lb.u_grid / w_)[None, :]).ravel()
+        z = lb.with_carrier().ravel()
         mag = np.abs(z)
         if not np.isfinite(mag).all() or mag.sum() <= 0:
             return None
@@ -590,7 +590,7 @@ def fit_phase_planes(lobes, freqs, *, model: str = "radial",
             cols += [x**i * y**j for i, j in _HIGHER_TERMS]
         coef = np.zeros(n_free)
         coef[:3] = a, b, c
-        per_axis.append(dict(du=du, dv=dv, z=z, mag=mag, design=np.stack(cols, axis=1),
+        per_axis.append(dict(du=du, dv=dv, mag=mag, design=np.stack(cols, axis=1),
                              coef=coef, robust=np.ones(du.size), lb=lb, angle=np.angle(z),
                              rho=(du * du + dv * dv) / r2))
     k = 0.0

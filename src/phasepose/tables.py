@@ -10,6 +10,7 @@ with typed values.
 
 from __future__ import annotations
 
+import collections
 import csv
 import io
 import math
@@ -367,8 +368,10 @@ class ParquetTable:
                                   strict=True):
                 self._stored[(f, i)] = row_status({"valid": v, "reason": r})
         self.journal = CsvTable(self.journal_path)
-        self.done = dict(self._stored)
-        self.done.update(self.journal.done)
+        # What the table holds: the Parquet file's rows, then the journal's,
+        # read through (the journal keeps its own keys as it appends or
+        # undoes a failed write).
+        self.done = collections.ChainMap(self._stored, self.journal.done)
 
     @property
     def rows_written(self) -> int:
@@ -379,11 +382,9 @@ class ParquetTable:
         return self.journal.pending
 
     def append(self, row: dict) -> None:
-        key = (row["file"], row["frame"])
-        if key in self.done:
-            return
-        self.done[key] = row_status(row)
-        self.journal.append(row)
+        """Queue a row in the journal; skip a frame already held."""
+        if (row["file"], row["frame"]) not in self._stored:
+            self.journal.append(row)
 
     def sync(self) -> None:
         self.journal.sync()

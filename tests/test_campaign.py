@@ -224,15 +224,21 @@ def test_partial_last_row_is_dropped_on_reopen(tmp_path):
         cp.CsvTable(path)
 
 
-def test_interrupt_in_process_writes_every_row_measured(data, tmp_path):
-    path = tmp_path / "t.csv"
+def interrupt_after(n):
+    """``(seen, on_row)``: an ``on_row`` that keeps the rows and interrupts at the n-th."""
     seen = []
 
     def on_row(row):
         seen.append(row)
-        if len(seen) == 7:
+        if len(seen) == n:
             raise KeyboardInterrupt
 
+    return seen, on_row
+
+
+def test_interrupt_in_process_writes_every_row_measured(data, tmp_path):
+    path = tmp_path / "t.csv"
+    seen, on_row = interrupt_after(7)
     with pytest.raises(KeyboardInterrupt):
         cp.run_campaign([data["stack"]], settings(), tables=[cp.CsvTable(path)], jobs=1,
                         on_row=on_row)
@@ -340,13 +346,7 @@ def _with_small_batches(run):
 def test_parquet_table_resumes_from_its_journal(data, tmp_path):
     pytest.importorskip("pyarrow")
     path = tmp_path / "t.parquet"
-    seen = []
-
-    def on_row(row):
-        seen.append(row)
-        if len(seen) == 12:
-            raise KeyboardInterrupt
-
+    seen, on_row = interrupt_after(12)
     table = cp.ParquetTable(path)
     with pytest.raises(KeyboardInterrupt):
         cp.run_campaign([data["stack"]], settings(), tables=[table], jobs=1, on_row=on_row)

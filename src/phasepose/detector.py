@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy import ndimage
 
 from . import decoding, dotprofile, phase
 from .frames import wrap_angle
@@ -249,7 +250,7 @@ class Detector:
                 reasons.append(why)
         fit = None
         if not reasons and self.profile:
-            planes, fit = self._profiled(img, planes, frame, offsets)
+            planes, fit = self._profiled(img, planes, frame, offsets, samples=samples)
             diag["profile"] = None if fit is None else {
                 "bins": fit.bins, "tiles": fit.tiles, "chi2": fit.chi2, "noise": fit.noise,
                 "correction_px": tuple(float(v) * period_px for v in fit.correction[[0, 3]])}
@@ -400,8 +401,12 @@ class Detector:
             freqs.append(f)
         return tuple(lobes), phase.fit_phase_planes(lobes, freqs, model=self.phase_model)
 
-    def _profiled(self, image, planes, frame, offsets, **options):
-        """The planes refined by the profile step, and its fit (None: kept as they were)."""
+    def _profiled(self, image, planes, frame, offsets, samples=None, **options):
+        """The planes refined by the profile step, and its fit (None: kept as they were).
+
+        ``samples``: the image's site samples at these planes, when the
+        decoding step already read them.
+        """
         shift = 0.0 if frame.polarity > 0 else 0.5
 
         def drawn(n1, n2):
@@ -412,7 +417,9 @@ class Detector:
                 + 3 * offsets["y"]
             return self.target.dot_present(rows, cols)
 
-        present = _usable_dots(image, planes, frame.polarity, shift, drawn)
+        if samples is None:
+            samples = decoding.sample_sites(image, planes[0], planes[1], _period_px(planes))
+        present = _usable_dots(samples, frame.polarity, shift, drawn)
         fit = dotprofile.fit_profile(image, planes, present, shift=shift,
                                      radial=self.phase_model == "radial", **options)
         return (planes, None) if fit is None else (fit.planes, fit)
@@ -459,7 +466,7 @@ class Detector:
         return code, None, match.start - int(ln.groups[0])
 
 
-def _usable_dots(image, planes, polarity: int, shift: float, drawn):
+def _usable_dots(samples: decoding.SiteSamples, polarity: int, shift: float, drawn):
     """``usable(n1, n2)``: the drawn dots at lattice indices ``(n1, n2)`` fit to use.
 
     ``drawn(n1, n2)`` says which dots the code puts there.  A dot hidden by an
@@ -473,10 +480,6 @@ def _usable_dots(image, planes, polarity: int, shift: float, drawn):
     cell instead of two, the profile step's median error under 20 to 60 %
     occlusion was 1.4 to 2.4 times larger; with three, larger too.)
     """
-    from scipy import ndimage
-
-    period_px = _period_px(planes)
-    samples = decoding.sample_sites(image, planes[0], planes[1], period_px)
     v = samples.values
     corners = 0.25 * (v[:-2, :-2] + v[2:, :-2] + v[:-2, 2:] + v[2:, 2:])
     contrast = np.full(v.shape, np.nan)

@@ -370,7 +370,11 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
 
 
 def _medians(values: np.ndarray, labels: np.ndarray, n: int, empty: float) -> np.ndarray:
-    """Median of ``values`` (>= 0) for each label ``0 .. n - 1`` (``empty`` where none), one sort."""
+    """Median of ``values`` (>= 0) for each label ``0 .. n - 1``, ``empty`` where none.
+
+    One sort for all labels, where a loop of ``np.median`` calls cost a
+    millisecond in the peak search.
+    """
     # One float sort: the label plus the value scaled into [0, 1).
     top = float(values.max()) if values.size else 0.0
     key = labels + (values / (top * (1 + 1e-9)) if top > 0 else 0.0)

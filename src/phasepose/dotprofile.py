@@ -338,9 +338,11 @@ def _pixel_step(px: _Pixels, params, profile, scale, level, noise, planes, radia
     """One Gauss-Newton step of the profile fit on the pixels themselves.
 
     Starts from the binned fit's plane corrections ``params`` and its
-    profile, scales and levels (kept); returns the corrections (six, and
-    the radial coefficient's if ``radial``), their covariance and the
-    reduced chi-square.
+    profile, scales and levels (kept).  Returns the corrections, laid out as
+    :attr:`ProfileFit.correction` (six for the planes, the radial
+    coefficient's, 0 unless ``radial``, then the free polynomial terms' when
+    the planes have them), the covariance of the fitted ones (the six plane
+    corrections first) and the reduced chi-square.
     """
     h, w = shape
     bins = profile.shape[0]
@@ -368,9 +370,10 @@ def _pixel_step(px: _Pixels, params, profile, scale, level, noise, planes, radia
     n = px.f1.size
     radial = bool(radial)
     n_higher = len(planes[0].higher) if planes[0].higher and planes[1].higher else 0
-    # One row a parameter (contiguous): the six plane corrections, the radial
-    # coefficient, then each plane's free polynomial terms.
-    jac = np.empty((7 + 2 * n_higher if (radial or n_higher) else 6, n), dtype=f32)
+    # One row a fitted parameter (contiguous): the six plane corrections, the
+    # radial coefficient if refitted, then each plane's free polynomial terms.
+    first_higher = 7 if radial else 6
+    jac = np.empty((first_higher + 2 * n_higher, n), dtype=f32)
     b1 = 1 - a1
     val = np.take(tables, base, axis=1) * (b1 * (1 - a2))
     val += np.take(tables, base + 1, axis=1) * (b1 * a2)
@@ -389,8 +392,6 @@ def _pixel_step(px: _Pixels, params, profile, scale, level, noise, planes, radia
         jac[row] = sg
         np.multiply(sg, du, out=jac[row + 1])
         np.multiply(sg, dv, out=jac[row + 2])
-    if jac.shape[0] > 6:
-        jac[6] = 0.0
     if radial:
         su, sv = w / 2.0, h / 2.0
         rho = (du * du + dv * dv) * f32(1.0 / ((su * su + sv * sv) * 2 * np.pi))
@@ -401,24 +402,21 @@ def _pixel_step(px: _Pixels, params, profile, scale, level, noise, planes, radia
         x, y = du * f32(1.0 / su), dv * f32(1.0 / sv)
         for axis, sg in ((0, sg1), (1, sg2)):
             for term, (i, j) in enumerate(_HIGHER_TERMS[:n_higher]):
-                jac[7 + axis * n_higher + term] = sg * (x**i) * (y**j)
+                jac[first_higher + axis * n_higher + term] = sg * (x**i) * (y**j)
     weighted = jac * wt
     normal = (weighted @ jac.T).astype(np.float64)
     rhs = (weighted @ resid).astype(np.float64)
-    if not radial and n_higher:  # the radial row is all zeros: keep it out of the solve
-        normal[6, :] = 0.0
-        normal[:, 6] = 0.0
-        normal[6, 6] = 1.0
-        rhs[6] = 0.0
     norm = np.sqrt(np.maximum(np.diag(normal), 1e-300))
     try:
         inv = np.linalg.inv(normal / np.outer(norm, norm)) / np.outer(norm, norm)
     except np.linalg.LinAlgError:
         return None
     step = inv @ rhs
-    out = np.zeros(max(7, jac.shape[0]))
+    out = np.zeros(7 + 2 * n_higher)
     out[:6] = params + step[:6]
-    out[6:jac.shape[0]] = step[6:]
+    if radial:
+        out[6] = step[6]
+    out[7:] = step[first_higher:]
     dof = max(n - jac.shape[0], 1)
     after = resid - step.astype(f32) @ jac
     chi2 = float(np.dot(wt * after, after)) / dof

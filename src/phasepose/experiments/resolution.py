@@ -116,9 +116,23 @@ def _errors(m, pose, prefix, seconds) -> dict:
     return out
 
 
-def _is_true(value) -> bool:
-    """A flag as written (bool) or read back from the CSV ("True")."""
-    return value is True or str(value) == "True"
+def _spread(sel, bound, prefix: str = "") -> dict:
+    """Validity, spread, bias and stated uncertainty of one detector's columns
+    (named ``prefix`` + the plain names), and the spread over the bound."""
+    p = prefix
+    f = {p + "valid": sum(bool(r[p + "valid"]) for r in sel),
+         p + "wrong_valid": sum(bool(r[p + "valid"]) and not r[p + "right"] for r in sel),
+         p + "std_x_px": _std(r[p + "error_x_px"] for r in sel),
+         p + "std_y_px": _std(r[p + "error_y_px"] for r in sel),
+         p + "std_theta": _std(r[p + "error_theta"] for r in sel),
+         p + "mean_x_px": float(np.nanmean([r[p + "error_x_px"] for r in sel])),
+         p + "mean_y_px": float(np.nanmean([r[p + "error_y_px"] for r in sel])),
+         p + "median_u_x_px": float(np.nanmedian([r[p + "u_x_px"] for r in sel])),
+         p + "median_u_theta": float(np.nanmedian([r[p + "u_theta"] for r in sel]))}
+    f[p + "ratio_x"] = f[p + "std_x_px"] / bound.x_px
+    f[p + "ratio_y"] = f[p + "std_y_px"] / bound.y_px
+    f[p + "ratio_theta"] = f[p + "std_theta"] / bound.theta
+    return f
 
 
 def _std(values) -> float:
@@ -144,41 +158,17 @@ def summarise(rows, config, trials) -> Summary:
         sel = [r for r in rows if r["condition"] == c]
         later = [r for r in sel if r["frame"] > 0]
         b = crb[c]
-        f = {"frames": len(sel), "valid": sum(bool(r["valid"]) for r in sel),
-             "wrong_valid": sum(bool(r["valid"]) and not r["right"] for r in sel),
-             "std_x_px": _std(r["error_x_px"] for r in sel),
-             "std_y_px": _std(r["error_y_px"] for r in sel),
-             "std_theta": _std(r["error_theta"] for r in sel),
-             "mean_x_px": float(np.nanmean([r["error_x_px"] for r in sel])),
-             "mean_y_px": float(np.nanmean([r["error_y_px"] for r in sel])),
+        f = {"frames": len(sel), **_spread(sel, b),
              "pcc_std_x_px": _std(r["pcc_x_px"] for r in later),
              "pcc_std_y_px": _std(r["pcc_y_px"] for r in later),
              "crb_x_px": b.x_px, "crb_y_px": b.y_px, "crb_theta": b.theta,
-             "median_u_x_px": float(np.nanmedian([r["u_x_px"] for r in sel])),
              "measure_s": float(np.median([r["measure_s"] for r in sel])),
              # NaN without scikit-image (no cross-correlation was timed).
              "pcc_s": _median_or_nan([r["pcc_s"] for r in sel])}
-        f["ratio_x"] = f["std_x_px"] / b.x_px
-        f["ratio_y"] = f["std_y_px"] / b.y_px
-        f["ratio_theta"] = f["std_theta"] / b.theta
         # The same frames measured with the profile step (Detector(profile=True)).
         if all("profile_error_x_px" in r for r in sel):
-            f.update({
-                "profile_valid": sum(_is_true(r["profile_valid"]) for r in sel),
-                "profile_wrong_valid": sum(_is_true(r["profile_valid"])
-                                           and not _is_true(r["profile_right"]) for r in sel),
-                "profile_std_x_px": _std(r["profile_error_x_px"] for r in sel),
-                "profile_std_y_px": _std(r["profile_error_y_px"] for r in sel),
-                "profile_std_theta": _std(r["profile_error_theta"] for r in sel),
-                "profile_mean_x_px": float(np.nanmean([r["profile_error_x_px"] for r in sel])),
-                "profile_mean_y_px": float(np.nanmean([r["profile_error_y_px"] for r in sel])),
-                "profile_median_u_x_px": float(np.nanmedian([r["profile_u_x_px"] for r in sel])),
-                "profile_median_u_theta": float(np.nanmedian([r["profile_u_theta"]
-                                                              for r in sel])),
-                "profile_s": _median_or_nan([r["profile_s"] for r in sel])})
-            f["profile_ratio_x"] = f["profile_std_x_px"] / b.x_px
-            f["profile_ratio_y"] = f["profile_std_y_px"] / b.y_px
-            f["profile_ratio_theta"] = f["profile_std_theta"] / b.theta
+            f.update(_spread(sel, b, "profile_"),
+                     profile_s=_median_or_nan([r["profile_s"] for r in sel]))
         fig[c] = f
     n, lo = fig["nominal"], fig["low light"]
     fig["degradation_translation"] = 0.5 * (lo["std_x_px"] / n["std_x_px"]
@@ -243,10 +233,10 @@ def summarise(rows, config, trials) -> Summary:
             "px low light.",
         ]
     critical = [f"{r['condition']} frame {r['frame']} render seed {r['render_seed']}: valid "
-                f"but wrong" for r in rows if _is_true(r["valid"]) and not _is_true(r["right"])]
+                f"but wrong" for r in rows if r["valid"] and not r["right"]]
     critical += [f"{r['condition']} frame {r['frame']} render seed {r['render_seed']}: valid "
                  f"but wrong with the profile step" for r in rows
-                 if _is_true(r.get("profile_valid")) and not _is_true(r.get("profile_right"))]
+                 if r.get("profile_valid") and not r.get("profile_right")]
     return Summary(fig, "\n".join(text), critical)
 
 

@@ -114,7 +114,7 @@ class PhasePlane:
         if self.higher:
             x = du / self.half_size[0]
             y = dv / self.half_size[1]
-            for coef, (i, j) in zip(self.higher, _HIGHER_TERMS):
+            for coef, (i, j) in zip(self.higher, _HIGHER_TERMS, strict=False):
                 out = out + coef * (x**i) * (y**j)
         return out
 
@@ -138,7 +138,7 @@ class PhasePlane:
             mu2, mv2 = mom(2) * su * su, mom(2) * sv * sv
             ga += self.radial * self.a * (3 * mu2 + mv2) / r2
             gb += self.radial * self.b * (mu2 + 3 * mv2) / r2
-        for coef, (i, j) in zip(self.higher, _HIGHER_TERMS):
+        for coef, (i, j) in zip(self.higher, _HIGHER_TERMS, strict=False):
             if i:
                 ga += coef * i * mom(i - 1) * mom(j) / su
             if j:
@@ -250,8 +250,9 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     under blur the comb is dense and strong, and any strong point has some
     neighbours on it by chance, but only the true fundamental, and the
     diagonal harmonics ``f1 +- f2`` have all of them, and those are told
-    apart by the true fundamentals at half their sum and difference.  The DC term, illumination gradients (below ``1/(3
-    max_period)``) and a speck of dust (broadband, no peak) do not score.
+    apart by the true fundamentals at half their sum and difference.  The
+    DC term, illumination gradients (below ``1/(3 max_period)``) and a speck
+    of dust (broadband, no peak) do not score.
     The search runs on the amplitude spectrum reduced to its maxima over
     blocks of ``b x b`` bins (``b = min(H, W) // 256``): a lobe is a few
     bins wide, so none is lost, and the peak is then refined at full
@@ -270,7 +271,12 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     else:
         kept = np.arange((h // blk) * blk)
     n_cols = min((spec.shape[1] // blk) * blk, blk * int(math.ceil((hi * w + 2) / blk)))
-    amp = np.abs(spec[kept, :n_cols])
+    if 2 * r_half < h:  # two slices, rather than a gathered copy of the rows
+        amp = np.empty((kept.size, n_cols), dtype=spec.real.dtype)
+        np.abs(spec[:r_half, :n_cols], out=amp[:r_half])
+        np.abs(spec[h - r_half:, :n_cols], out=amp[r_half:])
+    else:
+        amp = np.abs(spec[:kept.size, :n_cols])
     nb_v, nb_u = kept.size // blk, n_cols // blk
     # Block maxima: over each block's rows (contiguous), then its columns.
     rows_max = amp.reshape(nb_v, blk, n_cols).max(axis=1)
@@ -292,7 +298,7 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     if iv.size == 0:
         return None
     order = np.argsort(bamp[iv, iu])[::-1][:candidates]
-    clutter = float(np.median(bamp[allowed])) + 1e-30
+    clutter = median(bamp[allowed]) + 1e-30
     # The clutter at each radius: the code's random bits spread a continuous
     # spectrum that falls with frequency (the faster, the stronger the
     # blur), so a comb point must stand above what surrounds it at its own
@@ -322,7 +328,7 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
 
     # The candidates' exact bins: the largest of their block.
     g = []
-    for bv, bu in zip(iv[order], iu[order]):
+    for bv, bu in zip(iv[order], iu[order], strict=True):
         block = amp[bv * blk:(bv + 1) * blk, bu * blk:(bu + 1) * blk]
         r, c = np.unravel_index(int(np.argmax(block)), block.shape)
         row, col = int(kept[bv * blk + r]), bu * blk + c
@@ -367,6 +373,21 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
         f2 = -f2
     strength = 0.5 * float(vals[j, m, 0] + vals[j, m, 1]) / clutter
     return LatticePeaks(f1, f2, strength)
+
+
+def median(values: np.ndarray) -> float:
+    """The median of a non-empty 1-D array, as ``np.median`` gives it.
+
+    By one partition about the middle: ``np.median`` partitions about both
+    middle elements, which costs several times more on the few thousand
+    values of a fit.
+    """
+    n = values.size
+    half = n // 2
+    part = np.partition(values, half)
+    if n % 2:
+        return float(part[half])
+    return 0.5 * (float(part[:half].max()) + float(part[half]))
 
 
 def _medians(values: np.ndarray, labels: np.ndarray, n: int, empty: float) -> np.ndarray:
@@ -475,7 +496,7 @@ def lobe(spec: np.ndarray, shape, f: np.ndarray, sigma_f: float, *,
     vs = kv0 + dv
     rows = vs % h
     if us[0] >= 0 and us[-1] < spec.shape[1]:
-        vals = spec[rows][:, us[0]:us[-1] + 1].astype(np.complex128)
+        vals = spec[rows, us[0]:us[-1] + 1].astype(np.complex128)
     else:  # the box crosses fu = 0 (or Nyquist): take the conjugate half
         uu, vv = np.meshgrid(us, vs)
         neg = uu < 0
@@ -505,7 +526,7 @@ def _transfer(fu, fv, f, dot_fraction):
     ex = f / radius
     kx = fu * ex[0] + fv * ex[1]
     ky = -fu * ex[1] + fv * ex[0]
-    t = np.sinc(d * kx) * np.sinc(d * ky) * np.sinc(fu) * np.sinc(fv)
+    t = np.sinc(d * kx) * np.sinc(d * ky) * (np.sinc(fu) * np.sinc(fv))
     t0 = np.sinc(d * radius) * np.sinc(f[0]) * np.sinc(f[1])
     # Far from the band centre the transfer may cross zero: never divide by
     # less than a tenth of its central value.
@@ -578,62 +599,74 @@ def fit_phase_planes(lobes, freqs, *, model: str = "radial",
     su, sv = w / 2.0, h / 2.0
     r2 = su * su + sv * sv
     n_free = 10 if model == "cubic" else 3
+    radial = model == "radial"
+    # Rows of each axis's basis: du, dv, 1, the higher terms, then (radial
+    # model) the radial term, which depends on the current gradient and is
+    # rewritten before each use.  One array with a contiguous row per term,
+    # so that the model phase and the normal equations are one product each.
+    n_cols = n_free + radial
     per_axis = []
-    for lb, f in zip(lobes, freqs):
-        du = np.broadcast_to((lb.u_grid - cu)[None, :], lb.field.shape).ravel()
-        dv = np.broadcast_to((lb.v_grid - cv)[:, None], lb.field.shape).ravel()
-        z = lb.with_carrier().ravel()
-        mag = np.abs(z)
+    for lb in lobes:
+        mv, mu = lb.field.shape
+        du = np.tile(lb.u_grid - cu, mv)
+        dv = np.repeat(lb.v_grid - cv, mu)
+        z = lb.with_carrier()
+        mag = np.abs(z).ravel()
         if not np.isfinite(mag).all() or mag.sum() <= 0:
             return None
         a, b = start_gradient(lb)
-        c = float(np.angle(np.sum(z * np.exp(-1j * (a * du + b * dv)) * mag)))
-        cols = [du, dv, np.ones(du.size)]
+        # The phase at the centre, demodulated by the start gradient
+        # (separable: one exponential per row and one per column).
+        demod = (z * np.exp(-1j * b * (lb.v_grid - cv))[:, None]
+                 * np.exp(-1j * a * (lb.u_grid - cu))[None, :])
+        c = float(np.angle(np.sum(demod.ravel() * mag)))
+        basis = np.empty((n_cols, du.size))
+        basis[0], basis[1], basis[2] = du, dv, 1.0
         if model == "cubic":
             x, y = du / su, dv / sv
-            cols += [x**i * y**j for i, j in _HIGHER_TERMS]
-        coef = np.zeros(n_free)
+            for row, (i, j) in enumerate(_HIGHER_TERMS, start=3):
+                basis[row] = x**i * y**j
+        coef = np.zeros(n_cols)
         coef[:3] = a, b, c
-        per_axis.append(dict(du=du, dv=dv, mag=mag, design=np.stack(cols, axis=1),
-                             coef=coef, robust=np.ones(du.size), lb=lb, angle=np.angle(z),
-                             rho=(du * du + dv * dv) / r2))
+        per_axis.append(dict(du=du, dv=dv, mag=mag, mag2=mag * mag, basis=basis,
+                             coef=coef, robust=np.ones(du.size), lb=lb,
+                             angle=np.angle(z).ravel(), rho=(du * du + dv * dv) / r2))
     k = 0.0
 
     def residual(ax):
-        co = ax["coef"]
-        model_phase = ax["design"] @ co
-        rad = (co[0] * ax["du"] + co[1] * ax["dv"]) * ax["rho"]
-        # The wrapped phase of z against the model, without a complex exponential.
-        return np.remainder(ax["angle"] - (model_phase + k * rad) + np.pi, 2 * np.pi) - np.pi, rad
+        """The wrapped phase of z against the current model, without a
+        complex exponential; the radial column brought up to date first."""
+        co, basis = ax["coef"], ax["basis"]
+        if radial:
+            np.multiply(co[0] * ax["du"] + co[1] * ax["dv"], ax["rho"], out=basis[-1])
+            co[-1] = k
+        res = ax["angle"] - co @ basis
+        res -= (2 * np.pi) * np.rint(res * (0.5 / np.pi))
+        return res
 
+    size = 2 * n_free + radial
     for it in range(iterations):
-        blocks, rhs, wts = [], [], []
-        for ax in per_axis:
-            res, rad = residual(ax)
+        normal = np.zeros((size, size))
+        rhs_vec = np.zeros(size)
+        for i, ax in enumerate(per_axis):
+            res = residual(ax)
             if it > 0:
                 scaled = res * ax["mag"]
                 used = ax["robust"] > 0
-                scale = 1.4826 * np.median(np.abs(scaled[used])) if np.any(used) else 0.0
+                scale = 1.4826 * median(np.abs(scaled[used])) if np.any(used) else 0.0
                 if scale > 0:
-                    xr = scaled / (4.685 * scale)
+                    xr = scaled * (1.0 / (4.685 * scale))
                     ax["robust"] = np.where(np.abs(xr) < 1, (1 - xr**2) ** 2, 0.0)
-            blocks.append((ax["design"], rad))
-            rhs.append(res)
-            wts.append(ax["mag"] ** 2 * ax["robust"])
-        # Weighted normal equations, solved directly: small and well posed
-        # (coordinates are in pixels, so scale the columns for conditioning).
-        size = 2 * n_free + (1 if model == "radial" else 0)
-        normal = np.zeros((size, size))
-        rhs_vec = np.zeros(size)
-        for i, ((d, rad), r, wt) in enumerate(zip(blocks, rhs, wts)):
-            cols = d if model != "radial" else np.column_stack([d, rad])
-            wc = cols * wt[:, None]
-            nn = wc.T @ cols
-            nr = wc.T @ r
+            # Weighted normal equations, solved directly: small and well posed
+            # (coordinates are in pixels, so scale the columns for conditioning).
+            basis = ax["basis"]
+            wc = basis * (ax["mag2"] * ax["robust"])
+            nn = wc @ basis.T
+            nr = wc @ res
             sl = slice(i * n_free, (i + 1) * n_free)
             normal[sl, sl] += nn[:n_free, :n_free]
             rhs_vec[sl] += nr[:n_free]
-            if model == "radial":
+            if radial:
                 normal[sl, -1] += nn[:n_free, -1]
                 normal[-1, sl] += nn[-1, :n_free]
                 normal[-1, -1] += nn[-1, -1]
@@ -644,28 +677,27 @@ def fit_phase_planes(lobes, freqs, *, model: str = "radial",
         except np.linalg.LinAlgError:
             return None
         for i, ax in enumerate(per_axis):
-            ax["coef"] = ax["coef"] + sol[i * n_free:(i + 1) * n_free]
-        if model == "radial":
+            ax["coef"][:n_free] += sol[i * n_free:(i + 1) * n_free]
+        if radial:
             k += float(sol[-1])
 
     planes = []
     for ax in per_axis:
-        res, rad = residual(ax)
-        wt = ax["mag"] ** 2 * ax["robust"]
+        res = residual(ax)
+        wt = ax["mag2"] * ax["robust"]
         sw_sum = wt.sum()
         if sw_sum <= 0:
             return None
-        design = ax["design"]
-        if model == "radial":
-            design = np.column_stack([design, rad])
+        basis = ax["basis"]
         # Covariance: residual scale from the data, inflated by the
         # correlation of neighbouring coarse samples (the band-pass
         # correlates the noise over an area 4 pi sigma_x^2 with
         # sigma_x = 1 / (2 pi sigma_f)).
-        normal = design.T @ (design * wt[:, None])
+        normal = (basis * wt) @ basis.T
         n_used = int(np.count_nonzero(wt > 1e-12 * wt.max()))
-        dof = max(n_used - design.shape[1], 1)
-        s2 = float(np.sum(wt * res**2)) / dof
+        dof = max(n_used - basis.shape[0], 1)
+        wres2 = float(np.dot(wt, res * res))
+        s2 = wres2 / dof
         lb = ax["lb"]
         sigma_x = 1.0 / (2 * np.pi * lb.sigma_f)
         cell = (w / lb.u_grid.size) * (h / lb.v_grid.size)
@@ -677,8 +709,8 @@ def fit_phase_planes(lobes, freqs, *, model: str = "radial",
         co = ax["coef"]
         planes.append(PhasePlane(
             float(co[0]), float(co[1]), float(co[2]), cov,
-            float(np.sqrt(np.sum(wt * res**2) / sw_sum)),
-            float(np.sum(wt * ax["mag"]) / sw_sum), n_used,
-            radial=k if model == "radial" else 0.0,
-            higher=tuple(float(v) for v in co[3:]), half_size=(su, sv)))
+            float(np.sqrt(wres2 / sw_sum)),
+            float(np.dot(wt, ax["mag"]) / sw_sum), n_used,
+            radial=k if radial else 0.0,
+            higher=tuple(float(v) for v in co[3:n_free]), half_size=(su, sv)))
     return planes[0], planes[1]

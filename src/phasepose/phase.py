@@ -22,12 +22,12 @@ Two departures from the paper, both for speed and robustness:
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft as sfft
-from scipy import ndimage
 
 __all__ = [
     "PhasePlane",
@@ -259,40 +259,27 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     resolution.
     """
     h, w = shape
-    hi = min(0.5, 1.0 / min_period * 1.05)
-    blk = max(1, min(h, w) // 256)
-    # Only frequencies up to ``hi`` matter: |spec| of those rows and columns
-    # alone (a quarter of the spectrum for a 4-pixel period), in blocks of
-    # blk x blk bins that never straddle the positive and negative rows.
-    r_half = min(h // 2, blk * int(math.ceil((hi * h + 2) / blk)))
-    r_half -= r_half % blk
-    if 2 * r_half < h:
-        kept = np.r_[0:r_half, h - r_half:h]
-    else:
-        kept = np.arange((h // blk) * blk)
-    n_cols = min((spec.shape[1] // blk) * blk, blk * int(math.ceil((hi * w + 2) / blk)))
+    grid = _search_grid(h, w, spec.shape[1], min_period, max_period)
+    if grid is None:
+        return None
+    blk, kept, r_half, n_cols = grid.blk, grid.kept, grid.r_half, grid.n_cols
     if 2 * r_half < h:  # two slices, rather than a gathered copy of the rows
         amp = np.empty((kept.size, n_cols), dtype=spec.real.dtype)
         np.abs(spec[:r_half, :n_cols], out=amp[:r_half])
         np.abs(spec[h - r_half:, :n_cols], out=amp[r_half:])
     else:
         amp = np.abs(spec[:kept.size, :n_cols])
-    nb_v, nb_u = kept.size // blk, n_cols // blk
     # Block maxima: over each block's rows (contiguous), then its columns.
-    rows_max = amp.reshape(nb_v, blk, n_cols).max(axis=1)
+    rows_max = amp.reshape(kept.size // blk, blk, n_cols).max(axis=1)
     bamp = rows_max[:, 0::blk].copy()
     for j in range(1, blk):
         np.maximum(bamp, rows_max[:, j::blk], out=bamp)
-    # Frequencies of the block centres.
-    rows = kept[::blk][:, None] + (blk - 1) / 2.0
-    cols = np.arange(nb_u)[None, :] * blk + (blk - 1) / 2.0
-    fv, fu = np.broadcast_arrays(np.where(rows < h / 2.0, rows, rows - h) / h, cols / w)
-    radius = np.hypot(fu, fv)
-    lo = 1.0 / (3.0 * max_period) * 0.8
-    allowed = (radius >= lo) & (radius <= hi)
-    if not np.any(allowed):
-        return None
-    neighbourhood = ndimage.maximum_filter(bamp, size=3, mode="wrap")
+    allowed, ring_edges = grid.allowed, grid.ring_edges
+    # 3 x 3 maxima, wrapping round: by slices of a padded copy, a quarter of
+    # the cost of ndimage.maximum_filter on these few thousand blocks.
+    padded = np.pad(bamp, 1, mode="wrap")
+    across = np.maximum(np.maximum(padded[:-2], padded[1:-1]), padded[2:])
+    neighbourhood = np.maximum(np.maximum(across[:, :-2], across[:, 1:-1]), across[:, 2:])
     peaks = (bamp == neighbourhood) & allowed
     iv, iu = np.nonzero(peaks)
     if iv.size == 0:
@@ -303,16 +290,11 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     # spectrum that falls with frequency (the faster, the stronger the
     # blur), so a comb point must stand above what surrounds it at its own
     # radius, not above the median of the whole annulus.
-    ring_edges = np.linspace(0.0, float(radius.max()) + 1e-9, 33)
-    ring = np.clip(np.digitize(radius, ring_edges) - 1, 0, 31)
-    ring_level = _medians(bamp.ravel(), ring.ravel(), 32, clutter) + 1e-30
+    ring_level = _medians(bamp.ravel(), grid.ring, 32, clutter) + 1e-30
 
     def clutter_at(f):
         r = np.hypot(f[..., 0], f[..., 1])
         return ring_level[np.clip(np.digitize(r, ring_edges) - 1, 0, 31)]
-    # Row of the kept array holding each spectrum row (-1: not kept).
-    where = np.full(h, -1)
-    where[kept] = np.arange(kept.size)
 
     def amplitude_at(f):  # f: (..., 2) frequencies; the largest |spec| within a bin of it
         f = np.where((f[..., :1] < 0), -f, f)
@@ -375,6 +357,61 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     return LatticePeaks(f1, f2, strength)
 
 
+@dataclass(frozen=True)
+class _SearchGrid:
+    """Where :func:`find_lattice_peaks` looks, for one image shape.
+
+    ``kept``: the spectrum rows searched (``r_half`` at each end, or all);
+    ``n_cols``: the columns; ``blk``: the side of the blocks of bins reduced
+    to their maximum; ``allowed``: the blocks within the searched band;
+    ``ring``: each block's ring of radius (32 rings, edges ``ring_edges``).
+    """
+
+    blk: int
+    kept: np.ndarray
+    r_half: int
+    n_cols: int
+    allowed: np.ndarray
+    ring_edges: np.ndarray
+    ring: np.ndarray
+
+
+@functools.lru_cache(maxsize=8)
+def _search_grid(h: int, w: int, n_spec_cols: int, min_period: float,
+                 max_period: float) -> _SearchGrid | None:
+    """The peak search's grid for an ``h`` x ``w`` image (None: nothing to search).
+
+    It depends on the shape and the period range only, so a stream of
+    images of one size computes it once.
+    """
+    hi = min(0.5, 1.0 / min_period * 1.05)
+    blk = max(1, min(h, w) // 256)
+    # Only frequencies up to ``hi`` matter: |spec| of those rows and columns
+    # alone (a quarter of the spectrum for a 4-pixel period), in blocks of
+    # blk x blk bins that never straddle the positive and negative rows.
+    r_half = min(h // 2, blk * int(math.ceil((hi * h + 2) / blk)))
+    r_half -= r_half % blk
+    if 2 * r_half < h:
+        kept = np.r_[0:r_half, h - r_half:h]
+    else:
+        kept = np.arange((h // blk) * blk)
+    n_cols = min((n_spec_cols // blk) * blk, blk * int(math.ceil((hi * w + 2) / blk)))
+    # Frequencies of the block centres.
+    rows = kept[::blk][:, None] + (blk - 1) / 2.0
+    cols = np.arange(n_cols // blk)[None, :] * blk + (blk - 1) / 2.0
+    fv, fu = np.broadcast_arrays(np.where(rows < h / 2.0, rows, rows - h) / h, cols / w)
+    radius = np.hypot(fu, fv)
+    lo = 1.0 / (3.0 * max_period) * 0.8
+    allowed = (radius >= lo) & (radius <= hi)
+    if not np.any(allowed):
+        return None
+    ring_edges = np.linspace(0.0, float(radius.max()) + 1e-9, 33)
+    ring = np.clip(np.digitize(radius, ring_edges) - 1, 0, 31).ravel()
+    for a in (kept, allowed, ring_edges, ring):
+        a.flags.writeable = False
+    return _SearchGrid(blk, kept, r_half, n_cols, allowed, ring_edges, ring)
+
+
 def median(values: np.ndarray) -> float:
     """The median of a non-empty 1-D array, as ``np.median`` gives it.
 
@@ -396,10 +433,13 @@ def _medians(values: np.ndarray, labels: np.ndarray, n: int, empty: float) -> np
     One sort for all labels, where a loop of ``np.median`` calls cost a
     millisecond in the peak search.
     """
-    # One float sort: the label plus the value scaled into [0, 1).
+    # One float sort of the label plus the value scaled into [0, 1), from
+    # which the sorted values are read back (a sort, not an argsort: three
+    # times faster).
     top = float(values.max()) if values.size else 0.0
-    key = labels + (values / (top * (1 + 1e-9)) if top > 0 else 0.0)
-    ordered = values[np.argsort(key)]
+    unit = top * (1 + 1e-9) if top > 0 else 1.0
+    key = np.sort(labels + values / unit)
+    ordered = (key - np.floor(key)) * unit
     counts = np.bincount(labels, minlength=n)[:n]
     start = np.cumsum(counts) - counts
     lo = np.minimum(start + (counts - 1) // 2, values.size - 1)

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.fft as sfft
@@ -43,6 +43,10 @@ __all__ = [
 
 
 PHASE_MODELS = ("plane", "radial", "cubic")
+
+#: Least number of coarse samples per side that :func:`fit_phase_planes`
+#: keeps when it takes every other one.
+MIN_FIT_SIDE = 64
 
 
 @dataclass(frozen=True)
@@ -560,13 +564,26 @@ def lobe(spec: np.ndarray, shape, f: np.ndarray, sigma_f: float, *,
 
 def _transfer(fu, fv, f, dot_fraction):
     """Transfer of one square dot (sides along the lattice axes) and one
-    pixel at frequencies ``(fu, fv)``, relative to its value at ``f``."""
+    pixel at frequencies ``(fu, fv)``, relative to its value at ``f``.
+
+    ``fu`` is a row (1, n) and ``fv`` a column (m, 1) of the box.  The dot's
+    sinc arguments are linear in ``(fu, fv)``, so their sines are products
+    of a row and a column of phasors: no sine over the whole box, which cost
+    half of a lobe at 2048 pixels.
+    """
     radius = math.hypot(*f)
     d = dot_fraction / radius  # dot side in pixels
     ex = f / radius
-    kx = fu * ex[0] + fv * ex[1]
-    ky = -fu * ex[1] + fv * ex[0]
-    t = np.sinc(d * kx) * np.sinc(d * ky) * (np.sinc(fu) * np.sinc(fv))
+    t = np.sinc(fu) * np.sinc(fv)
+    for cu, cv in ((ex[0], ex[1]), (-ex[1], ex[0])):  # along, then across the axis
+        arg_u, arg_v = np.pi * d * cu * fu, np.pi * d * cv * fv
+        sine = (np.exp(1j * arg_u) * np.exp(1j * arg_v)).imag
+        arg = arg_u + arg_v
+        # Near a zero of the argument the phasors' sine has lost its
+        # relative precision: there, the series.
+        small = np.abs(arg) < 1e-4
+        t = t * np.where(small, 1 - arg * arg / 6,
+                         np.divide(sine, arg, out=np.ones_like(sine), where=~small))
     t0 = np.sinc(d * radius) * np.sinc(f[0]) * np.sinc(f[1])
     # Far from the band centre the transfer may cross zero: never divide by
     # less than a tenth of its central value.
@@ -631,6 +648,16 @@ def fit_phase_planes(lobes, freqs, *, model: str = "radial",
     is uncorrelated with the phase at the centre, and being shared by both
     axes it costs one parameter; the free polynomial costs seven per axis and
     follows the code's own small phase ripples on images of few periods.
+
+    A lobe's coarse samples are 0.9 ``sigma_x`` apart, and its noise is
+    correlated over about 15 of them; every other sample (1.8 ``sigma_x``)
+    carries almost all the same information (the same spread on noisy
+    images), at a quarter of the cost.  But fewer samples also alias the
+    code's three-period amplitude pattern into the fit, a bias that only
+    many cells average out (on 1024-pixel images it doubled the fast mode's
+    error, to 2e-4 pixel; on 2048-pixel images no change).  So the fit takes
+    every other sample only where at least :data:`MIN_FIT_SIDE` remain on
+    each side: on lobes of images of about 1500 pixels and more.
     """
     if model not in PHASE_MODELS:
         raise ValueError(f"phase model must be one of {PHASE_MODELS}, got {model!r}")
@@ -647,6 +674,9 @@ def fit_phase_planes(lobes, freqs, *, model: str = "radial",
     n_cols = n_free + radial
     per_axis = []
     for lb in lobes:
+        if min(lb.field.shape) >= 2 * MIN_FIT_SIDE:
+            lb = replace(lb, field=lb.field[::2, ::2], u_grid=lb.u_grid[::2],
+                         v_grid=lb.v_grid[::2])
         mv, mu = lb.field.shape
         du = np.tile(lb.u_grid - cu, mv)
         dv = np.repeat(lb.v_grid - cv, mu)

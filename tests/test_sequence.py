@@ -5,7 +5,7 @@ import pytest
 
 from phasepose import sequence
 from phasepose.sequence import (TAPS, code_bits, code_position, is_primitive, line_sequence,
-                                locate_run)
+                                locate_run, window_distances)
 
 SPEC_TAPS = {4: (0, 3), 5: (1, 4), 6: (0, 5), 7: (2, 6), 8: (0, 1, 6, 7), 9: (3, 8),
              10: (6, 9), 11: (1, 10), 12: (0, 1, 7, 11)}
@@ -152,3 +152,33 @@ def test_locate_run_rejects_bad_input():
         locate_run(np.ones(300, dtype=int), 8)
     with pytest.raises(ValueError, match="window"):
         sequence.code_position([1, 0], 8)
+
+
+@pytest.mark.parametrize("n, length", [(4, 5), (8, 20), (12, 64), (12, 65), (10, 150)])
+def test_window_distances_count_differing_used_bits(n, length):
+    """Against a direct comparison of every window, across 64-bit word boundaries."""
+    bits = code_bits(n)
+    rng = np.random.default_rng(length)
+    used = rng.random(length) < 0.8
+    start = int(rng.integers(bits.size - length + 1))
+    windows = np.lib.stride_tricks.sliding_window_view(bits, length)
+    expected = ((windows != windows[start]) & used).sum(axis=1)
+    assert np.array_equal(window_distances(n, start, used), expected)
+
+
+def test_window_distances_reject_a_window_outside_the_code():
+    with pytest.raises(ValueError, match="not in the"):
+        window_distances(4, 15, np.ones(4, bool))
+    with pytest.raises(ValueError, match="not in the"):
+        window_distances(4, 0, np.ones(19, bool))
+
+
+def test_window_distances_without_numpy_bitwise_count(monkeypatch):
+    """The byte-table population count that numpy before 2.0 falls back on."""
+    bits = code_bits(12)
+    used = np.random.default_rng(3).random(70) < 0.7
+    expected = window_distances(12, 100, used)
+    windows = np.lib.stride_tricks.sliding_window_view(bits, 70)
+    assert np.array_equal(expected, ((windows != windows[100]) & used).sum(axis=1))
+    monkeypatch.delattr(np, "bitwise_count", raising=False)
+    assert np.array_equal(window_distances(12, 100, used), expected)

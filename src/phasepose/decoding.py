@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -73,13 +74,14 @@ class Thumbnails:
     n_fg: np.ndarray
     n_bg: np.ndarray
 
-    @property
+    # Cached: the synchronisation and the coding lines both read the means.
+    @cached_property
     def mean_fg(self) -> np.ndarray:
         """Mean dot-centre intensity ``T_f / N_f`` (eq. 10), NaN where empty."""
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where(self.n_fg > 0, self.fg / np.maximum(self.n_fg, 1), np.nan)
 
-    @property
+    @cached_property
     def mean_bg(self) -> np.ndarray:
         """Mean background intensity ``T_b / N_b`` (eq. 11), NaN where empty."""
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -108,16 +110,27 @@ def lattice_points(plane1: PhasePlane, plane2: PhasePlane, t1, t2, *, exact: boo
     Solved for the planes' linear part, then (``exact``) corrected twice by
     Newton steps for their distortion terms.
     """
-    jac = np.array([[plane1.a, plane1.b], [plane2.a, plane2.b]])
-    inv = np.linalg.inv(jac)
-    r1 = 2 * np.pi * np.asarray(t1) - plane1.c
-    r2 = 2 * np.pi * np.asarray(t2) - plane2.c
+    return _solve_lattice(plane1, plane2, _linear_inverse(plane1, plane2), t1, t2, exact)
+
+
+def _linear_inverse(plane1: PhasePlane, plane2: PhasePlane) -> np.ndarray:
+    """Inverse of the Jacobian of the planes' linear part (rows: planes)."""
+    return np.linalg.inv(np.array([[plane1.a, plane1.b], [plane2.a, plane2.b]]))
+
+
+def _solve_lattice(plane1, plane2, inv, t1, t2, exact):
+    """:func:`lattice_points` with the inverse Jacobian given, so that a
+    caller that solves twice for the same planes inverts it once."""
+    phase1 = 2 * np.pi * np.asarray(t1)
+    phase2 = 2 * np.pi * np.asarray(t2)
+    r1 = phase1 - plane1.c
+    r2 = phase2 - plane2.c
     du = inv[0, 0] * r1 + inv[0, 1] * r2
     dv = inv[1, 0] * r1 + inv[1, 1] * r2
     if exact and (plane1.radial or plane1.higher or plane2.radial or plane2.higher):
         for _ in range(2):
-            e1 = 2 * np.pi * t1 - plane1(du, dv)
-            e2 = 2 * np.pi * t2 - plane2(du, dv)
+            e1 = phase1 - plane1(du, dv)
+            e2 = phase2 - plane2(du, dv)
             du = du + inv[0, 0] * e1 + inv[0, 1] * e2
             dv = dv + inv[1, 0] * e1 + inv[1, 1] * e2
     return du, dv
@@ -160,33 +173,53 @@ def sample_sites(image: np.ndarray, plane1: PhasePlane, plane2: PhasePlane,
     t1_lo, t1_hi = int(np.floor(t1c.min())) - 1, int(np.ceil(t1c.max())) + 1
     t2_lo, t2_hi = int(np.floor(t2c.min())) - 1, int(np.ceil(t2c.max())) + 1
     n1, n2 = 2 * (t1_hi - t1_lo) + 1, 2 * (t2_hi - t2_lo) + 1
-    t1 = t1_lo + 0.5 * np.arange(n1)
-    t2 = t2_lo + 0.5 * np.arange(n2)
     cu, cv = (w - 1) / 2.0, (h - 1) / 2.0
     box = site_box(period_px)
     half = (box - 1) / 2.0
+    inv = _linear_inverse(plane1, plane2)
     # The affine part on the whole half-grid (two broadcast sums) to find
-    # the points in view, then the exact points there only.
-    du, dv = lattice_points(plane1, plane2, t1[:, None], t2[None, :], exact=False)
+    # the points in view, then the exact points there only.  The bounds are
+    # symmetric about the centre, so one |du| test replaces two.
+    du, dv = _solve_lattice(plane1, plane2, inv, t1_lo + 0.5 * np.arange(n1)[:, None],
+                            t2_lo + 0.5 * np.arange(n2)[None, :], False)
     slack = 2.0
-    near = (du >= half - cu - slack) & (du <= cu - half + slack) \
-        & (dv >= half - cv - slack) & (dv <= cv - half + slack)
+    near = (np.abs(du) <= cu - half + slack) & (np.abs(dv) <= cv - half + slack)
     near[0::2, 1::2] = False  # i + j odd: neither a lattice point nor a cell corner
     near[1::2, 0::2] = False
-    i1, i2 = np.nonzero(near)
-    du, dv = lattice_points(plane1, plane2, t1[i1], t2[i2])
+    # Flat half-grid indices: one nonzero pass, and one index for both outputs.
+    grid = np.flatnonzero(near)
+    i1, i2 = np.divmod(grid, n2)
+    du, dv = _solve_lattice(plane1, plane2, inv, t1_lo + 0.5 * i1, t2_lo + 0.5 * i2, True)
     u0 = np.rint(du + cu - half).astype(np.intp)  # first column of the box
     v0 = np.rint(dv + cv - half).astype(np.intp)
-    ok = (u0 >= 0) & (u0 + box <= w) & (v0 >= 0) & (v0 + box <= h)
-    i1, i2, u0, v0 = i1[ok], i2[ok], u0[ok], v0[ok]
-    offsets = (np.arange(box)[:, None] * w + np.arange(box)[None, :]).ravel()
+    ok = (u0 >= 0) & (u0 <= w - box) & (v0 >= 0) & (v0 <= h - box)
+    grid = grid[ok]
     flat = np.ascontiguousarray(image, dtype=np.float32).ravel()
-    sums = flat[(v0 * w + u0)[:, None] + offsets[None, :]].sum(axis=1).astype(np.float64)
-    values = np.full((n1, n2), np.nan)
-    values[i1, i2] = sums / (box * box)
-    inside = np.zeros((n1, n2), dtype=bool)
-    inside[i1, i2] = True
-    return SiteSamples(values, inside, t1_lo, t2_lo, float(box * box))
+    sums = _box_sums(flat, (v0 * w + u0)[ok], box, w)
+    values = np.full(n1 * n2, np.nan)
+    values[grid] = sums / (box * box)
+    inside = np.zeros(n1 * n2, dtype=bool)
+    inside[grid] = True
+    return SiteSamples(values.reshape(n1, n2), inside.reshape(n1, n2), t1_lo, t2_lo,
+                       float(box * box))
+
+
+def _box_sums(flat: np.ndarray, starts: np.ndarray, box: int, width: int) -> np.ndarray:
+    """Sums (float64) of the ``box`` x ``box`` pixels of a raveled image from each start.
+
+    One 1-D gather per box pixel, accumulated: a third to a half of the cost
+    of one 2-D gather summed along its rows (a row sum per point is one call
+    of numpy's inner loop per point).  The float32 sums are exact on integer
+    images.  Boxes of over 128 pixels (periods beyond 34 pixels, few points)
+    keep the 2-D gather.
+    """
+    offsets = (np.arange(box)[:, None] * width + np.arange(box)[None, :]).ravel()
+    if offsets.size > 128:
+        return flat[starts[:, None] + offsets[None, :]].sum(axis=1).astype(np.float64)
+    total = flat[offsets[0]:].take(starts)
+    for offset in offsets[1:]:
+        total += flat[offset:].take(starts)
+    return total.astype(np.float64)
 
 
 def thumbnails(samples: SiteSamples, polarity: int = 1) -> Thumbnails:
@@ -212,30 +245,30 @@ def thumbnails(samples: SiteSamples, polarity: int = 1) -> Thumbnails:
     and binning every pixel.  Counts are in pixels (box areas), zero for
     sites out of the image.
     """
-    vals = samples.values if polarity > 0 else -samples.values
-    inside = samples.inside
     off = 0 if polarity > 0 else 1
-    # Nodes are every other half-grid point from ``off``, keeping those that
-    # have their 4 diagonal neighbours (the cell corners) on the half-grid.
-    s1 = slice(off if off >= 1 else 2, vals.shape[0] - 1, 2)
-    s2 = slice(off if off >= 1 else 2, vals.shape[1] - 1, 2)
-    i1 = np.arange(vals.shape[0])[s1]
-    i2 = np.arange(vals.shape[1])[s2]
     area = float(samples.area)
-    ok = inside[s1, s2]
-    n_fg = np.where(ok, area, 0.0)
-    fg = np.where(ok, vals[s1, s2], 0.0) * area
-    bg = np.zeros(n_fg.shape)
-    n_bg = np.zeros(n_fg.shape)
-    for d1 in (-1, 1):
-        for d2 in (-1, 1):
-            t1 = slice(s1.start + d1, s1.start + d1 + 2 * i1.size - 1, 2)
-            t2 = slice(s2.start + d2, s2.start + d2 + 2 * i2.size - 1, 2)
-            okn = inside[t1, t2]
-            bg += np.where(okn, vals[t1, t2], 0.0) * area
-            n_bg += np.where(okn, area, 0.0)
-    k1 = samples.t1_lo + (i1 - off) // 2
-    k2 = samples.t2_lo + (i2 - off) // 2
+
+    def site_sums(rows, cols):
+        # Summed intensity and pixel count of each site box, zero out of view.
+        ok = samples.inside[rows, cols]
+        vals = samples.values[rows, cols]
+        return np.where(ok, vals if polarity > 0 else -vals, 0.0) * area, np.where(ok, area, 0.0)
+
+    # Nodes are every other half-grid point from ``off``, keeping those that
+    # have their 4 diagonal neighbours (the cell corners) on the half-grid:
+    # node p of an axis sits between corners p and p + 1 of the corner grid.
+    fg, n_fg = site_sums(slice(2 - off, samples.values.shape[0] - 1, 2),
+                         slice(2 - off, samples.values.shape[1] - 1, 2))
+    corners, n_corners = site_sums(slice(1 - off, None, 2), slice(1 - off, None, 2))
+    m1, m2 = fg.shape
+    bg = np.zeros(fg.shape)
+    n_bg = np.zeros(fg.shape)
+    for d1 in (0, 1):
+        for d2 in (0, 1):
+            bg += corners[d1:d1 + m1, d2:d2 + m2]
+            n_bg += n_corners[d1:d1 + m1, d2:d2 + m2]
+    k1 = samples.t1_lo + 1 - off + np.arange(m1)
+    k2 = samples.t2_lo + 1 - off + np.arange(m2)
     return Thumbnails(k1, k2, fg, bg, n_fg, n_bg)
 
 
@@ -292,7 +325,7 @@ def _site_contrast(th: Thumbnails) -> tuple[np.ndarray, np.ndarray]:
     """Per-element dot-site contrast, normalised by a local scale, and its weight."""
     fg, bg = th.mean_fg, th.mean_bg
     contrast = fg - bg
-    weight = np.where(np.isfinite(contrast), th.n_fg, 0).astype(float)
+    weight = np.where(np.isfinite(contrast), th.n_fg, 0.0)
     contrast = np.where(weight > 0, contrast, 0.0)
     return contrast, weight
 
@@ -306,19 +339,17 @@ def global_cell(th: Thumbnails) -> GlobalCell | None:
     the choice comes with a margin.
     """
     contrast, weight = _site_contrast(th)
-    r1 = th.k1 % 3
-    r2 = th.k2 % 3
-    r1 = np.broadcast_to(r1[:, None], weight.shape)
-    r2 = np.broadcast_to(r2[None, :], weight.shape)
-    idx = (3 * r1 + r2).ravel()
+    idx = (3 * (th.k1 % 3)[:, None] + (th.k2 % 3)[None, :]).ravel()
     wsum = np.bincount(idx, weights=weight.ravel(), minlength=9)
     csum = np.bincount(idx, weights=(contrast * weight).ravel(), minlength=9)
-    if np.any(wsum <= 0):
+    if (wsum <= 0).any():
         return None
     cell = (csum / wsum).reshape(3, 3)
-    if not np.all(np.isfinite(cell)) or np.ptp(cell) <= 0:
+    if not np.isfinite(cell).all() or cell.max() <= cell.min():
         return None
-    z = ((cell - cell.mean()) / cell.std()).ravel()
+    # (cell - mean) / std, written out as np.mean and np.std compute it.
+    dev = cell - cell.sum() / 9
+    z = (dev / math.sqrt((dev * dev).sum() / 9)).ravel()
     scores = _SYNC_TEMPLATES @ z / 9.0
     order = np.argsort(scores)[::-1]
     best = (float(scores[order[0]]), *_SYNCS[order[0]])
@@ -386,8 +417,8 @@ class CodingLines:
 def _cells(th: Thumbnails, sync: GlobalCell):
     """Rearrange thumbnail elements into coding cells ``[m1, m2, a, b]``.
 
-    Returns the mean dot-site intensity, the mean background, the dot-site
-    pixel counts, and for each axis the phase constant of every cell row.
+    Returns the mean dot-site intensity, the dot-site pixel counts, and for
+    each axis the index of the first cell group.
     """
     a = sync.site(0, th.k1)
     b = sync.site(1, th.k2)
@@ -397,16 +428,73 @@ def _cells(th: Thumbnails, sync: GlobalCell):
     m1 = g1 - g1.min()
     m2 = g2 - g2.min()
     n1, n2 = int(m1.max()) + 1, int(m2.max()) + 1
-    fg = np.full((n1, n2, 3, 3), np.nan)
-    bg = np.full((n1, n2, 3, 3), np.nan)
-    cnt = np.zeros((n1, n2, 3, 3))
-    mf, mb = th.mean_fg, th.mean_bg
-    i1, i2 = np.meshgrid(np.arange(th.k1.size), np.arange(th.k2.size), indexing="ij")
-    key = (m1[i1], m2[i2], a[i1], b[i2])
-    fg[key] = mf
-    bg[key] = mb
-    cnt[key] = th.n_fg
-    return fg, bg, cnt, int(g1.min()), int(g2.min())
+    # Flat index of every thumbnail element in the C-ordered [m1, m2, a, b]
+    # arrays; (m, a) is one-to-one with k on each axis, so no two collide.
+    key = ((9 * n2 * m1 + 3 * a)[:, None] + (9 * m2 + b)[None, :]).ravel()
+    fg = np.full(n1 * n2 * 9, np.nan)
+    fg[key] = th.mean_fg.ravel()
+    cnt = np.zeros(n1 * n2 * 9)
+    cnt[key] = th.n_fg.ravel()
+    return fg.reshape(n1, n2, 3, 3), cnt.reshape(n1, n2, 3, 3), int(g1.min()), int(g2.min())
+
+
+# Cell sites, as 3 a + b, of the always-present dots (0, 2), (2, 0), (2, 2)
+# and of the coding dots of axis 1, (1, 0) and (1, 2), and of axis 2, (0, 1)
+# and (2, 1).
+_PRESENT_SITES = [2, 6, 8]
+_CODING_SITES = ([3, 5], [1, 7])
+
+
+def _sites(cells: np.ndarray, sites) -> np.ndarray:
+    """The given sites of cells ``[m1, m2, a, b]``, as a C-ordered ``[m1, m2, site]`` array."""
+    return np.take(cells.reshape(*cells.shape[:2], 9), sites, axis=-1)
+
+
+def _median(values: np.ndarray) -> float:
+    """``np.median`` of a 1-D array of finite values, bit for bit, without its
+    overhead of a few tens of microseconds (most of the cost on small images)."""
+    k = values.size // 2
+    if values.size % 2:
+        return float(np.partition(values, k)[k])
+    part = np.partition(values, (k - 1, k))
+    return float((part[k - 1] + part[k]) / 2)
+
+
+def _axis_lines(coding, coding_n, fg_ref, bg_ref, g_min, sign, corner, sigma, eps):
+    """The :class:`CodingLines` of one axis from its cells' coding dots and references.
+
+    ``coding[m_axis, m_other, 2]`` holds the mean intensities of the two
+    coding dots of each cell, ``coding_n`` their pixel counts, ``fg_ref``
+    and ``bg_ref[m_axis, m_other]`` the cell's references; ``sigma`` is the
+    noise of one dot-site mean and ``eps`` the chance that a present dot is
+    hidden.  The sums over each line keep the arrays' layout (axis 2 comes
+    transposed), which fixes the order in which numpy adds their terms.
+    """
+    contrast = fg_ref - bg_ref
+    ok = ((coding_n > 0) & np.isfinite(coding)) \
+        & (np.isfinite(contrast) & (contrast > 0))[..., None]
+    mid = 0.5 * (fg_ref + bg_ref)[..., None]
+    # A bit-1 dot reads as a lit dot, or, with probability eps, as hidden:
+    # P(v | 1) / P(v | 0) = (1 - eps) exp(llr) + eps.  So a dark dot says
+    # "0" with at most log(1 / eps), and a stretch of a line under one
+    # disc (errors that are not independent) does not outvote the rest.
+    with np.errstate(invalid="ignore", divide="ignore"):
+        llr = contrast[..., None] * (coding - mid) / sigma**2
+        llr = np.where(ok, np.logaddexp(math.log1p(-eps) + llr, math.log(eps)), 0.0)
+        llr = np.clip(llr, -DOT_LLR_CLIP, DOT_LLR_CLIP)
+        ratio_dot = (coding - bg_ref[..., None]) / contrast[..., None]
+    llr_line = llr.sum(axis=(1, 2))
+    dots = ok.sum(axis=(1, 2))
+    pixels = np.where(ok, coding_n, 0).sum(axis=(1, 2))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where(ok, ratio_dot * coding_n, 0).sum(axis=(1, 2)) / pixels
+        line_contrast = np.where(ok, contrast[..., None] * coding_n, 0).sum(axis=(1, 2)) / pixels
+    ratio = np.where(pixels > 0, ratio, np.nan)
+    groups = np.arange(coding.shape[0]) + g_min
+    keep = dots > 0
+    k = sign * (3 * groups + 1) + corner  # sign * (k - corner) = 3 m + 1
+    return CodingLines(groups[keep], k[keep], ratio[keep], llr_line[keep],
+                       line_contrast[keep], dots[keep], pixels[keep].astype(int))
 
 
 def coding_lines(th: Thumbnails, sync: GlobalCell) -> tuple[CodingLines, CodingLines, dict]:
@@ -423,9 +511,9 @@ def coding_lines(th: Thumbnails, sync: GlobalCell) -> tuple[CodingLines, CodingL
     Returns the two :class:`CodingLines` and a dict of diagnostics: the noise
     scale used for the LLRs and the group offsets.
     """
-    fg, bg, cnt, g1_min, g2_min = _cells(th, sync)
-    present = np.stack([fg[..., 0, 2], fg[..., 2, 0], fg[..., 2, 2]], axis=-1)
-    n_present = np.stack([cnt[..., 0, 2], cnt[..., 2, 0], cnt[..., 2, 2]], axis=-1)
+    fg, cnt, g1_min, g2_min = _cells(th, sync)
+    present = _sites(fg, _PRESENT_SITES)
+    n_present = _sites(cnt, _PRESENT_SITES)
     usable = (n_present > 0) & np.isfinite(present)
     n_usable = usable.sum(axis=-1)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -437,9 +525,10 @@ def coding_lines(th: Thumbnails, sync: GlobalCell) -> tuple[CodingLines, CodingL
     dev = present - ref_fg[..., None]
     dev = dev[np.isfinite(dev) & (n_present > 0)]
     contrast_all = ref_fg - ref_bg
-    typical = float(np.nanmedian(np.abs(contrast_all))) if np.any(np.isfinite(contrast_all)) else 0.0
+    contrast_all = contrast_all[np.isfinite(contrast_all)]
+    typical = _median(np.abs(contrast_all)) if contrast_all.size else 0.0
     # The deviation of one of three from their mean has 2/3 of its variance.
-    sigma = 1.4826 * float(np.median(np.abs(dev))) * math.sqrt(1.5) if dev.size else 0.0
+    sigma = 1.4826 * _median(np.abs(dev)) * math.sqrt(1.5) if dev.size else 0.0
     sigma = max(sigma, 0.02 * typical, 1e-12)
     # How often a present dot is hidden (occlusion, dust, a defect: nothing
     # makes an absent dot bright), from the always-present dots of this
@@ -447,49 +536,21 @@ def coding_lines(th: Thumbnails, sync: GlobalCell) -> tuple[CodingLines, CodingL
     # their cell's background.
     lit = (present - ref_bg[..., None])[(n_present > 0) & np.isfinite(present)
                                         & np.isfinite(ref_bg)[..., None]]
-    dark = float(np.mean(lit < 0.5 * typical)) if lit.size and typical > 0 else 0.0
+    dark = np.count_nonzero(lit < 0.5 * typical) / lit.size if lit.size and typical > 0 else 0.0
     # Noise alone darkens that many lit dots (a dot minus its background has
     # twice the variance of one site): only the excess is hidden.
     by_noise = 0.5 * math.erfc(0.5 * typical / (2.0 * sigma)) if typical > 0 else 0.0
     hidden = max(0.0, dark - by_noise) / max(1e-9, 1.0 - by_noise)
     eps = min(max(hidden, 0.01), 0.9)
 
-    def axis_lines(coding, coding_n, fg_ref, bg_ref, g_min, sign, corner):
-        # coding: [m_axis, m_other, 2] intensities of the two coding dots per cell.
-        contrast = fg_ref - bg_ref
-        ok = (coding_n > 0) & np.isfinite(coding) & np.isfinite(contrast)[..., None] \
-            & (contrast[..., None] > 0)
-        mid = 0.5 * (fg_ref + bg_ref)[..., None]
-        llr = np.where(ok, contrast[..., None] * (coding - mid) / sigma**2, 0.0)
-        # A bit-1 dot reads as a lit dot, or, with probability eps, as hidden:
-        # P(v | 1) / P(v | 0) = (1 - eps) exp(llr) + eps.  So a dark dot says
-        # "0" with at most log(1 / eps), and a stretch of a line under one
-        # disc (errors that are not independent) does not outvote the rest.
-        llr = np.where(ok, np.logaddexp(math.log1p(-eps) + llr, math.log(eps)), 0.0)
-        llr = np.clip(llr, -DOT_LLR_CLIP, DOT_LLR_CLIP)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            ratio_dot = np.where(ok, (coding - bg_ref[..., None]) / contrast[..., None], np.nan)
-        llr_line = llr.sum(axis=(1, 2))
-        dots = ok.sum(axis=(1, 2))
-        pixels = np.where(ok, coding_n, 0).sum(axis=(1, 2))
-        wsum = np.where(ok, coding_n, 0).sum(axis=(1, 2))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            ratio = np.nansum(np.where(ok, ratio_dot * coding_n, 0), axis=(1, 2)) / wsum
-            line_contrast = np.nansum(np.where(ok, contrast[..., None] * coding_n, 0),
-                                      axis=(1, 2)) / wsum
-        ratio = np.where(wsum > 0, ratio, np.nan)
-        groups = np.arange(coding.shape[0]) + g_min
-        keep = dots > 0
-        k = sign * (3 * groups + 1) + corner  # sign * (k - corner) = 3 m + 1
-        return CodingLines(groups[keep], k[keep], ratio[keep], llr_line[keep],
-                           line_contrast[keep], dots[keep], pixels[keep].astype(int))
-
-    c1 = np.stack([fg[..., 1, 0], fg[..., 1, 2]], axis=-1)
-    n1 = np.stack([cnt[..., 1, 0], cnt[..., 1, 2]], axis=-1)
-    lines1 = axis_lines(c1, n1, ref_fg, ref_bg, g1_min, sync.sign[0], sync.corner[0])
-    c2 = np.stack([fg[..., 0, 1], fg[..., 2, 1]], axis=-1).transpose(1, 0, 2)
-    n2 = np.stack([cnt[..., 0, 1], cnt[..., 2, 1]], axis=-1).transpose(1, 0, 2)
-    lines2 = axis_lines(c2, n2, ref_fg.T, ref_bg.T, g2_min, sync.sign[1], sync.corner[1])
+    c1 = _sites(fg, _CODING_SITES[0])
+    n1 = _sites(cnt, _CODING_SITES[0])
+    lines1 = _axis_lines(c1, n1, ref_fg, ref_bg, g1_min, sync.sign[0], sync.corner[0],
+                         sigma, eps)
+    c2 = _sites(fg, _CODING_SITES[1]).transpose(1, 0, 2)
+    n2 = _sites(cnt, _CODING_SITES[1]).transpose(1, 0, 2)
+    lines2 = _axis_lines(c2, n2, ref_fg.T, ref_bg.T, g2_min, sync.sign[1], sync.corner[1],
+                         sigma, eps)
     diag = {"sigma": sigma, "typical_contrast": typical, "hidden": eps, "fg": fg, "cnt": cnt,
             "ref_fg": ref_fg, "ref_bg": ref_bg, "g_min": (g1_min, g2_min)}
     return lines1, lines2, diag

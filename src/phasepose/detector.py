@@ -16,7 +16,7 @@ from scipy import ndimage
 from . import decoding, dotprofile, phase
 from .frames import wrap_angle
 from .measurement import AxisCode, Measurement, Uncertainty
-from .sequence import code_bits
+from .sequence import code_bits, window_distances
 from .target import Target
 
 __all__ = ["Detector", "DecodingPolicy"]
@@ -445,8 +445,7 @@ class Detector:
             llr[idx] = ln.llr
         n_decided = int(np.count_nonzero(bits >= 0))
         need = n + self.policy.min_extra_bits
-        empty = AxisCode(name, tuple(int(b) for b in bits), tuple(float(r) for r in ratios),
-                         tuple(float(v) for v in llr))
+        empty = AxisCode(name, tuple(bits.tolist()), tuple(ratios.tolist()), tuple(llr.tolist()))
         if n_decided < need:
             return empty, (f"{name}: {n_decided} code bits read, {need} needed "
                            f"(image too small or too degraded)"), None
@@ -593,11 +592,7 @@ def _correction_radius(depth: int, start: int, bits: np.ndarray) -> int:
     ``(D - 1) // 2`` with ``D`` the least Hamming distance, on the decided
     positions of the run, between the code at ``start`` and at any other place.
     """
-    code = code_bits(depth).astype(np.int8)
-    used = (bits >= 0).astype(float)
-    windows = np.lib.stride_tricks.sliding_window_view(code, bits.size)
-    ref = windows[start]
-    dist = (windows != ref) @ used
+    dist = window_distances(depth, start, bits >= 0).astype(float)
     dist[start] = np.inf
     return int((dist.min() - 1) // 2)
 

@@ -31,6 +31,7 @@ __all__ = [
     "CodeMatch",
     "code_position",
     "locate_run",
+    "window_distances",
 ]
 
 #: Tap positions of the register for each depth: the next bit is the XOR of the
@@ -189,6 +190,68 @@ def code_position(window, bits: int) -> int | None:
     return None if start < 0 else start
 
 
+@lru_cache(maxsize=None)
+def _code_words(bits: int) -> np.ndarray:
+    """Word ``k`` packs code bits ``k`` to ``k + 63``, bit ``i`` being code bit
+    ``k + i`` (zeros past the end of the code): 64 places compared per operation."""
+    code = np.concatenate([_code_bits(bits), np.zeros(63, dtype=np.uint8)])
+    windows = np.lib.stride_tricks.sliding_window_view(code, 64)
+    words = np.packbits(windows, axis=1, bitorder="little").view("<u8").ravel()
+    words.setflags(write=False)
+    return words
+
+
+def window_distances(bits: int, start: int, used) -> np.ndarray:
+    """Hamming distance between the code at ``start`` and at every place, on ``used`` positions.
+
+    Parameters
+    ----------
+    bits : int
+        Code depth.
+    start : int
+        Code index of the first bit of the reference window.
+    used : array_like of bool
+        The positions of the window that count; its length is the window's.
+
+    Returns
+    -------
+    ndarray of int
+        ``d[k]``: the number of used positions ``i`` where code bits
+        ``start + i`` and ``k + i`` differ, for every place ``k`` a window of
+        that length fits in (``d[start] = 0``).
+
+    Notes
+    -----
+    The code is packed 64 bits to a word (one word per place, built once
+    per depth), so each 64 positions of the window cost one XOR, AND and
+    population count over all places.
+    """
+    bits = check_depth(bits)
+    used = np.asarray(used, dtype=bool).ravel()
+    words = _code_words(bits)
+    places = words.size - used.size + 1
+    if used.size == 0 or places < 1 or not 0 <= start < places:
+        raise ValueError(f"a window of {used.size} bits at {start} is not in the "
+                         f"{words.size}-bit code")
+    dist = np.zeros(places, dtype=np.int64)
+    for j in range(0, used.size, 64):
+        mask = np.zeros(64, dtype=bool)
+        mask[:used.size - j] = used[j:j + 64]
+        mask = np.packbits(mask, bitorder="little").view("<u8")[0]
+        dist += _popcount((words[j:j + places] ^ words[start + j]) & mask)
+    return dist
+
+
+_BYTE_BITS = np.array([bin(i).count("1") for i in range(256)], dtype=np.int64)
+
+
+def _popcount(words: np.ndarray) -> np.ndarray:
+    """Number of set bits of each 64-bit word (``np.bitwise_count`` from numpy 2)."""
+    if hasattr(np, "bitwise_count"):
+        return np.bitwise_count(words)
+    return _BYTE_BITS[words.view(np.uint8)].reshape(-1, 8).sum(axis=1)
+
+
 @dataclass(frozen=True)
 class CodeMatch:
     """Best place of a run of (soft) bits in the code.
@@ -216,6 +279,14 @@ class CodeMatch:
     margin: float
     second_start: int | None
     second_disagreements: int | None
+
+
+@lru_cache(maxsize=256)
+def _signed_windows(bits: int, size: int) -> np.ndarray:
+    """Every ``size``-bit window of the code as +1 / -1, one row per place (a view)."""
+    code_pm = 2.0 * _code_bits(bits) - 1.0
+    code_pm.setflags(write=False)
+    return np.lib.stride_tricks.sliding_window_view(code_pm, size)
 
 
 def locate_run(run, bits: int, weights=None) -> CodeMatch:
@@ -259,9 +330,7 @@ def locate_run(run, bits: int, weights=None) -> CodeMatch:
     if run.size > code.size:
         raise ValueError(f"a run of {run.size} bits is longer than the {code.size}-bit code")
     signed = weights * (2.0 * run - 1.0)
-    code_pm = 2.0 * code - 1.0
-    windows = np.lib.stride_tricks.sliding_window_view(code_pm, run.size)
-    scores = windows @ signed
+    scores = _signed_windows(bits, run.size) @ signed
     best = int(np.argmax(scores))
     used = weights > 0
     hard = run.astype(np.uint8)

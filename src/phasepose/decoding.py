@@ -194,7 +194,7 @@ def sample_sites(image: np.ndarray, plane1: PhasePlane, plane2: PhasePlane,
     v0 = np.rint(dv + cv - half).astype(np.intp)
     ok = (u0 >= 0) & (u0 <= w - box) & (v0 >= 0) & (v0 <= h - box)
     grid = grid[ok]
-    flat = np.ascontiguousarray(image, dtype=np.float32).ravel()
+    flat = np.ascontiguousarray(image).ravel()  # integer grey levels as they are
     sums = _box_sums(flat, (v0 * w + u0)[ok], box, w)
     values = np.full(n1 * n2, np.nan)
     values[grid] = sums / (box * box)
@@ -209,14 +209,15 @@ def _box_sums(flat: np.ndarray, starts: np.ndarray, box: int, width: int) -> np.
 
     One 1-D gather per box pixel, accumulated: a third to a half of the cost
     of one 2-D gather summed along its rows (a row sum per point is one call
-    of numpy's inner loop per point).  The float32 sums are exact on integer
-    images.  Boxes of over 128 pixels (periods beyond 34 pixels, few points)
-    keep the 2-D gather.
+    of numpy's inner loop per point).  The sums are accumulated in float32,
+    exact on integer images.  Boxes of over 128 pixels (periods beyond 34
+    pixels, few points) keep the 2-D gather.
     """
     offsets = (np.arange(box)[:, None] * width + np.arange(box)[None, :]).ravel()
     if offsets.size > 128:
-        return flat[starts[:, None] + offsets[None, :]].sum(axis=1).astype(np.float64)
-    total = flat[offsets[0]:].take(starts)
+        return flat[starts[:, None] + offsets[None, :]].sum(axis=1, dtype=np.float32) \
+            .astype(np.float64)
+    total = flat[offsets[0]:].take(starts).astype(np.float32, copy=False)
     for offset in offsets[1:]:
         total += flat[offset:].take(starts)
     return total.astype(np.float64)

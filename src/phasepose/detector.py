@@ -608,7 +608,9 @@ def _theta_uncertainty(planes) -> float:
 
 
 def _as_image(image) -> np.ndarray:
-    """Validate an image array and return it as float32."""
+    """Validate an image array: integer grey levels are returned as they are
+    (every step reads them in float32 itself, without a converted copy),
+    floating ones as float32."""
     if image is None:
         raise ValueError("image is None")
     arr = np.asarray(image)
@@ -620,9 +622,11 @@ def _as_image(image) -> np.ndarray:
                          f"of shape {arr.shape}")
     if arr.size == 0:
         raise ValueError("image is empty")
+    if arr.dtype.kind != "f":
+        return arr  # integers are always finite
     img = arr.astype(np.float32, copy=False)
-    # Integers are always finite; a float image is checked on its sum (one
-    # pass: NaN or inf anywhere makes it non-finite, overflow cannot in float64).
-    if arr.dtype.kind == "f" and not np.isfinite(img.sum(dtype=np.float64)):
+    # A float image is checked on its sum (one pass: NaN or inf anywhere
+    # makes it non-finite, overflow cannot in float64).
+    if not np.isfinite(img.sum(dtype=np.float64)):
         raise ValueError("image contains NaN or infinite values")
     return img

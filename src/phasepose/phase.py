@@ -191,12 +191,15 @@ def prepare(image: np.ndarray, taper: float = TAPER) -> tuple[np.ndarray, float]
     A Tukey taper over ``taper`` of each side removes the border
     discontinuity that a circular FFT would otherwise spread along the axes
     and wrap into the lobes.  Returns the float32 array and the mean level.
+    Integer grey levels are read as they are: one pass converts and centres.
     """
-    img = np.asarray(image, dtype=np.float32)
+    img = np.asarray(image)
+    if img.dtype.kind not in "iu":
+        img = img.astype(np.float32, copy=False)
     # Pairwise summation keeps a float32 mean to about 1e-7: the DC term only.
-    mean = float(img.mean())
+    mean = float(img.mean(dtype=np.float32))
     h, w = img.shape
-    out = img - np.float32(mean)
+    out = np.subtract(img, np.float32(mean), dtype=np.float32, casting="unsafe")
     # The taper is 1 inside: multiply the border strips only.
     tv, tu = _taper(h, taper), _taper(w, taper)
     mv, mu = max(1, int(round(taper * h))), max(1, int(round(taper * w)))
@@ -207,12 +210,14 @@ def prepare(image: np.ndarray, taper: float = TAPER) -> tuple[np.ndarray, float]
     return out, mean
 
 
+@functools.lru_cache(maxsize=16)
 def _taper(n: int, fraction: float) -> np.ndarray:
     m = max(1, int(round(fraction * n)))
     win = np.ones(n, dtype=np.float32)
     ramp = 0.5 - 0.5 * np.cos(np.pi * (np.arange(m, dtype=np.float32) + 0.5) / m)
     win[:m] = ramp
     win[n - m:] = ramp[::-1]
+    win.flags.writeable = False  # cached: one per size
     return win
 
 

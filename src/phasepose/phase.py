@@ -309,8 +309,7 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
         f = np.where((f[..., :1] < 0), -f, f)
         ku = np.rint(f[..., 0] * w).astype(int)[..., None]
         kv = np.rint(f[..., 1] * h).astype(int)[..., None]
-        du, dv = np.meshgrid([-1, 0, 1], [-1, 0, 1])
-        uu, vv = ku + du.ravel(), kv + dv.ravel()
+        uu, vv = ku + _NEAR_U, kv + _NEAR_V
         neg = uu < 0
         uu, vv = np.where(neg, -uu, uu), np.where(neg, -vv, vv)
         ok = uu < spec.shape[1]
@@ -318,13 +317,11 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
         return a.max(axis=-1)
 
     # The candidates' exact bins: the largest of their block.
-    g = []
-    for bv, bu in zip(iv[order], iu[order], strict=True):
-        block = amp[bv * blk:(bv + 1) * blk, bu * blk:(bu + 1) * blk]
-        r, c = np.unravel_index(int(np.argmax(block)), block.shape)
-        row, col = int(kept[bv * blk + r]), bu * blk + c
-        g.append((col / w, (row if row < h / 2.0 else row - h) / h))
-    g = np.array(g)
+    bv, bu = iv[order], iu[order]
+    blocks = amp.reshape(kept.size // blk, blk, n_cols // blk, blk)[bv, :, bu, :]
+    r, c = np.divmod(blocks.reshape(bv.size, -1).argmax(axis=1), blk)
+    row, col = kept[bv * blk + r], bu * blk + c
+    g = np.stack([col / w, np.where(row < h / 2.0, row, row - h) / h], axis=1)
     mults = np.array([1.0, 1.5, 3.0])
     f0 = g[:, None, :] * mults[None, :, None]  # (cand, mult, 2)
     perp = np.stack([-f0[..., 1], f0[..., 0]], axis=-1)
@@ -456,6 +453,11 @@ def _medians(values: np.ndarray, labels: np.ndarray, n: int, empty: float) -> np
     return np.where(counts > 0, 0.5 * (ordered[np.maximum(lo, 0)] + ordered[hi]), empty)
 
 
+# The bins within one of a bin, (du, dv) by rows.
+_NEAR_U = np.tile([-1, 0, 1], 3)
+_NEAR_V = np.repeat([-1, 0, 1], 3)
+
+
 def _refine_peak(spec: np.ndarray, shape, f: np.ndarray, reach: int = 1) -> np.ndarray:
     """Sub-bin peak position near ``f``: the largest bin within ``reach``
     bins, then a parabola through log-amplitudes."""
@@ -472,10 +474,10 @@ def _refine_peak(spec: np.ndarray, shape, f: np.ndarray, reach: int = 1) -> np.n
         return np.where(ok, np.abs(spec[cv % h, np.minimum(cu, spec.shape[1] - 1)]), 0.0)
 
     ku, kv = int(round(f[0] * w)), int(round(f[1] * h))
-    uu, vv = np.meshgrid(np.arange(ku - reach, ku + reach + 1),
-                         np.arange(kv - reach, kv + reach + 1))
-    j = int(np.argmax(amp(uu, vv)))
-    ku, kv = int(uu.ravel()[j]), int(vv.ravel()[j])
+    side = 2 * reach + 1
+    j = int(np.argmax(amp(ku - reach + np.tile(np.arange(side), side),
+                          kv - reach + np.repeat(np.arange(side), side))))
+    ku, kv = ku - reach + j % side, kv - reach + j // side
     around = amp([ku, ku - 1, ku + 1, ku, ku], [kv, kv, kv, kv - 1, kv + 1])
     c = math.log(around[0] + 1e-30)
 

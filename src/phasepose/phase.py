@@ -680,7 +680,7 @@ def fit_phase_planes(lobes, freqs, *, model: str = "radial",
     # so that the model phase and the normal equations are one product each.
     n_cols = n_free + radial
     per_axis = []
-    for lb, f in zip(lobes, freqs, strict=True):
+    for lb in lobes:
         if min(lb.field.shape) >= 2 * MIN_FIT_SIDE:
             lb = replace(lb, field=lb.field[::2, ::2], u_grid=lb.u_grid[::2],
                          v_grid=lb.v_grid[::2])
@@ -691,7 +691,7 @@ def fit_phase_planes(lobes, freqs, *, model: str = "radial",
         mag = np.abs(z).ravel()
         if not np.isfinite(mag).all() or mag.sum() <= 0:
             return None
-        a, b = 2 * np.pi * float(f[0]), 2 * np.pi * float(f[1])
+        a, b = start_gradient(lb)
         # The phase at the centre, demodulated by the start gradient
         # (separable: one exponential per row and one per column).
         demod = (z * np.exp(-1j * b * (lb.v_grid - cv))[:, None]

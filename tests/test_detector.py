@@ -98,6 +98,31 @@ def test_fast_mode_without_refinement():
     assert valid >= 10
 
 
+@pytest.mark.parametrize("quarter", [0, 1, 2, 3])
+def test_lattice_axes_along_the_pixel_axes(quarter):
+    """Angles within a fraction of a spectral bin of the pixel axes: one
+    lobe's frequency then has ``fu`` near 0, of either sign, and the lobe is
+    filtered at ``-f`` when it is negative; the fit must start with the
+    lobe's own orientation (a start taken from ``f`` once ended 0.3 period off)."""
+    camera = Degradations(black=150, white=3600, bit_depth=12, shot_noise=20000, read_noise=2.0)
+    s = TARGET.period / 6.5
+    valid = 0
+    for k, delta in enumerate((0.0, 1e-4, -1e-4, 4e-4, -4e-4, 1.5e-3, -1.5e-3)):
+        pose = Pose(30000.0 + 101.3 * k, 41000.0 - 57.1 * k, quarter * math.pi / 2 + delta, s)
+        image = render(TARGET, pose, (256, 256), camera, seed=k)
+        m = Detector(TARGET, refine=False).measure(image)
+        ctx = f"theta = {pose.theta}: {m.reason}"
+        # 39 periods across: aligned, a border line may be lost and the
+        # code left one bit short; the fine position must be right anyway.
+        cell = 3 * TARGET.period
+        for got, true in zip(m.fine, (pose.x, pose.y), strict=True):
+            assert abs(math.remainder(got - true, cell)) < 0.01 * s, ctx
+        valid += m.valid
+        if m.valid:
+            assert abs(m.x - pose.x) < 0.01 * s and abs(m.y - pose.y) < 0.01 * s, ctx
+    assert valid >= 4
+
+
 def test_real_image(real_image):
     image, truth = real_image
     m = Detector(TARGET).measure(image)

@@ -110,7 +110,8 @@ def lattice_points(plane1: PhasePlane, plane2: PhasePlane, t1, t2, *, exact: boo
     Solved for the planes' linear part, then (``exact``) corrected twice by
     Newton steps for their distortion terms.
     """
-    return _solve_lattice(plane1, plane2, _linear_inverse(plane1, plane2), t1, t2, exact)
+    return _solve_lattice(plane1, plane2, _linear_inverse(plane1, plane2), t1, t2,
+                          2 if exact else 0)
 
 
 def _linear_inverse(plane1: PhasePlane, plane2: PhasePlane) -> np.ndarray:
@@ -118,17 +119,18 @@ def _linear_inverse(plane1: PhasePlane, plane2: PhasePlane) -> np.ndarray:
     return np.linalg.inv(np.array([[plane1.a, plane1.b], [plane2.a, plane2.b]]))
 
 
-def _solve_lattice(plane1, plane2, inv, t1, t2, exact):
+def _solve_lattice(plane1, plane2, inv, t1, t2, steps):
     """:func:`lattice_points` with the inverse Jacobian given, so that a
-    caller that solves twice for the same planes inverts it once."""
+    caller that solves twice for the same planes inverts it once, and
+    ``steps`` Newton steps for the distortion terms."""
     phase1 = 2 * np.pi * np.asarray(t1)
     phase2 = 2 * np.pi * np.asarray(t2)
     r1 = phase1 - plane1.c
     r2 = phase2 - plane2.c
     du = inv[0, 0] * r1 + inv[0, 1] * r2
     dv = inv[1, 0] * r1 + inv[1, 1] * r2
-    if exact and (plane1.radial or plane1.higher or plane2.radial or plane2.higher):
-        for _ in range(2):
+    if plane1.radial or plane1.higher or plane2.radial or plane2.higher:
+        for _ in range(steps):
             e1 = phase1 - plane1(du, dv)
             e2 = phase2 - plane2(du, dv)
             du = du + inv[0, 0] * e1 + inv[0, 1] * e2
@@ -178,10 +180,10 @@ def sample_sites(image: np.ndarray, plane1: PhasePlane, plane2: PhasePlane,
     half = (box - 1) / 2.0
     inv = _linear_inverse(plane1, plane2)
     # The affine part on the whole half-grid (two broadcast sums) to find
-    # the points in view, then the exact points there only.  The bounds are
+    # the points in view, then the exact points (below) there only.  The bounds are
     # symmetric about the centre, so one |du| test replaces two.
     du, dv = _solve_lattice(plane1, plane2, inv, t1_lo + 0.5 * np.arange(n1)[:, None],
-                            t2_lo + 0.5 * np.arange(n2)[None, :], False)
+                            t2_lo + 0.5 * np.arange(n2)[None, :], 0)
     slack = 2.0
     near = (np.abs(du) <= cu - half + slack) & (np.abs(dv) <= cv - half + slack)
     near[0::2, 1::2] = False  # i + j odd: neither a lattice point nor a cell corner
@@ -189,7 +191,15 @@ def sample_sites(image: np.ndarray, plane1: PhasePlane, plane2: PhasePlane,
     # Flat half-grid indices: one nonzero pass, and one index for both outputs.
     grid = np.flatnonzero(near)
     i1, i2 = np.divmod(grid, n2)
-    du, dv = _solve_lattice(plane1, plane2, inv, t1_lo + 0.5 * i1, t2_lo + 0.5 * i2, True)
+    # The boxes need the points to a hundredth of a pixel.  The distortion
+    # terms move them from the affine ones by at most ``moved`` pixels, and
+    # each Newton step shrinks what is left by at least ``rate``: as many
+    # steps (up to the two of lattice_points) as that takes.
+    norm = np.abs(inv).sum(axis=1).max()
+    moved = norm * max(plane1.distortion_bound(), plane2.distortion_bound())
+    rate = norm * max(plane1.distortion_slope(), plane2.distortion_slope())
+    steps = 0 if moved < 0.01 else 1 if moved * rate < 0.01 else 2
+    du, dv = _solve_lattice(plane1, plane2, inv, t1_lo + 0.5 * i1, t2_lo + 0.5 * i2, steps)
     u0 = np.rint(du + cu - half).astype(np.intp)  # first column of the box
     v0 = np.rint(dv + cv - half).astype(np.intp)
     ok = (u0 >= 0) & (u0 <= w - box) & (v0 >= 0) & (v0 <= h - box)

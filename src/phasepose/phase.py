@@ -110,17 +110,34 @@ class PhasePlane:
 
     def __call__(self, du, dv):
         """The unwrapped phase at offsets ``(du, dv)`` from the image centre."""
-        out = self.a * du + self.b * dv + self.c
+        lin = self.a * du + self.b * dv
+        out = lin + self.c
         if self.radial:
             su, sv = self.half_size
-            out = out + (self.radial / (su * su + sv * sv)) * (self.a * du + self.b * dv) \
-                * (du * du + dv * dv)
+            out = out + (self.radial / (su * su + sv * sv)) * lin * (du * du + dv * dv)
         if self.higher:
             x = du / self.half_size[0]
             y = dv / self.half_size[1]
             for coef, (i, j) in zip(self.higher, _HIGHER_TERMS, strict=False):
                 out = out + coef * (x**i) * (y**j)
         return out
+
+    def distortion_bound(self) -> float:
+        """Bound (rad) of ``|D|``, the departure from the plane, over the image."""
+        su, sv = self.half_size
+        return abs(self.radial) * (abs(self.a) * su + abs(self.b) * sv) \
+            + float(sum(abs(h) for h in self.higher))
+
+    def distortion_slope(self) -> float:
+        """Bound (rad / pixel) of the gradient of ``D`` over the image.
+
+        Radial: ``k (g r^2 + 2 (g . d) d) / R^2``, at most ``3 |k| |(a, b)|``;
+        each higher term: ``(i + j) |h| / min(su, sv)``.
+        """
+        su, sv = self.half_size
+        higher = sum((i + j) * abs(h) for h, (i, j) in zip(self.higher, _HIGHER_TERMS,
+                                                           strict=False))
+        return 3 * abs(self.radial) * math.hypot(self.a, self.b) + higher / min(su, sv)
 
     def mean_gradient(self, fraction: float = 0.5) -> np.ndarray:
         """Mean phase gradient (rad / pixel) over the central ``fraction`` of the image.

@@ -1,6 +1,7 @@
 """Tracking a stream of frames, and measuring many images in parallel."""
 
 import math
+from multiprocessing import shared_memory
 
 import numpy as np
 import pytest
@@ -62,10 +63,48 @@ def test_track_needs_a_valid_previous_frame():
 def test_measure_many_in_two_processes_matches_one():
     det = Detector(TARGET, refine=False)
     _, frames = moving(4, 0.3, size=384)
+    # Integer, float64 (sent as float32) and float32 images, and a larger
+    # one that makes its slot grow.
+    frames = frames + [frames[0].astype(np.float64), frames[1].astype(np.float32),
+                       moving(1, 0.0, size=512)[1][0]] + frames
     serial = measure_many(det, frames, jobs=1)
     with MeasurementPool(det, jobs=2) as pool:
         parallel = list(pool.map(frames))
+        again = list(pool.map(frames[:3]))
     assert [m.x for m in serial] == [m.x for m in parallel]
+    assert [m.x for m in serial[:3]] == [m.x for m in again]
     assert all(m.valid for m in parallel)
     with pytest.raises(ValueError, match="jobs"):
         MeasurementPool(det, jobs=0)
+
+
+def test_pool_reports_a_bad_image_and_goes_on():
+    det = Detector(TARGET, refine=False)
+    _, frames = moving(2, 0.3, size=384)
+    with MeasurementPool(det, jobs=2) as pool:
+        with pytest.raises(ValueError, match="NaN"):
+            list(pool.map([frames[0], np.full((64, 64), np.nan), frames[1]]))
+        with pytest.raises(ValueError, match="2-D"):
+            list(pool.map([np.zeros(5)]))
+        # Abandoned part-way, then used again.
+        first = next(iter(pool.map(frames)))
+        assert [m.x for m in pool.map(frames)] == [first.x, det.measure(frames[1]).x]
+
+
+def test_pool_says_when_a_worker_dies_and_leaves_no_shared_memory():
+    det = Detector(TARGET, refine=False)
+    _, frames = moving(1, 0.3, size=384)
+    pool = MeasurementPool(det, jobs=2)
+    assert next(iter(pool.map(frames))).valid
+    names = [shm.name for row in pool._slots for shm in row if shm is not None]
+    assert names
+    pool._procs[0].kill()
+    pool._procs[0].join()
+    with pytest.raises(RuntimeError, match="worker 0 died"):
+        list(pool.map(frames * 2))
+    with pytest.raises(RuntimeError, match="died"):
+        list(pool.map(frames))
+    pool.close()
+    for name in names:
+        with pytest.raises(FileNotFoundError):
+            shared_memory.SharedMemory(name=name)

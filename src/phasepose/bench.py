@@ -77,7 +77,8 @@ def _peak_memory(fn) -> int:
 
 
 def run_benchmark(sizes=(256, 512, 1024, 2048), frames: int = 20, seed: int = 1,
-                  pool_size: int = 1024, pool_frames: int = 40, out=print) -> dict:
+                  pool_size: int = 1024, pool_frames: int = 40, pool_rounds: int = 5,
+                  out=print) -> dict:
     """Run the benchmark and print a markdown table; return the figures."""
     rng = np.random.default_rng(seed)
     fast = Detector(TARGET, refine=False)
@@ -145,18 +146,24 @@ def run_benchmark(sizes=(256, 512, 1024, 2048), frames: int = 20, seed: int = 1,
         poses = _poses(rng, pool_size, ppp, pool_frames)
         images = [render(TARGET, p, (pool_size, pool_size), CAMERA, seed=i)
                   for i, p in enumerate(poses)]
-        t0 = time.perf_counter()
-        for im in images:
-            fast.measure(im)
-        t_one = time.perf_counter() - t0
         jobs = default_jobs()
+        # Rounds of one process, then the pool, on the same images: the
+        # medians of each, so that one noisy round on a shared machine does
+        # not make the ratio.
+        t_one, t_pool = [], []
         with MeasurementPool(fast, jobs) as pool:
             list(pool.map(images[:jobs]))  # start the workers
-            t0 = time.perf_counter()
-            list(pool.map(images))
-            t_pool = time.perf_counter() - t0
-        results["pool"] = dict(jobs=jobs, one=pool_frames / t_one, pool=pool_frames / t_pool)
-        out(f"\nthroughput at {pool_size} x {pool_size}, fast mode, {pool_frames} images: "
-            f"1 process {pool_frames / t_one:.1f} fps, {jobs} processes "
-            f"{pool_frames / t_pool:.1f} fps ({t_one / t_pool:.2f} x)")
+            for _ in range(pool_rounds):
+                t0 = time.perf_counter()
+                for im in images:
+                    fast.measure(im)
+                t_one.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                list(pool.map(images))
+                t_pool.append(time.perf_counter() - t0)
+        one, par = pool_frames / statistics.median(t_one), pool_frames / statistics.median(t_pool)
+        results["pool"] = dict(jobs=jobs, one=one, pool=par)
+        out(f"\nthroughput at {pool_size} x {pool_size}, fast mode, {pool_frames} images, median "
+            f"of {pool_rounds} rounds: 1 process {one:.1f} fps, {jobs} processes {par:.1f} fps "
+            f"({par / one:.2f} x)")
     return results

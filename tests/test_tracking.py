@@ -108,3 +108,17 @@ def test_pool_says_when_a_worker_dies_and_leaves_no_shared_memory():
     for name in names:
         with pytest.raises(FileNotFoundError):
             shared_memory.SharedMemory(name=name)
+
+
+def test_benchmark_runs_and_reports_every_figure():
+    """The benchmark's machinery on small inputs (its times are not asserted)."""
+    from phasepose.bench import run_benchmark
+
+    lines = []
+    results = run_benchmark(sizes=(256,), frames=2, pool_size=256, pool_frames=4,
+                            pool_rounds=1, out=lines.append)
+    row = results[256]
+    assert row["valid"] == 2 and row["max_error"] < 1e-3
+    assert all(row[k] > 0 for k in ("fft", "fast", "default", "profile", "track", "memory"))
+    assert results["pool"]["pool"] > 0 and "processes" in lines[-1]
+    assert any(line.startswith("| 256 |") for line in lines)

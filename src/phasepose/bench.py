@@ -59,6 +59,17 @@ def _median_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
+def _times(detector, images) -> list[float]:
+    """Seconds of each measurement of ``images`` by ``detector``, after a warm-up."""
+    detector.measure(images[0])
+    times = []
+    for im in images:
+        t0 = time.perf_counter()
+        detector.measure(im)
+        times.append(time.perf_counter() - t0)
+    return times
+
+
 def _poses(rng, size, ppp, n):
     s = TARGET.period / ppp
     margin = 0.75 * size * math.sqrt(2) * s + 2 * TARGET.period
@@ -98,19 +109,16 @@ def run_benchmark(sizes=(256, 512, 1024, 2048), frames: int = 20, seed: int = 1,
         images = [render(TARGET, p, (size, size), CAMERA, seed=int(rng.integers(1 << 31)))
                   for p in poses]
         f32 = images[0].astype(np.float32)
-        t_fft = _median_time(lambda: sfft.rfft2(f32), max(20, frames))
-        fast.measure(images[0])  # warm caches
-        t_fast, t_def, t_prof, errors, valid = [], [], [], [], 0
-        for p, im in zip(poses, images):
-            t0 = time.perf_counter()
-            fast.measure(im)
-            t_fast.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
+        t_fft = _median_time(lambda f32=f32: sfft.rfft2(f32), max(20, frames))
+        # Each mode over its own pass of the images, as a stream of frames
+        # would be measured (interleaving the modes lets each one evict the
+        # others' data: up to a third slower at 1024 x 1024).
+        t_fast = _times(fast, images)
+        t_def = _times(default, images)
+        t_prof = _times(profile, images)
+        errors, valid = [], 0
+        for p, im in zip(poses, images, strict=True):
             md = default.measure(im)
-            t_def.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            profile.measure(im)
-            t_prof.append(time.perf_counter() - t0)
             valid += md.valid
             if md.valid:
                 errors.append(max(abs(md.x - p.x), abs(md.y - p.y)) / p.pixel_size)
@@ -127,7 +135,7 @@ def run_benchmark(sizes=(256, 512, 1024, 2048), frames: int = 20, seed: int = 1,
             t0 = time.perf_counter()
             fast.measure(im)
             t_cold.append(time.perf_counter() - t0)
-        mem = _peak_memory(lambda: fast.measure(images[0]))
+        mem = _peak_memory(lambda im=images[0]: fast.measure(im))
         r = dict(size=size, ppp=ppp, fft=t_fft, fast=statistics.median(t_fast),
                  default=statistics.median(t_def), profile=statistics.median(t_prof),
                  track=statistics.median(t_track),

@@ -115,7 +115,7 @@ def test_benchmark_runs_and_reports_every_figure():
     from phasepose.bench import run_benchmark
 
     lines = []
-    results = run_benchmark(sizes=(256,), frames=2, pool_size=256, pool_frames=4,
+    results = run_benchmark(sizes=(256,), frames=2, passes=1, pool_size=256, pool_frames=4,
                             pool_rounds=1, out=lines.append)
     row = results[256]
     assert row["valid"] == 2 and row["max_error"] < 1e-3

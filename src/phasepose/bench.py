@@ -8,7 +8,8 @@ of the same size (the yardstick), the full measurement in its fast mode
 profile step (``profile=True, refine=False``), the tracking
 mode on a slowly moving sequence, and the peak extra memory of a
 measurement.  Then the throughput of a two-process pool against one
-process.  Medians over ``frames`` different poses; nothing here is asserted.
+process.  Medians over ``passes`` passes of ``frames`` different poses;
+nothing here is asserted.
 """
 
 from __future__ import annotations
@@ -87,7 +88,8 @@ def _peak_memory(fn) -> int:
     return peak - base
 
 
-def run_benchmark(sizes=(256, 512, 1024, 2048), frames: int = 20, seed: int = 1,
+def run_benchmark(sizes=(256, 512, 1024, 2048), frames: int = 20, passes: int = 3,
+                  seed: int = 1,
                   pool_size: int = 1024, pool_frames: int = 40, pool_rounds: int = 5,
                   out=print) -> dict:
     """Run the benchmark and print a markdown table; return the figures."""
@@ -98,7 +100,7 @@ def run_benchmark(sizes=(256, 512, 1024, 2048), frames: int = 20, seed: int = 1,
     results = {}
     out(f"machine: {machine_description()}")
     out(f"target: 12 bits, period 9 µm; camera: 12-bit, grey levels 150-3600, shot and read "
-        f"noise; {frames} poses per size, seed {seed}\n")
+        f"noise; {frames} poses per size, {passes} passes, seed {seed}\n")
     out("| size | px/period | rfft2 (ms) | measure fast (ms) | ratio | fps | measure default "
         "(ms) | ratio | profile (ms) | track (ms) | track speed-up | peak memory (x image) | "
         "valid | max error (px) |")
@@ -112,10 +114,14 @@ def run_benchmark(sizes=(256, 512, 1024, 2048), frames: int = 20, seed: int = 1,
         t_fft = _median_time(lambda f32=f32: sfft.rfft2(f32), max(20, frames))
         # Each mode over its own pass of the images, as a stream of frames
         # would be measured (interleaving the modes lets each one evict the
-        # others' data: up to a third slower at 1024 x 1024).
-        t_fast = _times(fast, images)
-        t_def = _times(default, images)
-        t_prof = _times(profile, images)
+        # others' data: up to a third slower at 1024 x 1024); the passes of
+        # the three modes in turn, ``passes`` times, so that a burst of load
+        # on a shared machine falls on all of them.
+        t_fast, t_def, t_prof = [], [], []
+        for _ in range(passes):
+            t_fast += _times(fast, images)
+            t_def += _times(default, images)
+            t_prof += _times(profile, images)
         errors, valid = [], 0
         for p, im in zip(poses, images, strict=True):
             md = default.measure(im)

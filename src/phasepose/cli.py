@@ -312,9 +312,11 @@ def _cmd_experiment(args) -> int:
 def _cmd_bench(args) -> int:
     from .bench import run_benchmark
 
-    if args.frames < 1 or any(v < 64 for v in args.sizes):
-        raise UsageError("bench needs --frames >= 1 and sizes of at least 64 pixels")
-    run_benchmark(sizes=tuple(args.sizes), frames=args.frames, seed=args.seed)
+    if args.frames < 1 or args.passes < 1 or any(v < 64 for v in args.sizes):
+        raise UsageError("bench needs --frames >= 1, --passes >= 1 and sizes of at least "
+                         "64 pixels")
+    run_benchmark(sizes=tuple(args.sizes), frames=args.frames, passes=args.passes,
+                  seed=args.seed)
     return 0
 
 
@@ -415,6 +417,7 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--sizes", type=int, nargs="+", default=[256, 512, 1024, 2048],
                    help="square image sizes, pixels")
     b.add_argument("--frames", type=int, default=20, help="poses per size (median)")
+    b.add_argument("--passes", type=int, default=3, help="passes over the poses of each mode")
     b.add_argument("--seed", type=int, default=1)
     b.set_defaults(func=_cmd_bench)
     return p

@@ -90,7 +90,7 @@ def _peak_memory(fn) -> int:
 
 def run_benchmark(sizes=(256, 512, 1024, 2048), frames: int = 20, passes: int = 3,
                   seed: int = 1,
-                  pool_size: int = 1024, pool_frames: int = 40, pool_rounds: int = 5,
+                  pool_size: int = 1024, pool_frames: int = 40, pool_rounds: int = 7,
                   out=print) -> dict:
     """Run the benchmark and print a markdown table; return the figures."""
     rng = np.random.default_rng(seed)
@@ -176,8 +176,11 @@ def run_benchmark(sizes=(256, 512, 1024, 2048), frames: int = 20, passes: int = 
                 list(pool.map(images))
                 t_pool.append(time.perf_counter() - t0)
         one, par = pool_frames / statistics.median(t_one), pool_frames / statistics.median(t_pool)
-        results["pool"] = dict(jobs=jobs, one=one, pool=par)
-        out(f"\nthroughput at {pool_size} x {pool_size}, fast mode, {pool_frames} images, median "
-            f"of {pool_rounds} rounds: 1 process {one:.1f} fps, {jobs} processes {par:.1f} fps "
-            f"({par / one:.2f} x)")
+        # The speed-up of each round (its two runs a second apart), then their median.
+        gains = [a / b for a, b in zip(t_one, t_pool, strict=True)]
+        gain = statistics.median(gains)
+        results["pool"] = dict(jobs=jobs, one=one, pool=par, speedup=gain)
+        out(f"\nthroughput at {pool_size} x {pool_size}, fast mode, {pool_frames} images, medians "
+            f"of {pool_rounds} rounds: 1 process {one:.1f} fps, {jobs} processes {par:.1f} fps; "
+            f"speed-up {gain:.2f} x (rounds from {min(gains):.2f} to {max(gains):.2f})")
     return results

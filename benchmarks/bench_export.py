@@ -46,7 +46,8 @@ def expected_count(target: Target) -> int:
 
 
 def count_from_hierarchy(cell, memo=None) -> int:
-    """Dots under ``cell``: its own polygons plus, per reference, copies times the dots of the cell."""
+    """Dots under ``cell``: its own polygons plus, per reference, copies times the
+    dots of the cell."""
     memo = {} if memo is None else memo
     if cell.name not in memo:
         memo[cell.name] = len(cell.polygons) + sum(

@@ -69,10 +69,11 @@ def main() -> None:
         u, v = pose.to_image(cc * target.period, rr * target.period, shape)
         seen = (u >= 0) & (u < args.size) & (v >= 0) & (v < args.size)
         dots = int(np.count_nonzero(seen & target.dot_present(rr, cc)))
-        plain = _median_time(lambda: render(target, pose, shape), args.repeat)
+        plain = _median_time(lambda pose=pose: render(target, pose, shape), args.repeat)
         seeds = iter(range(10**6))
-        degraded = _median_time(lambda: render(target, pose, shape, ALL, seed=next(seeds)),
-                                args.repeat)
+        degraded = _median_time(
+            lambda pose=pose, seeds=seeds: render(target, pose, shape, ALL, seed=next(seeds)),
+            args.repeat)
         print(f"{pixel_size:>7.2f} µm  {target.period / pixel_size:>9.2f}  {dots:>12d}  "
               f"{pose.theta:>7.3f}  {1e3 * plain:>9.1f}  {1e3 * degraded:>8.1f}")
     print(f"all = {ALL}")

@@ -125,7 +125,9 @@ def test_whole_12_bit_hierarchy_is_small_and_holds_every_dot():
     library = layout_library(target)  # built in memory only: writing it is the benchmark's job
     assert sum(len(cell.references) for cell in library.cells) < 10_000
 
-    def dots_in(cell, memo={}):
+    memo = {}
+
+    def dots_in(cell):
         if cell.name not in memo:
             memo[cell.name] = len(cell.polygons) + sum(
                 max(1, ref.repetition.size) * dots_in(ref.cell) for ref in cell.references)
@@ -173,7 +175,7 @@ def test_png_has_one_bright_pixel_per_dot(tmp_path, region):
                 expected[2 * (r - r0), 2 * (c - c0)] = 255
     np.testing.assert_array_equal(image, expected)
     np.testing.assert_array_equal(dot_image(target, region), expected)
-    bright = {(r0 + v // 2, c0 + u // 2) for v, u in zip(*np.nonzero(image))}
+    bright = {(r0 + v // 2, c0 + u // 2) for v, u in zip(*np.nonzero(image), strict=True)}
     assert bright == expected_dots(target, r0, r1, c0, c1)
 
 

@@ -21,7 +21,7 @@ HALF = Fraction(1, 2)
 # -- independent references ------------------------------------------------------------
 def _clip(poly, keep, cross):
     out = []
-    for a, b in zip(poly, poly[1:] + poly[:1]):
+    for a, b in zip(poly, poly[1:] + poly[:1], strict=True):
         if keep(a) and keep(b):
             out.append(b)
         elif keep(a):
@@ -44,7 +44,8 @@ def clipped_area(poly, u0, u1, v0, v1):
         poly = _clip(poly, keep, cross)
         if len(poly) < 3:
             return 0.0
-    return abs(sum(a[0] * b[1] - b[0] * a[1] for a, b in zip(poly, poly[1:] + poly[:1]))) / 2
+    edges = zip(poly, poly[1:] + poly[:1], strict=True)
+    return abs(sum(a[0] * b[1] - b[0] * a[1] for a, b in edges)) / 2
 
 
 def dot_polygon(target, pose, shape, r, c):
@@ -209,7 +210,7 @@ def test_coverage_matches_fine_point_sampling():
     n = 2000
     sub = (np.arange(n) + 0.5) / n - 0.5
     checked = 0
-    for v, u in zip(*np.nonzero((image > 0.05) & (image < 0.95))):
+    for v, u in zip(*np.nonzero((image > 0.05) & (image < 0.95)), strict=True):
         pu, pv = np.meshgrid(u + sub, v + sub)
         # Inside a convex counter-clockwise (or clockwise) polygon: same side of every edge.
         side = [(edges[e, 0] * (pv - poly[e, 1]) - edges[e, 1] * (pu - poly[e, 0])) > 0

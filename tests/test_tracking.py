@@ -26,7 +26,7 @@ def test_track_matches_cold_measurements(refine, profile):
     det = Detector(TARGET, refine=refine, profile=profile)
     poses, frames = moving(8, 0.11)
     prev = None
-    for i, (p, img) in enumerate(zip(poses, frames)):
+    for i, (p, img) in enumerate(zip(poses, frames, strict=True)):
         m = det.track(img, prev)
         cold = det.measure(img)
         assert m.valid and cold.valid

@@ -306,7 +306,8 @@ class Detector:
         if planes is None:
             return self.measure(img)
         moved = []
-        for pl, f_prev, c_prev, amp_prev in zip(planes, state.freqs, state.c, state.amplitude):
+        for pl, f_prev, c_prev, amp_prev in zip(planes, state.freqs, state.c,
+                                                    state.amplitude, strict=True):
             step = math.remainder(pl.c - c_prev, 2 * math.pi)
             drift = np.linalg.norm(pl.frequency - f_prev) / np.linalg.norm(f_prev)
             if (abs(step) > 2 * math.pi * self.max_step or drift > 0.01
@@ -368,7 +369,7 @@ class Detector:
         # The model's phases are only known modulo 2 pi: take each the turn
         # nearest the measured one, which the model was rendered from.
         m_planes = tuple(replace(m, c=pl.c + math.remainder(m.c - pl.c, 2 * math.pi))
-                         for m, pl in zip(m_planes, planes))
+                         for m, pl in zip(m_planes, planes, strict=True))
         m_pose = frame.pose(m_planes, self.target.period, offsets)
         corr = {"x": m_pose["x"] - model_pose.x, "y": m_pose["y"] - model_pose.y,
                 "pixel_size": m_pose["pixel_size"] - model_pose.pixel_size,

@@ -196,7 +196,7 @@ def svg_text(target: Target, region=None) -> str:
     size = _num(d)
     dots = "".join(
         f'<rect x="{_num(x)}" y="{_num(y)}" width="{size}" height="{size}"/>\n'
-        for x, y in zip(xs.tolist(), ys.tolist())
+        for x, y in zip(xs.tolist(), ys.tolist(), strict=True)
     )
     title = _xml_escape(target.description or f"{target.bits}-bit target")
     return (

@@ -110,9 +110,8 @@ class Target:
         if self.region_of_interest is not None:
             roi = tuple(float(v) for v in self.region_of_interest)
             if len(roi) != 4 or not all(map(math.isfinite, roi)) or roi[2] <= 0 or roi[3] <= 0:
-                raise ValueError(
-                    "region of interest must be (x, y, width, height) with positive width and height"
-                )
+                raise ValueError("region of interest must be (x, y, width, height) with positive "
+                                 "width and height")
             set_(self, "region_of_interest", roi)
         set_(self, "extra", MappingProxyType(dict(self.extra)))
 
@@ -155,14 +154,16 @@ class Target:
         return inside & (s[rr] == 1) & (s[cc] == 1) & ~corner
 
     def line_range(self, lo: float, hi: float) -> tuple[int, int]:
-        """First and last line whose dot overlaps ``[lo, hi]`` (target unit), clipped to the target."""
+        """First and last line whose dot overlaps ``[lo, hi]`` (target unit), clipped
+        to the target."""
         half = self.dot_size / 2
         first = max(0, math.ceil((lo - half) / self.period))
         last = min(self.n_lines - 1, math.floor((hi + half) / self.period))
         return first, last
 
     def region_lines(self, region=None) -> tuple[int, int, int, int]:
-        """``(r0, r1, c0, c1)``: inclusive line and column ranges of a region (default: ROI or all)."""
+        """``(r0, r1, c0, c1)``: inclusive line and column ranges of a region (default:
+        the region of interest, or all)."""
         region = region if region is not None else self.region_of_interest
         if region is None:
             return 0, self.n_lines - 1, 0, self.n_lines - 1
@@ -244,7 +245,8 @@ class Target:
         try:
             text = path.read_text(encoding="utf-8")
         except OSError as exc:
-            raise ValueError(f"cannot read target descriptor {path}: {exc.strerror or exc}") from None
+            raise ValueError(f"cannot read target descriptor {path}: "
+                             f"{exc.strerror or exc}") from None
         except UnicodeDecodeError:
             raise ValueError(f"target descriptor {path} is not UTF-8 text") from None
         try:

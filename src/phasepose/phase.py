@@ -302,8 +302,10 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
         np.maximum(bamp, rows_max[:, j::blk], out=bamp)
     allowed, ring_edges = grid.allowed, grid.ring_edges
     # 3 x 3 maxima, wrapping round: by slices of a padded copy, a quarter of
-    # the cost of ndimage.maximum_filter on these few thousand blocks.
-    padded = np.pad(bamp, 1, mode="wrap")
+    # the cost of ndimage.maximum_filter on these few thousand blocks (and
+    # the copy by two concatenations, a fifth of the cost of np.pad).
+    padded = np.concatenate([bamp[-1:], bamp, bamp[:1]], axis=0)
+    padded = np.concatenate([padded[:, -1:], padded, padded[:, :1]], axis=1)
     across = np.maximum(np.maximum(padded[:-2], padded[1:-1]), padded[2:])
     neighbourhood = np.maximum(np.maximum(across[:, :-2], across[:, 1:-1]), across[:, 2:])
     peaks = (bamp == neighbourhood) & allowed

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from phasepose import Pose, Target
-from phasepose.detector import Detector
+from phasepose.detector import DecodingPolicy, Detector
 from phasepose.simulator import Degradations, render
 
 TARGET = Target(bits=12, period=9.0, unit="µm")
@@ -121,6 +121,33 @@ def test_lattice_axes_along_the_pixel_axes(quarter):
         if m.valid:
             assert abs(m.x - pose.x) < 0.01 * s and abs(m.y - pose.y) < 0.01 * s, ctx
     assert valid >= 4
+
+
+def test_a_failed_phase_fit_is_never_valid(monkeypatch):
+    """Residuals spread over the turn (a fit started on the wrong branch of
+    the phase) make the measurement invalid, whatever the code then reads."""
+    from dataclasses import replace
+
+    from phasepose import phase
+
+    pose = Pose(30000.0, 41000.0, 0.3, TARGET.period / 10)
+    image = render(TARGET, pose, (512, 512))
+    det = Detector(TARGET, refine=False)
+    good = det.measure(image)
+    assert good.valid and max(good.diagnostics["fit_rms"]) < 0.05
+    fit = phase.fit_phase_planes
+
+    def failed(*args, **kwargs):
+        p1, p2 = fit(*args, **kwargs)
+        return p1, replace(p2, rms=1.6)
+
+    monkeypatch.setattr(phase, "fit_phase_planes", failed)
+    m = det.measure(image)
+    assert not m.valid and not m.found and "do not fit the lobes (residual 1.60 rad" in m.reason
+    # Tracking from a good frame falls back to a cold measurement, which says so.
+    assert not det.track(image, good).valid
+    lenient = Detector(TARGET, refine=False, policy=DecodingPolicy(max_fit_rms=2.0))
+    assert lenient.measure(image).valid
 
 
 def test_real_image(real_image):

@@ -42,6 +42,14 @@ class DecodingPolicy:
         Least excess of that correlation over the second-best synchronisation.
     max_axis_skew : float
         Largest departure (rad) of the two lattice axes from a right angle.
+    max_fit_rms : float
+        Largest weighted RMS (rad) of a lobe's phase about its fitted plane.
+        A fit that has failed (started on the wrong branch of the phase)
+        leaves residuals spread over the whole turn, about 1.6 rad RMS.  The
+        phase noise of the decodable images tried left at most 0.21 (very low
+        light: a contrast of 6 grey levels), and the distortion of the real
+        image of ``../shared/data`` 0.33 with the plane model.  Without this
+        check such a fit once gave a valid position 0.3 pixel off.
     """
 
     min_margin: float = 12.0
@@ -49,6 +57,7 @@ class DecodingPolicy:
     min_cell_score: float = 0.75
     min_cell_margin: float = 0.15
     max_axis_skew: float = 0.05
+    max_fit_rms: float = 1.0
 
 
 class Detector:
@@ -205,6 +214,12 @@ class Detector:
         diag.update({"peak_strength": peaks.strength, "fit_rms": (p1.rms, p2.rms),
                      "periods_px": (p1.period, p2.period), "axis_skew": skew})
         period_px = _period_px(planes)
+        fit_rms = max(p1.rms, p2.rms)
+        if not fit_rms <= self.policy.max_fit_rms:
+            return Measurement(False, False, reason=f"the phase planes do not fit the lobes "
+                               f"(residual {fit_rms:.2f} rad RMS, at most "
+                               f"{self.policy.max_fit_rms:g})", period_px=period_px,
+                               diagnostics=diag, **base)
         if skew > self.policy.max_axis_skew or abs(p1.period / p2.period - 1) > 0.1:
             return Measurement(False, False, reason="the two spectral peaks do not form a "
                                f"square lattice (axes {math.degrees(math.pi / 2 - skew):.1f} "
@@ -284,8 +299,9 @@ class Detector:
         (``tracked = True``).  The result is the same as :meth:`measure`
         to within 1e-4 pixel as long as the target moved by less than
         ``max_step`` of a period between the frames (default a quarter).  A
-        larger phase step, a change of lattice frequency, or a lobe that has
-        lost most of its amplitude falls back to a full :meth:`measure`.
+        larger phase step, a change of lattice frequency, a lobe that has
+        lost most of its amplitude, or a fit that failed
+        (:attr:`DecodingPolicy.max_fit_rms`) falls back to a full :meth:`measure`.
 
         Notes
         -----
@@ -311,7 +327,7 @@ class Detector:
             step = math.remainder(pl.c - c_prev, 2 * math.pi)
             drift = np.linalg.norm(pl.frequency - f_prev) / np.linalg.norm(f_prev)
             if (abs(step) > 2 * math.pi * self.max_step or drift > 0.01
-                    or pl.amplitude < 0.3 * amp_prev):
+                    or pl.amplitude < 0.3 * amp_prev or not pl.rms <= self.policy.max_fit_rms):
                 return self.measure(img)
             moved.append(replace(pl, c=c_prev + step))
         planes = tuple(moved)

@@ -214,16 +214,16 @@ class Detector:
         diag.update({"peak_strength": peaks.strength, "fit_rms": (p1.rms, p2.rms),
                      "periods_px": (p1.period, p2.period), "axis_skew": skew})
         period_px = _period_px(planes)
+        if skew > self.policy.max_axis_skew or abs(p1.period / p2.period - 1) > 0.1:
+            return Measurement(False, False, reason="the two spectral peaks do not form a "
+                               f"square lattice (axes {math.degrees(math.pi / 2 - skew):.1f} "
+                               "deg apart)", period_px=period_px, diagnostics=diag, **base)
         fit_rms = max(p1.rms, p2.rms)
         if not fit_rms <= self.policy.max_fit_rms:
             return Measurement(False, False, reason=f"the phase planes do not fit the lobes "
                                f"(residual {fit_rms:.2f} rad RMS, at most "
                                f"{self.policy.max_fit_rms:g})", period_px=period_px,
                                diagnostics=diag, **base)
-        if skew > self.policy.max_axis_skew or abs(p1.period / p2.period - 1) > 0.1:
-            return Measurement(False, False, reason="the two spectral peaks do not form a "
-                               f"square lattice (axes {math.degrees(math.pi / 2 - skew):.1f} "
-                               "deg apart)", period_px=period_px, diagnostics=diag, **base)
         pixel_size = self.target.period / period_px
 
         # -- decoding step: thumbnails and synchronisation --------------------

@@ -30,7 +30,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .phase import PhasePlane
+from .phase import PhasePlane, median
 from .sequence import CodeMatch, locate_run
 
 __all__ = [
@@ -461,16 +461,6 @@ def _sites(cells: np.ndarray, sites) -> np.ndarray:
     return np.take(cells.reshape(*cells.shape[:2], 9), sites, axis=-1)
 
 
-def _median(values: np.ndarray) -> float:
-    """``np.median`` of a 1-D array of finite values, bit for bit, without its
-    overhead of a few tens of microseconds (most of the cost on small images)."""
-    k = values.size // 2
-    if values.size % 2:
-        return float(np.partition(values, k)[k])
-    part = np.partition(values, (k - 1, k))
-    return float((part[k - 1] + part[k]) / 2)
-
-
 def _axis_lines(coding, coding_n, fg_ref, bg_ref, g_min, sign, corner, sigma, eps):
     """The :class:`CodingLines` of one axis from its cells' coding dots and references.
 
@@ -537,9 +527,9 @@ def coding_lines(th: Thumbnails, sync: GlobalCell) -> tuple[CodingLines, CodingL
     dev = dev[np.isfinite(dev) & (n_present > 0)]
     contrast_all = ref_fg - ref_bg
     contrast_all = contrast_all[np.isfinite(contrast_all)]
-    typical = _median(np.abs(contrast_all)) if contrast_all.size else 0.0
+    typical = median(np.abs(contrast_all)) if contrast_all.size else 0.0
     # The deviation of one of three from their mean has 2/3 of its variance.
-    sigma = 1.4826 * _median(np.abs(dev)) * math.sqrt(1.5) if dev.size else 0.0
+    sigma = 1.4826 * median(np.abs(dev)) * math.sqrt(1.5) if dev.size else 0.0
     sigma = max(sigma, 0.02 * typical, 1e-12)
     # How often a present dot is hidden (occlusion, dust, a defect: nothing
     # makes an absent dot bright), from the always-present dots of this

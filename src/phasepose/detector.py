@@ -318,7 +318,7 @@ class Detector:
         prepared, _ = phase.prepare(img)
         spec = phase.spectrum(prepared, workers=self.workers)
         lobes = [self._lobe(spec, shape, f) for f in state.freqs]
-        planes = phase.fit_phase_planes(lobes, state.freqs, model=self.phase_model)
+        planes = phase.fit_phase_planes(lobes, model=self.phase_model)
         if planes is None:
             return self.measure(img)
         moved = []
@@ -410,13 +410,12 @@ class Detector:
         samples, :func:`phasepose.phase.start_gradient`), and the lobe that
         is fitted is filtered there.
         """
-        lobes, freqs = [], []
+        lobes = []
         for f in (peaks.f1, peaks.f2):
             first = self._lobe(spec, shape, f, dot_fraction=None, cut=2.0)
             f = np.array(phase.start_gradient(first)) / (2 * np.pi)
             lobes.append(self._lobe(spec, shape, f))
-            freqs.append(f)
-        return tuple(lobes), phase.fit_phase_planes(lobes, freqs, model=self.phase_model)
+        return tuple(lobes), phase.fit_phase_planes(lobes, model=self.phase_model)
 
     def _profiled(self, image, planes, frame, offsets, samples=None, **options):
         """The planes refined by the profile step, and its fit (None: kept as they were).

@@ -641,16 +641,18 @@ def start_gradient(lb: Lobe) -> tuple[float, float]:
     return a, b
 
 
-def fit_phase_planes(lobes, freqs, *, model: str = "radial",
+def fit_phase_planes(lobes, *, model: str = "radial",
                      iterations: int = 3) -> tuple[PhasePlane, PhasePlane] | None:
     """Fit the lattice phase of both lobes by weighted least squares.
 
     Parameters
     ----------
     lobes : pair of Lobe
-        The band-passed lobes of the two lattice axes (:func:`lobe`).
-    freqs : pair of ndarray
-        Their frequencies (cycles/pixel), the starting gradients.
+        The band-passed lobes of the two lattice axes (:func:`lobe`).  Each
+        fit starts from its lobe's own phase steps (:func:`start_gradient`),
+        not from the frequency the lobe was filtered at: near ``fu = 0`` a
+        lobe is filtered at ``-f``, and a start taken from ``f`` would have
+        the opposite gradient.
     model : {"plane", "radial", "cubic"}
         The paper's planes; planes with one shared third-order radial
         distortion term; or planes with a free degree-3 polynomial each.

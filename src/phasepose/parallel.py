@@ -93,18 +93,19 @@ def _serve(conn, detector: Detector) -> None:
             shm.close()
 
 
-def _slot_image(image):
-    """The array a slot holds for ``image``, or None to send it as it is.
+def _slot_dtype(image) -> np.dtype | None:
+    """The dtype a slot holds ``image`` in, or None to send it as it is.
 
     The detector measures in float32 (``detector._as_image``), so a float64
-    image is sent as float32: the same result, half the bytes.
+    image is held as float32: the same result, half the bytes, converted as
+    it is copied into the slot.
     """
     if not isinstance(image, np.ndarray) or image.ndim != 2 or image.size == 0 \
             or image.dtype.kind not in "uif":
         return None
     if image.dtype.kind == "f" and image.dtype.itemsize > 4:
-        return image.astype(np.float32)
-    return image
+        return np.dtype(np.float32)
+    return image.dtype
 
 
 class MeasurementPool:
@@ -146,27 +147,28 @@ class MeasurementPool:
         return RuntimeError(self._broken)
 
     def _send(self, worker: int, slot: int, image) -> None:
-        array = _slot_image(image)
-        if array is None:
+        dtype = _slot_dtype(image)
+        if dtype is None:
             message = ("object", image)
         else:
-            message = ("slot", self._fill(worker, slot, array))
+            message = ("slot", self._fill(worker, slot, image, dtype))
         try:
             self._conns[worker].send(message)
         except OSError:
             raise self._died(worker) from None
 
-    def _fill(self, worker: int, slot: int, array: np.ndarray) -> tuple:
-        """Copy ``array`` into a worker's slot; return what the worker needs to read it."""
+    def _fill(self, worker: int, slot: int, image: np.ndarray, dtype: np.dtype) -> tuple:
+        """Copy ``image`` into a worker's slot as ``dtype``; return what the worker
+        needs to read it."""
+        nbytes = image.size * dtype.itemsize
         shm = self._slots[worker][slot]
-        if shm is None or shm.size < array.nbytes:
+        if shm is None or shm.size < nbytes:
             if shm is not None:
                 shm.close()
                 shm.unlink()
-            shm = self._slots[worker][slot] = shared_memory.SharedMemory(
-                create=True, size=array.nbytes)
-        np.ndarray(array.shape, array.dtype, buffer=shm.buf)[...] = array
-        return shm.name, array.shape, array.dtype.str
+            shm = self._slots[worker][slot] = shared_memory.SharedMemory(create=True, size=nbytes)
+        np.ndarray(image.shape, dtype, buffer=shm.buf)[...] = image
+        return shm.name, image.shape, dtype.str
 
     def _receive(self, worker: int) -> Measurement:
         try:

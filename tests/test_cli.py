@@ -83,6 +83,9 @@ def test_exit_status_2_and_one_line_errors(tmp_path, capsys):
         ("generate", *TARGET_ARGS, "--unit", "inch", "-o", str(tmp_path / "t.svg")),
         ("generate", *TARGET_ARGS, "-o", str(tmp_path / "t.doc")),
         ("generate", "--target", str(empty), "-o", str(tmp_path / "t.svg")),
+        ("bench", "--passes", "0"),
+        ("bench", "--frames", "0"),
+        ("bench", "--sizes", "32"),
         ("frobnicate",),
     ]
     for argv in cases:

@@ -161,9 +161,8 @@ def run_benchmark(sizes=(256, 512, 1024, 2048), frames: int = 20, passes: int = 
         images = [render(TARGET, p, (pool_size, pool_size), CAMERA, seed=i)
                   for i, p in enumerate(poses)]
         jobs = default_jobs()
-        # Rounds of one process, then the pool, on the same images: the
-        # medians of each, so that one noisy round on a shared machine does
-        # not make the ratio.
+        # Rounds of one process, then the pool, on the same images, so that
+        # one noisy round on a shared machine does not make the figures.
         t_one, t_pool = [], []
         with MeasurementPool(fast, jobs) as pool:
             list(pool.map(images[:jobs]))  # start the workers

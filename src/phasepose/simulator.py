@@ -248,15 +248,18 @@ def _dot_items(target: Target, pose: Pose, shape):
 
 
 def _cumulative_area(x: np.ndarray, y: np.ndarray, n: int) -> np.ndarray:
-    """``A[k, a, b] = area(P_k ∩ (-inf, b] x [0, a]) + g_k(a)`` at the corners ``a, b = 0..n``.
+    """``A[a, b, k] = area(P_k ∩ (-inf, b] x [0, a]) + g_k(a)`` at the corners ``a, b = 0..n``.
 
     ``x``, ``y`` (N, E) are the polygons' vertices, counter-clockwise.  The
     function ``g_k`` of the row alone vanishes when ``P_k`` lies in
     ``x >= 0`` and cancels in the 2-D finite difference anyway.
-    See the Notes of :func:`coverage`.
+    See the Notes of :func:`coverage`.  The polygons are the last axis of
+    every array: numpy's inner loops then run over the N polygons of a chunk,
+    not over the few corners of a patch (three times faster).
     """
-    x1 = np.roll(x, -1, axis=1)
-    y1 = np.roll(y, -1, axis=1)
+    x, y = np.ascontiguousarray(x.T), np.ascontiguousarray(y.T)  # (E, N)
+    x1 = np.roll(x, -1, axis=0)
+    y1 = np.roll(y, -1, axis=0)
     up = y1 >= y
     sign = np.sign(y1 - y)
     ya, yb = np.minimum(y, y1), np.maximum(y, y1)
@@ -264,27 +267,29 @@ def _cumulative_area(x: np.ndarray, y: np.ndarray, n: int) -> np.ndarray:
     height = yb - ya
     slope = np.where(height > 0, (xb - xa) / np.where(height > 0, height, 1.0), 0.0)
     grid = np.arange(n + 1, dtype=float)
-    y_lo = np.clip(0.0, ya, yb)                                   # (N, E)
+    y_lo = np.clip(0.0, ya, yb)                                   # (E, N)
     x_lo = xa + (y_lo - ya) * slope
-    y_hi = np.clip(grid, ya[..., None], yb[..., None])            # (N, E, n+1)
-    x_hi = xa[..., None] + (y_hi - ya[..., None]) * slope[..., None]
-    signed_dy = sign[..., None] * (y_hi - y_lo[..., None])
-    x_min = np.minimum(x_hi, x_lo[..., None])
-    x_max = np.maximum(x_hi, x_lo[..., None])
+    # (E, n+1, N): edge, corner row a, polygon.
+    y_hi = np.clip(grid[None, :, None], ya[:, None, :], yb[:, None, :])
+    x_hi = xa[:, None, :] + (y_hi - ya[:, None, :]) * slope[:, None, :]
+    signed_dy = sign[:, None, :] * (y_hi - y_lo[:, None, :])
+    x_min = np.minimum(x_hi, x_lo[:, None, :])
+    x_max = np.maximum(x_hi, x_lo[:, None, :])
     span = x_max - x_min
     # w <= span, so w * w * half_inverse <= span / 2 even when span is tiny; w = 0 when span = 0.
     half_inverse = np.where(span > 0, 0.5 / np.where(span > 0, span, 1.0), 0.0)
 
-    area = np.zeros((x.shape[0], n + 1, n + 1))
-    for e in range(x.shape[1]):
+    columns = grid[None, :, None]                                 # corner column b
+    area = np.zeros((n + 1, n + 1, x.shape[1]))
+    for e in range(x.shape[0]):
         # dy times the mean of min(u, x) over the sub-edge, for every u of the grid.
-        m = np.minimum(grid, x_max[:, e, :, None])
-        wpart = m - x_min[:, e, :, None]
+        m = np.minimum(columns, x_max[e, :, None, :])
+        wpart = m - x_min[e, :, None, :]
         np.maximum(wpart, 0.0, out=wpart)
         wpart *= wpart
-        wpart *= half_inverse[:, e, :, None]
+        wpart *= half_inverse[e, :, None, :]
         m -= wpart
-        m *= signed_dy[:, e, :, None]
+        m *= signed_dy[e, :, None, :]
         area += m
     return area
 
@@ -293,18 +298,18 @@ def _add_patches(image, u, v, i0, j0, tile) -> None:
     """Add the exact coverage of the tiles of polygons ``(u, v)`` into ``image``."""
     h, w = image.shape
     area = _cumulative_area(u, v, tile)
-    patch = area[:, 1:, 1:] - area[:, :-1, 1:]
-    patch -= area[:, 1:, :-1]
-    patch += area[:, :-1, :-1]
-    steps = np.arange(tile)
-    ii = i0[:, None] + steps                                      # (N, tile)
-    jj = j0[:, None] + steps
+    patch = area[1:, 1:] - area[:-1, 1:]                          # (tile, tile, N)
+    patch -= area[1:, :-1]
+    patch += area[:-1, :-1]
+    steps = np.arange(tile)[:, None]
+    ii = i0[None, :] + steps                                      # (tile, N)
+    jj = j0[None, :] + steps
     # Accumulate over the chunk's bounding box in the image only.
     top, bottom = max(int(i0.min()), 0), min(int(i0.max()) + tile, h)
     left, right = max(int(j0.min()), 0), min(int(j0.max()) + tile, w)
     width = right - left
-    index = (ii - top)[:, :, None] * width + (jj - left)[:, None, :]
-    inside = ((ii >= 0) & (ii < h))[:, :, None] & ((jj >= 0) & (jj < w))[:, None, :]
+    index = (ii - top)[:, None, :] * width + (jj - left)[None, :, :]
+    inside = ((ii >= 0) & (ii < h))[:, None, :] & ((jj >= 0) & (jj < w))[None, :, :]
     if inside.all():
         index, patch = index.ravel(), patch.ravel()
     else:

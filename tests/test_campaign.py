@@ -387,19 +387,14 @@ def dask_cluster():
     import dask
     from distributed import LocalCluster
 
-    # Workers inherit the environment: the frame "doomed.png" kills its worker.
+    # The frame "doomed.png" kills whichever worker measures it.  The variable goes
+    # through the nanny's env, not os.environ: a worker process the nanny restarts
+    # after a death is spawned from os.environ as it is then, and would measure it.
     # Without retries, the scheduler gives up on it at once.
-    old = os.environ.get(cp._KILL_ENV)
-    os.environ[cp._KILL_ENV] = "doomed.png:0"
-    try:
-        with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
-            cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", dashboard_address=None)
-    finally:
-        if old is None:
-            os.environ.pop(cp._KILL_ENV)
-        else:
-            os.environ[cp._KILL_ENV] = old
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address=None,
+                               env={cp._KILL_ENV: "doomed.png:0"})
     with cluster:
         yield cluster
 

@@ -122,3 +122,17 @@ def test_benchmark_runs_and_reports_every_figure():
     assert all(row[k] > 0 for k in ("fft", "fast", "default", "profile", "track", "memory"))
     assert results["pool"]["pool"] > 0 and "processes" in lines[-1]
     assert any(line.startswith("| 256 |") for line in lines)
+
+
+def test_step_benchmark_runs_the_detector_chain():
+    """benchmarks/bench_stages.py runs the detector's steps (its times are not asserted)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_stages.py"
+    spec = importlib.util.spec_from_file_location("bench_stages", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    medians, fft = module.stage_times(256, n_images=2, passes=1)
+    assert set(medians) == {"measure", *module.STEPS}
+    assert fft > 0 and all(v > 0 for v in medians.values())

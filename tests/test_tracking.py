@@ -86,9 +86,24 @@ def test_pool_reports_a_bad_image_and_goes_on():
             list(pool.map([frames[0], np.full((64, 64), np.nan), frames[1]]))
         with pytest.raises(ValueError, match="2-D"):
             list(pool.map([np.zeros(5)]))
+        with pytest.raises(RuntimeError, match="no pixels"):
+            list(pool.map([frames[0], _NoPixels(), frames[1]]))
+        # An error of any type met while collecting what was still in flight,
+        # even a RuntimeError like a worker's death, is that image's: the
+        # images after it are collected too, and the next map starts clean.
+        with pytest.raises(ValueError, match="NaN"):
+            list(pool.map([np.full((64, 64), np.nan), _NoPixels(), frames[1], frames[0]]))
+        assert [m.x for m in pool.map(frames)] == [m.x for m in measure_many(det, frames, jobs=1)]
         # Abandoned part-way, then used again.
         first = next(iter(pool.map(frames)))
         assert [m.x for m in pool.map(frames)] == [first.x, det.measure(frames[1]).x]
+
+
+class _NoPixels:
+    """An image-like object whose pixels cannot be read (in a worker too)."""
+
+    def __array__(self, *args, **kwargs):
+        raise RuntimeError("no pixels here")
 
 
 def test_pool_says_when_a_worker_dies_and_leaves_no_shared_memory():

@@ -212,13 +212,12 @@ class MeasurementPool:
                 yield self._receive(worker)
         finally:
             # Abandoned or failed part-way: collect what is still in flight,
-            # so that the next map starts clean.
+            # so that the next map starts clean.  An image's error (of any
+            # type) is dropped; a worker's death sets _broken and ends it.
             while pending and not self._broken:
                 try:
                     self._receive(pending.popleft())
-                except RuntimeError:
-                    break
-                except Exception:  # noqa: BLE001 - an image's error, already reported
+                except Exception:  # noqa: BLE001 - not this map's to report
                     pass
 
     def close(self) -> None:

@@ -328,12 +328,7 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
         f = np.where((f[..., :1] < 0), -f, f)
         ku = np.rint(f[..., 0] * w).astype(int)[..., None]
         kv = np.rint(f[..., 1] * h).astype(int)[..., None]
-        uu, vv = ku + _NEAR_U, kv + _NEAR_V
-        neg = uu < 0
-        uu, vv = np.where(neg, -uu, uu), np.where(neg, -vv, vv)
-        ok = uu < spec.shape[1]
-        a = np.where(ok, np.abs(spec[vv % h, np.minimum(uu, spec.shape[1] - 1)]), 0.0)
-        return a.max(axis=-1)
+        return _abs_at(spec, h, ku + _NEAR_U, kv + _NEAR_V).max(axis=-1)
 
     # The candidates' exact bins: the largest of their block.
     bv, bu = iv[order], iu[order]
@@ -477,6 +472,15 @@ _NEAR_U = np.tile([-1, 0, 1], 3)
 _NEAR_V = np.repeat([-1, 0, 1], 3)
 
 
+def _abs_at(spec: np.ndarray, h: int, uu: np.ndarray, vv: np.ndarray) -> np.ndarray:
+    """``|spec|`` at integer bins ``(uu, vv)`` of the full plane (``uu < 0``: the
+    conjugate half), 0 beyond the half-spectrum's last column."""
+    neg = uu < 0
+    cu, cv = np.where(neg, -uu, uu), np.where(neg, -vv, vv)
+    ok = cu < spec.shape[1]
+    return np.where(ok, np.abs(spec[cv % h, np.minimum(cu, spec.shape[1] - 1)]), 0.0)
+
+
 def _refine_peak(spec: np.ndarray, shape, f: np.ndarray, reach: int = 1) -> np.ndarray:
     """Sub-bin peak position near ``f``: the largest bin within ``reach``
     bins, then a parabola through log-amplitudes."""
@@ -485,12 +489,8 @@ def _refine_peak(spec: np.ndarray, shape, f: np.ndarray, reach: int = 1) -> np.n
     if f[0] < 0:
         f, sign = -f, -1.0
 
-    def amp(uu, vv):  # |spec| at bins (uu, vv) of the full plane
-        uu, vv = np.asarray(uu), np.asarray(vv)
-        neg = uu < 0
-        cu, cv = np.where(neg, -uu, uu), np.where(neg, -vv, vv)
-        ok = cu < spec.shape[1]
-        return np.where(ok, np.abs(spec[cv % h, np.minimum(cu, spec.shape[1] - 1)]), 0.0)
+    def amp(uu, vv):
+        return _abs_at(spec, h, np.asarray(uu), np.asarray(vv))
 
     ku, kv = int(round(f[0] * w)), int(round(f[1] * h))
     side = 2 * reach + 1

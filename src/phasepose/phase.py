@@ -726,7 +726,7 @@ def fit_phase_planes(lobes, *, model: str = "radial",
                 basis[row] = x**i * y**j
         coef = np.zeros(n_cols)
         coef[:3] = a, b, c
-        per_axis.append(dict(du=du, dv=dv, mag=mag, mag2=mag * mag, basis=basis,
+        per_axis.append(dict(mag=mag, mag2=mag * mag, basis=basis,
                              coef=coef, robust=np.ones(du.size), lb=lb,
                              angle=np.angle(z).ravel(), rho=(du * du + dv * dv) / r2))
     k = 0.0
@@ -736,7 +736,7 @@ def fit_phase_planes(lobes, *, model: str = "radial",
         complex exponential; the radial column brought up to date first."""
         co, basis = ax["coef"], ax["basis"]
         if radial:
-            np.multiply(co[0] * ax["du"] + co[1] * ax["dv"], ax["rho"], out=basis[-1])
+            np.multiply(co[0] * basis[0] + co[1] * basis[1], ax["rho"], out=basis[-1])
             co[-1] = k
         res = ax["angle"] - co @ basis
         res -= (2 * np.pi) * np.rint(res * (0.5 / np.pi))

@@ -19,8 +19,8 @@ import os
 for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(var, "1")
 
+import argparse  # noqa: E402
 import statistics  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -83,7 +83,12 @@ def stage_times(size: int, n_images: int = 12, passes: int = 3, seed: int = 5):
 
 
 def main(argv=None):
-    sizes = [int(a) for a in (sys.argv[1:] if argv is None else argv)] or [256, 512, 1024, 2048]
+    parser = argparse.ArgumentParser(description="Time the steps of a fast-mode measurement.")
+    parser.add_argument("sizes", type=int, nargs="*", default=[256, 512, 1024, 2048],
+                        help="square image sizes, pixels (at least 64)")
+    sizes = parser.parse_args(argv).sizes
+    if any(v < 64 for v in sizes):
+        parser.error(f"sizes must be at least 64 pixels, got {sizes}")
     results = {size: stage_times(size) for size in sizes}
     head = " | ".join(f"{s} px" for s in sizes)
     print(f"| step | {head} |")

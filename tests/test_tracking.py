@@ -151,3 +151,7 @@ def test_step_benchmark_runs_the_detector_chain():
     medians, fft = module.stage_times(256, n_images=2, passes=1)
     assert set(medians) == {"measure", *module.STEPS}
     assert fft > 0 and all(v > 0 for v in medians.values())
+    for bad in (["12"], ["big"]):  # too small, not a number: a usage error, nothing run
+        with pytest.raises(SystemExit) as exit_info:
+            module.main(bad)
+        assert exit_info.value.code == 2

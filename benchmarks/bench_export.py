@@ -24,7 +24,7 @@ import gdstk
 import numpy as np
 
 from phasepose import Target
-from phasepose.export import export
+from phasepose.exports import export
 
 READERS = {".gds": gdstk.read_gds, ".oas": gdstk.read_oas}
 

@@ -69,7 +69,7 @@ def _degradations():
 
 
 def _render_chunk(args):
-    from phasepose.imageio import write_image
+    from phasepose.io import write_image
     from phasepose.simulator import render
 
     indices, n, size, folder, static = args
@@ -172,7 +172,7 @@ def failed_example(size, out: Path, images: Path):
     """Inspect a frame that is not valid: half the view occluded by black discs."""
     from dataclasses import replace
 
-    from phasepose.imageio import write_image
+    from phasepose.io import write_image
     from phasepose.simulator import render
 
     deg = replace(_degradations(), occlusion=0.5)

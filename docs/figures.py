@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from phasepose import Pose, Target
-from phasepose.export import dot_image
-from phasepose.imageio import write_image
+from phasepose.exports import dot_image
+from phasepose.io import write_image
 from phasepose.simulator import Degradations, render
 
 OUT = Path(__file__).resolve().parent / "images"

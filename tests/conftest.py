@@ -25,7 +25,7 @@ def _truth_table():
 def real_image():
     if not (DATA / "README.md").exists():
         pytest.skip("../shared/data is not beside the checkout")
-    from phasepose.imageio import read_image
+    from phasepose.io import read_image
 
     rows = _truth_table()
     name = "real-12bit-9um.jpg"

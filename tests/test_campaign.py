@@ -23,7 +23,7 @@ import tifffile
 from phasepose import Pose, Target
 from phasepose import campaign as cp
 from phasepose.cli import main
-from phasepose.imageio import open_sequence, write_image
+from phasepose.io import open_sequence, write_image
 from phasepose.simulator import Degradations, render
 
 TARGET = Target(bits=12, period=9.0, unit="µm")

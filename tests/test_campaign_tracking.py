@@ -22,7 +22,7 @@ import tifffile
 from phasepose import Pose, Target
 from phasepose import campaign as cp
 from phasepose.cli import main
-from phasepose.imageio import write_image
+from phasepose.io import write_image
 from phasepose.simulator import Degradations, render
 from phasepose.tracking import SequenceTracker, TrackingPolicy
 

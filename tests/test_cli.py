@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from phasepose.cli import main
-from phasepose.imageio import read_image, write_image
+from phasepose.io import read_image, write_image
 
 TARGET_ARGS = ["--bits", "12", "--period", "9"]
 POSE_ARGS = ["--x", "5000", "--y", "7000", "--theta", "0.3", "--pixel-size", "0.9"]

@@ -8,7 +8,8 @@ import pytest
 from phasepose import Pose, Target
 from phasepose.crb import pose_crb
 from phasepose.detector import Detector
-from phasepose.simulator import Degradations, coverage, render
+from phasepose.model import coverage
+from phasepose.simulator import Degradations, render
 
 TARGET = Target(bits=12, period=9.0, unit="µm")
 GENERIC = Pose(3001.3, 2702.9, 0.61, 9.0 / 8.3)

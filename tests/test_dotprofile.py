@@ -12,7 +12,7 @@ from phasepose import Pose, Target
 from phasepose import dotprofile
 from phasepose.cli import main
 from phasepose.detector import Detector
-from phasepose.imageio import write_image
+from phasepose.io import write_image
 from phasepose.simulator import Degradations, render
 
 TARGET = Target(bits=12, period=9.0, unit="µm")

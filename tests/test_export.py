@@ -9,8 +9,8 @@ import pytest
 from PIL import Image
 
 from phasepose import Target
-from phasepose import export as export_module
-from phasepose.export import dot_count, dot_image, export, layout_library, svg_text
+from phasepose import exports as export_module
+from phasepose.exports import dot_count, dot_image, export, layout_library, svg_text
 
 SVG_NS = "{http://www.w3.org/2000/svg}"
 READERS = {".gds": gdstk.read_gds, ".oas": gdstk.read_oas}
@@ -320,3 +320,15 @@ def test_failed_write_keeps_the_old_file_and_no_temporary(tmp_path, monkeypatch)
         export(Target(bits=5, period=9.0), path)
     assert [p.name for p in tmp_path.iterdir()] == ["t.gds"]
     assert path.read_bytes() == b"old"
+
+
+def test_layout_without_gdstk_says_how_to_install_it(tmp_path, monkeypatch):
+    # gdstk is the optional "layout" extra: without it a GDSII or OASIS export
+    # is refused with one line naming the extra, and nothing is written.
+    import sys
+
+    monkeypatch.setitem(sys.modules, "gdstk", None)
+    for ext in (".gds", ".oas"):
+        with pytest.raises(ValueError, match=r"phasepose\[layout\]"):
+            export(Target(bits=4, period=9.0), tmp_path / f"t{ext}")
+    assert list(tmp_path.iterdir()) == []

@@ -9,7 +9,7 @@ import tifffile
 from phasepose import Detector, Pose, Target
 from phasepose.allan import allan_deviation, octave_factors
 from phasepose.cli import main
-from phasepose.imageio import write_image
+from phasepose.io import write_image
 from phasepose.simulator import Degradations, render
 from phasepose.tables import CsvTable, fault_row
 

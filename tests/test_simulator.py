@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from phasepose import Pose, Target
-from phasepose import simulator
-from phasepose.simulator import Degradations, coverage, occlusion_mask, render
+from phasepose import model, simulator
+from phasepose.model import coverage
+from phasepose.simulator import Degradations, occlusion_mask, render
 
 # A target whose dots are far apart: a 32 x 32 image around one dot sees no other.
 SPARSE = Target(bits=4, period=100.0, dot_size=5.3)
@@ -229,8 +230,8 @@ def test_chunks_and_tiles_do_not_change_the_image(monkeypatch):
     shape = (60, 70)
     pose = Pose(x=300.0, y=420.0, theta=0.7, pixel_size=0.25)   # 36 px per period: tiled below
     reference = coverage(target, pose, shape)
-    monkeypatch.setattr(simulator, "_TILE", 5)
-    monkeypatch.setattr(simulator, "_CHUNK", 40)
+    monkeypatch.setattr(model, "_TILE", 5)
+    monkeypatch.setattr(model, "_CHUNK", 40)
     np.testing.assert_allclose(coverage(target, pose, shape), reference, rtol=0, atol=1e-12)
 
 

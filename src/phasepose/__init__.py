@@ -9,12 +9,17 @@ Method: A. N. André, P. Sandoz, B. Mauzé, M. Jacquot, G. J. Laurent,
 IEEE Trans. Instrum. Meas. 70 (2021), doi:10.1109/TIM.2020.3009353.
 """
 
+from .campaign import run_campaign
 from .detector import DecodingPolicy, Detector
-from .frames import Pose
+from .exports import export
+from .io import read_image
 from .measurement import AxisCode, Measurement, Uncertainty
+from .pose import Pose
+from .simulator import Degradations, render
 from .target import Target
 
 __version__ = "0.1.0"
 
 __all__ = ["Target", "Detector", "DecodingPolicy", "Measurement", "Uncertainty", "AxisCode",
-           "Pose", "__version__"]
+           "Pose", "render", "Degradations", "read_image", "export", "run_campaign",
+           "__version__"]

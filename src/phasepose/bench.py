@@ -26,7 +26,7 @@ import scipy
 import scipy.fft as sfft
 
 from .detector import Detector
-from .frames import Pose
+from .pose import Pose
 from .simulator import Degradations, render
 from .target import Target
 

@@ -42,7 +42,7 @@ from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
-from .imageio import IMAGE_SUFFIXES, VIDEO_SUFFIXES, ImageReadError, open_sequence, read_image
+from .io import IMAGE_SUFFIXES, VIDEO_SUFFIXES, ImageReadError, open_sequence, read_image
 from .parallel import default_jobs
 from .tables import (
     COLUMNS,

@@ -92,7 +92,7 @@ def _degradations(args):
 
 # -- commands ------------------------------------------------------------------
 def _cmd_generate(args) -> int:
-    from .export import export
+    from .exports import export
 
     target = _target(args)
     export(target, args.output, region=args.region)
@@ -103,8 +103,8 @@ def _cmd_generate(args) -> int:
 def _cmd_render(args) -> int:
     import numpy as np
 
-    from .frames import Pose
-    from .imageio import write_image
+    from .pose import Pose
+    from .io import write_image
     from .simulator import render
     from .target import atomic_write
 
@@ -217,7 +217,7 @@ def _human(row: dict) -> str:
 
 
 def _is_stack(name: str) -> bool:
-    from .imageio import VIDEO_SUFFIXES
+    from .io import VIDEO_SUFFIXES
 
     return Path(name).suffix.lower() in VIDEO_SUFFIXES
 
@@ -248,7 +248,7 @@ def _cmd_inspect(args) -> int:
     """Draw how one frame is measured, step by step (see plots.inspection_figure)."""
     from .detector import Detector
     from .explain import explain
-    from .imageio import VIDEO_SUFFIXES, ImageReadError, open_sequence, read_image
+    from .io import VIDEO_SUFFIXES, ImageReadError, open_sequence, read_image
     from .plots import inspection_figure, save_figure
 
     target = _target(args)
@@ -282,7 +282,7 @@ def _cmd_inspect(args) -> int:
 
 def _cmd_demo(args) -> int:
     from .detector import Detector
-    from .frames import Pose
+    from .pose import Pose
     from .simulator import Degradations, render
     from .target import Target
 

@@ -9,7 +9,7 @@ illumination, dust or occlusion: the mean grey level of pixel ``i`` is
 
     mu_i(p) = black + (white - black) c_i(x, y, theta, s)
 
-with ``c`` the exact :func:`~phasepose.simulator.coverage`, and its noise is
+with ``c`` the exact :func:`~phasepose.model.coverage`, and its noise is
 Gaussian of variance
 
     var_i = gain mu_i + read_noise**2 + 1 / 12
@@ -38,8 +38,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .frames import Pose
-from .simulator import Degradations, coverage
+from .pose import Pose
+from .model import coverage
+from .simulator import Degradations
 from .target import Target
 
 __all__ = ["CramerRaoBound", "NUISANCE_PARAMETERS", "pose_crb"]
@@ -132,7 +133,7 @@ def pose_crb(target: Target, pose: Pose, shape, degradations: Degradations, *,
     Notes
     -----
     Derivatives with respect to the geometric parameters are central finite
-    differences of :func:`~phasepose.simulator.coverage` (two renderings per
+    differences of :func:`~phasepose.model.coverage` (two renderings per
     parameter); those with respect to ``black`` and ``white`` are exact
     (``1 - c`` and ``c``).
     """

@@ -14,7 +14,7 @@ import numpy as np
 from scipy import ndimage
 
 from . import decoding, dotprofile, phase
-from .frames import wrap_angle
+from .pose import wrap_angle
 from .measurement import AxisCode, Measurement, Uncertainty
 from .sequence import code_bits, window_distances
 from .target import Target
@@ -361,8 +361,8 @@ class Detector:
         error.  The model knows neither blur nor illumination, so on real
         images the correction is partial.
         """
-        from .frames import Pose
-        from .simulator import coverage
+        from .pose import Pose
+        from .model import coverage
 
         model_pose = Pose(pose["x"], pose["y"], pose["theta"], pose["pixel_size"], self.mirrored)
         model = coverage(self.target, model_pose, shape).astype(np.float32)

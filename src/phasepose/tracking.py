@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Iterator
 
-from .imageio import ImageReadError, read_image
+from .io import ImageReadError, read_image
 from .tables import measurement_row
 
 __all__ = ["TrackingPolicy", "SequenceTracker"]

@@ -14,7 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..frames import Pose
+from ..pose import Pose
 from ..simulator import Degradations
 from ..target import Target
 

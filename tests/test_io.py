@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from phasepose.imageio import ImageReadError, read_image, write_image
+from phasepose.io import ImageReadError, read_image, write_image
 
 
 @pytest.mark.parametrize("ext", ["png", "tif"])

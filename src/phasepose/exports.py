@@ -267,8 +267,7 @@ def layout_library(target: Target, region=None):
     that is exact, it is the finest one that keeps the coordinates within the 32
     bits of GDSII.
     """
-    import gdstk
-
+    gdstk = _require_gdstk()
     r0, r1, c0, c1 = _lines(target, region)
     bits = target.code_bits
     p = target.period
@@ -395,6 +394,16 @@ def _database_precision(target: Target, last_lines: tuple[int, int]) -> float:
         if whole(target.period, q) and whole(target.dot_size / 2, q):
             return q
     return fitting[-1]
+
+
+def _require_gdstk():
+    """gdstk, the optional ``layout`` extra, or a ValueError saying how to install it."""
+    try:
+        import gdstk
+    except ImportError:
+        raise ValueError("GDSII and OASIS exports need gdstk: pip install 'phasepose[layout]'"
+                         ) from None
+    return gdstk
 
 
 # -- writing ---------------------------------------------------------------------

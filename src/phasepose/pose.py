@@ -1,4 +1,4 @@
-"""Frames: the pose of a target in an image (SPEC section 2).
+"""The pose of a target in an image (SPEC section 2).
 
 A target point ``(X, Y)`` (target unit) is imaged at pixel
 

@@ -1,0 +1,206 @@
+"""Unit tests of the decoding step (``phasepose.decoding``) on images of known pose.
+
+The phase planes come from the phase step (``phasepose.phase``, tested in
+``test_phase_stage.py``); everything this file checks is then known from the
+pose alone (SPEC sections 1 and 2): where each lattice point is imaged, which
+dots are present, which line of each plane is the corner line of the 3 x 3
+cells, and which code bits the coding lines in view carry.  The evidence
+model inside ``coding_lines`` (its LLR values) is not pinned here: only its
+decisions, and the place they give.
+"""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from phasepose import Pose, Target, decoding, phase
+from phasepose.model import coverage
+from phasepose.sequence import code_bits
+from phasepose.simulator import Degradations, render
+
+TARGET = Target(bits=12, period=9.0)
+CAMERA = Degradations(black=200, white=3500, bit_depth=12, shot_noise=20000, read_noise=2.0)
+
+CASES = [((256, 320), Pose(40123.4, 60321.9, 0.4, 9.0 / 7.0, False)),
+         ((320, 256), Pose(70001.2, 20444.4, -2.6, 9.0 / 6.5, True)),
+         ((300, 300), Pose(50000.0, 50000.0, 0.003, 9.0 / 7.3, False)),
+         ((288, 288), Pose(9000.0, 101000.0, 1.7, 9.0 / 6.8, True))]
+
+
+def planes_of(image):
+    """The phase step as the detector runs it: peaks, a first lobe for the
+    frequency, the lobe there, planes."""
+    shape = image.shape
+    spec = phase.spectrum(phase.prepare(image)[0])
+    peaks = phase.find_lattice_peaks(spec, shape)
+    lobes = []
+    for f in (peaks.f1, peaks.f2):
+        sigma = 0.35 * math.hypot(*f) / 3
+        first = phase.lobe(spec, shape, f, sigma, dot_fraction=None, cut=2.0)
+        g = np.array(phase.start_gradient(first)) / (2 * np.pi)
+        lobes.append(phase.lobe(spec, shape, g, 0.35 * math.hypot(*g) / 3))
+    return phase.fit_phase_planes(lobes, model="radial")
+
+
+class Truth:
+    """What the pose says about each plane.
+
+    Plane ``i`` measures target axis ``axis[i]`` (0: x, columns; 1: y, rows)
+    with orientation ``sign[i]``: the target line through the points where
+    ``Phi_i = 2 pi t`` is ``sign[i] (t - n[i])``.
+    """
+
+    def __init__(self, planes, pose: Pose, shape):
+        self.pose, self.shape = pose, shape
+        k = pose.pixel_size / TARGET.period
+        m = -1.0 if pose.mirrored else 1.0
+        t = pose.theta
+        freqs = (k * np.array([math.cos(t), math.sin(t)]),
+                 m * k * np.array([-math.sin(t), math.cos(t)]))
+        self.axis, self.sign, self.n = [], [], []
+        for pl in planes:
+            dots = [abs(float(pl.frequency @ f)) / (k * k) for f in freqs]
+            axis = int(np.argmax(dots))
+            assert max(dots) > 0.99 and min(dots) < 0.01  # one plane per axis
+            sign = int(np.sign(pl.frequency @ freqs[axis]))
+            centre = (pose.x, pose.y)[axis] / TARGET.period
+            n = (pl.c / (2 * np.pi) - sign * centre)
+            assert abs(n - round(n)) < 1e-3
+            self.axis.append(axis)
+            self.sign.append(sign)
+            self.n.append(int(round(n)))
+        assert sorted(self.axis) == [0, 1]
+
+    def line(self, i, t):
+        """Target line index (column for axis 0, row for axis 1) of phase constant ``t``."""
+        return self.sign[i] * (np.asarray(t) - self.n[i])
+
+    def row_col(self, t1, t2):
+        lines = [self.line(0, t1), self.line(1, t2)]
+        row, col = lines[self.axis.index(1)], lines[self.axis.index(0)]
+        assert np.all(row == np.rint(row)) and np.all(col == np.rint(col))
+        return np.rint(row).astype(int), np.rint(col).astype(int)
+
+
+@pytest.fixture(scope="module", params=range(len(CASES)))
+def case(request):
+    shape, pose = CASES[request.param]
+    image = coverage(TARGET, pose, shape)
+    planes = planes_of(image)
+    return image, planes, Truth(planes, pose, shape)
+
+
+def test_lattice_points_are_where_the_pose_images_the_dots(case):
+    image, (p1, p2), truth = case
+    h, w = image.shape
+    t1, t2 = np.meshgrid(np.arange(-3, 4) + round(p1.c / (2 * np.pi)),
+                         np.arange(-3, 4) + round(p2.c / (2 * np.pi)), indexing="ij")
+    du, dv = decoding.lattice_points(p1, p2, t1, t2)
+    r, c = truth.row_col(t1, t2)
+    u, v = truth.pose.to_image(c * TARGET.period, r * TARGET.period, (h, w))
+    # Measured within 2e-3 pixel (the planes' own error, a few 1e-4 rad).
+    assert np.abs(du - (u - (w - 1) / 2)).max() < 5e-3
+    assert np.abs(dv - (v - (h - 1) / 2)).max() < 5e-3
+
+
+def test_site_samples_are_high_on_present_dots_and_low_elsewhere(case):
+    image, (p1, p2), truth = case
+    samples = decoding.sample_sites(image, p1, p2, p1.period)
+    assert samples.area == decoding.site_box(p1.period) ** 2
+    i1, i2 = np.nonzero(samples.inside)
+    assert i1.size > 500
+    values = samples.values[i1, i2]
+    t1, t2 = samples.t1_lo + i1 / 2, samples.t2_lo + i2 / 2
+    assert np.all((i1 + i2) % 2 == 0)                  # lattice points and cell corners only
+    assert np.all(np.isnan(samples.values[~samples.inside]))
+    point = (i1 % 2 == 0)                               # both integer: a lattice point
+    r, c = truth.row_col(np.rint(t1[point]), np.rint(t2[point]))
+    present = TARGET.dot_present(r, c)
+    # The box (a third of a period, at the nearest pixel) lies inside the dot
+    # (half a period) but for a corner of a turned dot's: measured 0.951 to 1 on
+    # present dots, 0 on absent ones and on cell corners.
+    assert np.all(values[point][present] > 0.9)
+    assert np.all(values[point][~present] < 0.05)
+    assert np.count_nonzero(~present) > 50
+    assert np.all(values[~point] < 0.05)               # cell corners: background
+
+
+@pytest.mark.parametrize("polarity", [1, -1])
+def test_thumbnails_global_cell_and_coding_lines_match_the_pose(case, polarity):
+    image, (p1, p2), truth = case
+    if polarity < 0:
+        # Dark dots on a bright background: the fundamental is negated, so
+        # the planes are half a turn on, and the dots sit at half-integer
+        # phase constants of them; thumbnail k of the dark polarity is then
+        # the phase constant k of the bright planes.
+        image = 1.0 - image
+        for got in planes_of(image):
+            for bright in (p1, p2):
+                cos = float(got.frequency @ bright.frequency) / math.hypot(*bright.frequency) ** 2
+                if abs(cos) > 0.99:  # the same axis, the same way (1) or the other (-1)
+                    want = np.sign(cos) * bright.c + np.pi
+                    assert abs(math.remainder(got.c - want, 2 * np.pi)) < 1e-3
+        p1, p2 = (replace(pl, c=pl.c + np.pi) for pl in (p1, p2))
+    samples = decoding.sample_sites(image, p1, p2, p1.period)
+    th = decoding.thumbnails(samples, polarity)
+    # Thumbnails: a dot-site mean of 1 on present dots, 0 on absent ones, background 0
+    # (as the site samples above).
+    k1, k2 = np.meshgrid(th.k1, th.k2, indexing="ij")
+    r, c = truth.row_col(k1, k2)
+    seen = th.n_fg > 0
+    present = TARGET.dot_present(r, c)
+    level = th.mean_fg if polarity > 0 else 1 + th.mean_fg   # dots are the maxima
+    assert np.all(np.abs(level[seen & present] - 1) < 0.1)
+    assert np.all(np.abs(level[seen & ~present]) < 0.05)
+    both = seen & (th.n_bg == 4 * samples.area)
+    background = th.mean_bg if polarity > 0 else 1 + th.mean_bg
+    assert np.all(np.abs(background[both]) < 0.05)
+    # The global cell: corner line and direction of each plane.
+    sync = decoding.global_cell(th)
+    assert sync.score > 0.9 and sync.margin > 0.3    # measured 0.957 and 0.42 at least
+    for i in (0, 1):
+        assert sync.sign[i] == truth.sign[i]
+        ks = th.k1 if i == 0 else th.k2
+        np.testing.assert_array_equal(sync.site(i, ks), truth.line(i, ks) % 3)
+    # Coding lines: the bits of the code at their place.
+    lines = decoding.coding_lines(th, sync)[:2]
+    for i, ln in enumerate(lines):
+        code_index = (truth.line(i, ln.k) - 1) / 3
+        assert np.all(code_index == np.round(code_index))
+        code_index = code_index.astype(int)
+        assert np.all(np.diff(code_index) == 1)          # groups in target order
+        np.testing.assert_array_equal(code_index - ln.groups, code_index[0] - ln.groups[0])
+        assert np.count_nonzero(ln.decided) >= TARGET.bits + 1
+        np.testing.assert_array_equal(ln.bits[ln.decided],
+                                      code_bits(TARGET.bits)[code_index[ln.decided]])
+        # Coding ratios: 0 or 1 (measured within 0.012).
+        assert np.all(np.abs(ln.ratio[ln.decided] - ln.bits[ln.decided]) < 0.05)
+        match = ln.locate(TARGET.bits)
+        assert match.start == code_index[0] and match.disagreements == 0
+
+
+@pytest.mark.parametrize("k", range(len(CASES)))
+def test_decisions_survive_camera_noise(k):
+    """The same on a noisy 12-bit image: every decided bit right, at its place."""
+    shape, pose = CASES[k]
+    image = render(TARGET, pose, shape, CAMERA, seed=k)
+    planes = planes_of(image)
+    truth = Truth(planes, pose, shape)
+    th = decoding.thumbnails(decoding.sample_sites(image, *planes, planes[0].period))
+    sync = decoding.global_cell(th)
+    assert tuple(sync.sign) == tuple(truth.sign)
+    for i, ln in enumerate(decoding.coding_lines(th, sync)[:2]):
+        code_index = ((truth.line(i, ln.k) - 1) // 3).astype(int)
+        np.testing.assert_array_equal(ln.bits[ln.decided],
+                                      code_bits(TARGET.bits)[code_index[ln.decided]])
+        assert ln.locate(TARGET.bits).start == code_index[0]
+
+
+def test_no_cell_without_contrast():
+    """A blank image at the planes of a lattice: no global cell to synchronise on."""
+    shape, pose = CASES[0]
+    p1, p2 = planes_of(coverage(TARGET, pose, shape))
+    th = decoding.thumbnails(decoding.sample_sites(np.full(shape, 0.5), p1, p2, p1.period))
+    assert decoding.global_cell(th) is None

@@ -2,7 +2,7 @@
 invariants (no wrong valid position, bounded errors, resumable CSV), not timings."""
 
 import csv
-import math
+import importlib.util
 
 import pytest
 
@@ -136,17 +136,48 @@ def test_resolution_small(tmp_path):
         assert f["profile_valid"] == 6 and f["profile_wrong_valid"] == 0
         assert 0.3 < f["profile_ratio_x"] < 3 and 0.3 < f["profile_ratio_theta"] < 3
         assert f["profile_std_x_px"] < f["std_x_px"]
+        if importlib.util.find_spec("skimage"):
+            # The cross-correlation's spread over frames 1 and up (measured 8e-4
+            # and 0.06 px; its conversion: test_resolution_cross_correlation_...).
+            assert 0 < f["pcc_std_x_px"] < 0.3 and 0 < f["pcc_std_y_px"] < 0.3
     assert s.figures["low light"]["std_x_px"] > 5 * s.figures["nominal"]["std_x_px"]
 
 
-def test_resolution_cross_correlation(tmp_path):
+@pytest.mark.parametrize("seed", [0, 1])   # a pose seen from the front, one from the back
+def test_resolution_cross_correlation_recovers_a_known_motion(seed):
+    """The resolution experiment's phase cross-correlation, against its frame 0,
+    of a frame whose content moved by a known step gives that step as the
+    pose's motion along the target's axes, in pixels, with its sign (a frame
+    against itself, the test this replaces, gives 0 whatever the conversion
+    does).  The step is a whole number of pixels in the image: at fractions
+    of a pixel the cross-correlation itself errs by 0.07 to 0.17 pixel on
+    these noise-free 256-pixel images (measured at steps of 0.37 and 1 pixel)."""
     pytest.importorskip("skimage")
-    s = run("resolution", trials=3, seed=5, size=SIZE, out=tmp_path, workers=1,
-            progress=False)
-    rows = read_rows(tmp_path / "resolution.csv")
-    first = [r for r in rows if r["frame"] == 0]
-    assert all(abs(r["pcc_x_px"]) < 1e-9 for r in first)
-    assert math.isfinite(s.figures["nominal"]["pcc_std_x_px"])
+    from collections import namedtuple
+
+    import numpy as np
+
+    from phasepose import Pose
+    from phasepose.experiments import resolution
+    from phasepose.experiments.common import NOMINAL, TARGET
+    from phasepose.simulator import render
+
+    cfg = namedtuple("Config", "seed size")(seed, 256)
+    pose = resolution.the_pose(cfg.seed, cfg.size)
+    assert pose.mirrored == bool(seed)
+    content = np.array([-3.0, 2.0])               # image motion (u, v), pixels
+    # u = centre + A ((X, Y) - (x, y)): the content moves by -A times the pose's motion.
+    motion = -np.linalg.solve(pose.matrix, content)
+    moved = Pose(pose.x + motion[0], pose.y + motion[1], pose.theta, pose.pixel_size,
+                 pose.mirrored)
+    image = render(TARGET, moved, (cfg.size, cfg.size), NOMINAL, seed=99)
+    px, py, seconds = resolution._pcc(cfg, "nominal", image, pose)
+    expected = motion / pose.pixel_size
+    assert abs(expected).max() > 1
+    # Measured within 0.03 pixel (noise and the content entering at the borders).
+    assert px == pytest.approx(expected[0], abs=0.1)
+    assert py == pytest.approx(expected[1], abs=0.1)
+    assert seconds >= 0
 
 
 def test_plots_are_written(tmp_path):

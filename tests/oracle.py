@@ -130,15 +130,21 @@ def oracle_image(bits: int, period: float, dot_size: float | None, *, x, y, thet
     image = np.empty((h, w))
     rows_per_chunk = max(1, _CHUNK // (w * samples * samples))
     uu = np.arange(w, dtype=float)
+    half = d / (2 * period)
     for v0 in range(0, h, rows_per_chunk):
         vv = np.arange(v0, min(h, v0 + rows_per_chunk), dtype=float)
         cx, cy = spec_to_target(uu[None, :], vv[:, None], x=x, y=y, theta=theta, s=s,
                                 mirrored=mirrored, shape=shape)
-        X = cx[..., None] + off_x                     # (rows, W, N*N)
-        Y = cy[..., None] + off_y
-        c = np.rint(X / period)
-        r = np.rint(Y / period)
-        on = (np.abs(X - c * period) < d / 2) & (np.abs(Y - r * period) < d / 2)
+        # Target coordinates in periods, (rows, W, N*N): the nearest site is
+        # their rounding, and a point is on its dot within d / 2 of it on both axes.
+        X = (cx / period)[..., None] + off_x / period
+        Y = (cy / period)[..., None] + off_y / period
+        c = np.rint(X)
+        r = np.rint(Y)
+        X -= c
+        Y -= r
+        on = np.abs(X) < half
+        on &= np.abs(Y) < half
         hit = np.zeros(on.shape, dtype=bool)
         hit[on] = spec_dot_present(seq, r[on], c[on])
         image[v0:v0 + vv.size] = hit.mean(axis=-1)

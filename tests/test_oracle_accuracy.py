@@ -25,6 +25,7 @@ Hence the bounds below, 2.5 to 10 times the oracle's worst, and 40 to 250
 times below the model errors the tests must catch.
 """
 
+import dataclasses
 import math
 import sys
 
@@ -157,18 +158,22 @@ def test_the_bounds_catch_a_pose_error_of_that_size(error):
     assert not within_bounds(pose_errors(m, pose))
 
 
-def _patch_forward_model(monkeypatch, **error):
-    """Make ``phasepose.model.coverage`` render every pose off by ``error``,
+def _patch_forward_model(monkeypatch, wrong):
+    """Make ``phasepose.model.coverage`` be ``wrong(exact, target, pose, shape)``,
     wherever phasepose holds it (the simulator and the detector alike)."""
     exact = coverage
 
-    def wrong(target, pose, shape):
-        return exact(target, moved(pose, **error), shape)
+    def patched(target, pose, shape):
+        return wrong(exact, target, pose, shape)
 
-    monkeypatch.setattr(phasepose.model, "coverage", wrong)
+    held = 0
     for name, module in list(sys.modules.items()):
-        if name.startswith("phasepose.") and getattr(module, "coverage", None) is exact:
-            monkeypatch.setattr(module, "coverage", wrong)
+        if name == "phasepose" or name.startswith("phasepose."):
+            for attr, value in list(vars(module).items()):
+                if value is exact:  # under any name
+                    monkeypatch.setattr(module, attr, patched)
+                    held += 1
+    assert phasepose.model.coverage is patched and held >= 2
 
 
 @pytest.mark.parametrize("error", [dict(shift_px=MODEL_SHIFT_PX), dict(turn=MODEL_TURN_RAD),
@@ -178,8 +183,44 @@ def test_a_wrong_forward_model_fails_the_oracle_test(error, oracle_images, monke
     simulator stays within the bounds, blind to it, while the oracle's image
     measures outside them: the accuracy test above would fail."""
     shape, pose = POSES[0]
-    _patch_forward_model(monkeypatch, **error)
+    _patch_forward_model(monkeypatch, lambda exact, t, p, sh: exact(t, moved(p, **error), sh))
     det = Detector(TARGET, mirrored=pose.mirrored)
     simulated = phasepose.simulator.render(TARGET, pose, shape)
     assert within_bounds(pose_errors(det.measure(simulated), pose))
     assert not within_bounds(pose_errors(det.measure(oracle_images[0]), pose))
+
+
+# -- other targets: depth, period and dot size ----------------------------------------
+# Measured on these: worst 1.8e-5 px, 4.5e-7 rad, 1.3e-6 (dot sides 2 to 3 mm, 10 bits).
+OTHER = [(Target(bits=10, period=5.0, unit="mm", dot_size=2.0),
+          Pose(3001.7, 2422.9, 1.1, 5.0 / 6.6, False), 2.25),
+         (Target(bits=10, period=5.0, unit="mm", dot_size=3.0),
+          Pose(1234.5, 4321.2, -0.5, 5.0 / 7.0, True), 2.75)]
+OTHER_SHAPE = (256, 240)
+
+
+@pytest.fixture(scope="module")
+def other_images():
+    return [oracle_image(t.bits, t.period, t.dot_size, x=p.x, y=p.y, theta=p.theta,
+                         s=p.pixel_size, mirrored=p.mirrored, shape=OTHER_SHAPE, samples=SAMPLES)
+            for t, p, _ in OTHER]
+
+
+@pytest.mark.parametrize("k", range(len(OTHER)))
+def test_default_mode_is_accurate_for_other_dot_sizes(k, other_images):
+    target, pose, _ = OTHER[k]
+    m = Detector(target, mirrored=pose.mirrored).measure(other_images[k])
+    errors = pose_errors(m, pose)
+    assert within_bounds(errors), f"{target.dot_size} mm dots: errors {errors}"
+
+
+@pytest.mark.parametrize("k", range(len(OTHER)))
+def test_a_forward_model_with_the_wrong_dot_size_fails_the_oracle_test(k, other_images,
+                                                                      monkeypatch):
+    """Dots drawn 8 to 12 % too large or too small by the model: the oracle's
+    image measures outside the bounds (measured 3.3e-4 to 4.9e-4 px)."""
+    target, pose, wrong_side = OTHER[k]
+    _patch_forward_model(monkeypatch, lambda exact, t, p, sh: exact(
+        dataclasses.replace(t, dot_size=wrong_side), p, sh))
+    m = Detector(target, mirrored=pose.mirrored).measure(other_images[k])
+    assert not within_bounds(pose_errors(m, pose))

@@ -211,6 +211,7 @@ def test_too_small_images_are_not_valid():
 
 def test_blurred_noisy_images_never_lie():
     rng = np.random.default_rng(22)
+    valid = {}
     for sigma_periods in (0.3, 0.45, 0.6, 0.8, 1.2):
         ppp = 10.0
         pose = random_pose(rng, TARGET, (512, 512), ppp)
@@ -219,10 +220,15 @@ def test_blurred_noisy_images_never_lie():
         m = Detector(TARGET, mirrored=pose.mirrored).measure(
             render(TARGET, pose, (512, 512), deg, seed=int(rng.integers(1 << 30))))
         _never_wrong(m, pose, f"blur {sigma_periods}")
+        valid[sigma_periods] = m.valid
+    # A detector that refused everything would pass the loop: the mildest blur
+    # must decode (0.3 and 0.45 period do today).
+    assert valid[0.3]
 
 
 def test_occluded_images_never_lie():
     rng = np.random.default_rng(23)
+    valid = {}
     for fraction in (0.3, 0.5, 0.7, 0.85, 0.95):
         pose = random_pose(rng, TARGET, (512, 512), 8.0)
         deg = Degradations(occlusion=fraction, black=50, white=900, bit_depth=12,
@@ -230,6 +236,10 @@ def test_occluded_images_never_lie():
         m = Detector(TARGET, mirrored=pose.mirrored).measure(
             render(TARGET, pose, (512, 512), deg, seed=int(rng.integers(1 << 30))))
         _never_wrong(m, pose, f"occlusion {fraction}")
+        valid[fraction] = m.valid
+    # Not a detector that refuses everything: 30 % occluded must decode (up to
+    # 70 % do today).
+    assert valid[0.3]
 
 
 @pytest.mark.parametrize("bits", [10, 11, 13])

@@ -283,8 +283,9 @@ def test_a_blank_image_has_no_lattice_peaks():
 
 
 def test_noise_and_a_grating_are_not_a_lattice():
-    """White noise: its 'peaks' fit no plane (residuals of 0.86 to 1.39 rad RMS,
-    against under 0.05 on a lattice).  A one-direction grating: no pair of peaks
+    """White noise: its 'peaks' fit no plane (on these 8 images, residuals of 0.86
+    to 1.39 rad RMS, against under 0.05 on a lattice; on others down to 0.55, see
+    the strict xfail below).  A one-direction grating: no pair of peaks
     90 degrees apart at its period (measured: 85 degrees apart, at half the
     grating's frequency)."""
     for seed in range(8):
@@ -304,9 +305,9 @@ def test_noise_and_a_grating_are_not_a_lattice():
 
 
 @pytest.mark.xfail(strict=True, reason="white noise passes the phase step's checks on 6 of 60 "
-                   "images of 200 x 256 pixels (lobe residuals 0.87 to 1.0 rad RMS, under the "
-                   "DecodingPolicy.max_fit_rms of 1.0), so the detector reports found = True "
-                   "('the periodic lattice was found', SPEC section 3); never valid")
+                   "images of 200 x 256 pixels (the worse lobe's residual 0.55 to 0.97 rad "
+                   "RMS, under the DecodingPolicy.max_fit_rms of 1.0), so the detector reports "
+                   "found = True ('the periodic lattice was found', SPEC section 3); never valid")
 def test_white_noise_is_never_found():
     det = Detector(TARGET)
     found = [seed for seed in range(60)

@@ -1,17 +1,16 @@
-"""Where a fast-mode measurement spends its time, step by step, without a profiler.
+"""Where a fast-mode measurement spends its time, stage by stage, without a profiler.
 
 Run from the repository root:
 
     python benchmarks/bench_stages.py [sizes...]      (default: 256 512 1024 2048)
 
 For each size it renders the benchmark's images (``phasepose.bench``: a 12-bit
-target, 10 pixels per period, 6.5 at 256), runs the steps of
-``Detector.measure`` one after the other, with the functions the detector
-calls, and prints each step's median wall time in milliseconds and in units
+target, 10 pixels per period, 6.5 at 256), runs the stages of
+:mod:`phasepose.stages` one after the other, as ``Detector.measure`` composes
+them, and prints each stage's median wall time in milliseconds and in units
 of one ``scipy.fft.rfft2`` of a float32 image of the same size.  A profiler
 adds 10 to 50 % to the small steps; this does not.  "rest" is the whole
-``measure`` less the steps: the code placement, the pose, the checks and the
-result.
+``measure`` less the stages: the checks and the result.
 """
 
 import os
@@ -26,22 +25,23 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy.fft as sfft  # noqa: E402
 
-from phasepose import decoding, phase  # noqa: E402
+from phasepose import stages  # noqa: E402
 from phasepose.bench import CAMERA, TARGET, _poses  # noqa: E402
-from phasepose.detector import Detector, _period_px  # noqa: E402
+from phasepose.detector import Detector  # noqa: E402
 from phasepose.simulator import render  # noqa: E402
 
-STEPS = ("prepare", "spectrum", "peak search", "first lobes", "final lobes", "fit",
-         "site sampling", "thumbnails and cell", "coding lines")
+STEPS = ("lattice", "phase model", "synchronisation", "codes", "pose")
 
 
 def stage_times(size: int, n_images: int = 12, passes: int = 3, seed: int = 5):
-    """Median time (s) of each step, of the whole measurement, and of one rfft2."""
+    """Median time (s) of each stage, of the whole measurement, and of one rfft2."""
     rng = np.random.default_rng(seed)
     ppp = 6.5 if size <= 256 else 10.0
     images = [render(TARGET, p, (size, size), CAMERA, seed=int(rng.integers(1 << 31)))
               for p in _poses(rng, size, ppp, n_images)]
     det = Detector(TARGET, refine=False)
+    cfg = det.config
+    filters = stages.LobeFilters(cfg.bandwidth, TARGET.dot_size / TARGET.period)
     times = {name: [] for name in ("measure",) + STEPS}
     for _ in range(passes):
         for img in images:
@@ -50,26 +50,15 @@ def stage_times(size: int, n_images: int = 12, passes: int = 3, seed: int = 5):
                 raise RuntimeError(f"a benchmark image of {size} px did not decode")
             times["measure"].append(time.perf_counter() - t0)
             marks = [time.perf_counter()]
-            prepared, _ = phase.prepare(img)
+            lattice = stages.find_lattice(img, cfg.period_range)
             marks.append(time.perf_counter())
-            spec = phase.spectrum(prepared)
+            fit = stages.fit_phase(lattice, filters, cfg.phase_model)
             marks.append(time.perf_counter())
-            peaks = phase.find_lattice_peaks(spec, img.shape)
+            sync = stages.synchronise(img, fit, cfg.polarity)
             marks.append(time.perf_counter())
-            firsts = [det._lobe(spec, img.shape, f, dot_fraction=None, cut=2.0)
-                      for f in (peaks.f1, peaks.f2)]
-            freqs = [np.array(phase.start_gradient(lb)) / (2 * np.pi) for lb in firsts]
+            codes = stages.read_codes(sync, fit, TARGET, cfg.mirrored, cfg.policy)
             marks.append(time.perf_counter())
-            lobes = [det._lobe(spec, img.shape, f) for f in freqs]
-            marks.append(time.perf_counter())
-            planes = phase.fit_phase_planes(lobes, model=det.phase_model)
-            marks.append(time.perf_counter())
-            samples = decoding.sample_sites(img, planes[0], planes[1], _period_px(planes))
-            marks.append(time.perf_counter())
-            th = decoding.thumbnails(samples, 1)
-            sync = decoding.global_cell(th)
-            marks.append(time.perf_counter())
-            decoding.coding_lines(th, sync)
+            stages.estimate_pose(fit.planes, codes.frame, TARGET.period, codes.offsets)
             marks.append(time.perf_counter())
             for name, t_start, t_end in zip(STEPS, marks[:-1], marks[1:], strict=True):
                 times[name].append(t_end - t_start)
@@ -83,7 +72,7 @@ def stage_times(size: int, n_images: int = 12, passes: int = 3, seed: int = 5):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description="Time the steps of a fast-mode measurement.")
+    parser = argparse.ArgumentParser(description="Time the stages of a fast-mode measurement.")
     parser.add_argument("sizes", type=int, nargs="*", default=[256, 512, 1024, 2048],
                         help="square image sizes, pixels (at least 64)")
     sizes = parser.parse_args(argv).sizes

@@ -23,6 +23,7 @@ import tifffile
 from phasepose import Pose, Target
 from phasepose import campaign as cp
 from phasepose.cli import main
+from phasepose.detector import Detector
 from phasepose.io import open_sequence, write_image
 from phasepose.simulator import Degradations, render
 
@@ -56,7 +57,7 @@ def data(tmp_path_factory):
 
 
 def settings():
-    return cp.DetectorSettings.from_target(TARGET)
+    return Detector(TARGET)
 
 
 def cli(*argv):
@@ -506,11 +507,13 @@ def test_resume_with_other_settings_is_refused(data, tmp_path, capsys, ext):
     argv = ["measure", *files, *TARGET_ARGS, f"--{ext}", str(table), "--jobs", "1"]
     assert main(argv) == 0
     settings = json.loads((tmp_path / f"t.{ext}.settings.json").read_text(encoding="utf-8"))
-    assert settings["polarity"] == "bright" and settings["profile"] is False
+    assert settings["detector"]["polarity"] == "bright"
+    assert settings["detector"]["profile"] is False
     before = table.read_bytes()
     capsys.readouterr()
     # Another polarity, or the profile step, would mix two kinds of rows: refused.
     for extra, name in ((["--polarity", "dark"], "polarity"), (["--profile"], "profile"),
+                        (["--min-margin", "15"], "policy"), (["--no-refine"], "refine"),
                         (["--period", "8"], "target")):
         assert main(argv + extra) == 2
         err = capsys.readouterr().err.strip()
@@ -520,4 +523,4 @@ def test_resume_with_other_settings_is_refused(data, tmp_path, capsys, ext):
     assert main(argv) == 0 and table.read_bytes() == before
     assert main(argv + ["--profile", "--overwrite"]) == 0
     settings = json.loads((tmp_path / f"t.{ext}.settings.json").read_text(encoding="utf-8"))
-    assert settings["profile"] is True
+    assert settings["detector"]["profile"] is True

@@ -19,9 +19,10 @@ import numpy as np
 import pytest
 import tifffile
 
-from phasepose import Pose, Target
+from phasepose import DetectorConfig, Pose, Target
 from phasepose import campaign as cp
 from phasepose.cli import main
+from phasepose.detector import Detector
 from phasepose.io import write_image
 from phasepose.simulator import Degradations, render
 from phasepose.tracking import SequenceTracker, TrackingPolicy
@@ -73,7 +74,7 @@ def data(tmp_path_factory):
 
 
 def settings():
-    return cp.DetectorSettings.from_target(TARGET)
+    return Detector(TARGET)
 
 
 def run(stack, track, **kw):
@@ -261,7 +262,7 @@ class _ScriptedDetector:
     """Stands for a Detector whose ``track`` returns the pose the frame's "image" holds."""
 
     target = TARGET
-    max_step = 0.25
+    config = DetectorConfig()
 
     def track(self, image, previous):
         from phasepose import Measurement

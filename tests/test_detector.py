@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from phasepose import Pose, Target
-from phasepose.detector import DecodingPolicy, Detector
+from phasepose import Detector, IntegrityPolicy
 from phasepose.simulator import Degradations, render
 
 TARGET = Target(bits=12, period=9.0, unit="µm")
@@ -146,7 +146,7 @@ def test_a_failed_phase_fit_is_never_valid(monkeypatch):
     assert not m.valid and not m.found and "do not fit the lobes (residual 1.60 rad" in m.reason
     # Tracking from a good frame falls back to a cold measurement, which says so.
     assert not det.track(image, good).valid
-    lenient = Detector(TARGET, refine=False, policy=DecodingPolicy(max_fit_rms=2.0))
+    lenient = Detector(TARGET, refine=False, policy=IntegrityPolicy(max_fit_rms=2.0))
     assert lenient.measure(image).valid
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from phasepose import Pose, Target
-from phasepose import dotprofile
+from phasepose import dotprofile, stages
 from phasepose.cli import main
 from phasepose.detector import Detector
 from phasepose.io import write_image
@@ -87,14 +87,19 @@ def test_declines_planes_far_off():
     image = render(TARGET, pose, (512, 512))
     det = Detector(TARGET, refine=False)
     m = det.measure(image, keep_steps=True)
-    state = m.diagnostics["track_state"]
-    planes = m.diagnostics["steps"]["planes"]
-    fine, fit = det._profiled(image, planes, state.frame, state.offsets)
+    state = m.track_state
+    planes = m.stages.phase.planes
+
+    def profiled(planes):
+        return stages.profile_planes(image, planes, state.frame, state.offsets, TARGET,
+                                     radial=True)
+
+    fine, fit = profiled(planes)
     assert fit is not None and np.max(np.abs(fit.correction[[0, 3]])) < 1e-3
     # A twentieth of a period off: far more than the lobes ever err, not a
     # correction the step makes.
     off = (replace(planes[0], c=planes[0].c + 2 * np.pi * 0.05), planes[1])
-    assert det._profiled(image, off, state.frame, state.offsets)[1] is None
+    assert profiled(off)[1] is None
     # Too few present dots (a corner of the image): declined.
     def present(n1, n2):
         return np.zeros(np.broadcast(n1, n2).shape, dtype=bool)
@@ -138,7 +143,7 @@ def test_absurd_parameters_rejected(options, message):
     pose = Pose(41234.5, 38765.25, 0.3, TARGET.period / 11.0, False)
     image = render(TARGET, pose, (256, 256))
     m = Detector(TARGET, refine=False).measure(image, keep_steps=True)
-    planes = m.diagnostics["steps"]["planes"]
+    planes = m.stages.phase.planes
     with pytest.raises(ValueError, match=message):
         dotprofile.fit_profile(image, planes, lambda n1, n2: np.ones(np.broadcast(n1, n2).shape,
                                                                      dtype=bool), **options)

@@ -10,7 +10,8 @@ IEEE Trans. Instrum. Meas. 70 (2021), doi:10.1109/TIM.2020.3009353.
 """
 
 from .campaign import run_campaign
-from .detector import DecodingPolicy, Detector
+from .config import DetectorConfig, IntegrityPolicy
+from .detector import Detector
 from .exports import export
 from .io import read_image
 from .measurement import AxisCode, Measurement, Uncertainty
@@ -20,6 +21,6 @@ from .target import Target
 
 __version__ = "0.1.0"
 
-__all__ = ["Target", "Detector", "DecodingPolicy", "Measurement", "Uncertainty", "AxisCode",
-           "Pose", "render", "Degradations", "read_image", "export", "run_campaign",
-           "__version__"]
+__all__ = ["Target", "Detector", "DetectorConfig", "IntegrityPolicy", "Measurement",
+           "Uncertainty", "AxisCode", "Pose", "render", "Degradations", "read_image", "export",
+           "run_campaign", "__version__"]

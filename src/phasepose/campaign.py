@@ -64,7 +64,7 @@ from .tables import (
 
 __all__ = [
     "COLUMNS",
-    "DetectorSettings",
+    "settings_record",
     "claim_table",
     "FrameTask",
     "FrameSource",
@@ -92,47 +92,21 @@ __all__ = [
 _KILL_ENV = "PHASEPOSE_TEST_KILL_WORKER"
 _DELAY_ENV = "PHASEPOSE_TEST_WORKER_DELAY"
 
-# -- detector settings ------------------------------------------------------------
-@dataclass(frozen=True)
-class DetectorSettings:
-    """What every worker needs to build the same :class:`~phasepose.detector.Detector`.
-
-    Held as plain data (the target's JSON descriptor) so that it pickles to
-    worker processes and cluster nodes.
-    """
-
-    descriptor: str
-    mirrored: bool = False
-    polarity: str = "bright"
-    profile: bool = False
-
-    @classmethod
-    def from_target(cls, target, *, mirrored: bool = False, polarity: str = "bright",
-                    profile: bool = False) -> "DetectorSettings":
-        return cls(json.dumps(target.to_descriptor(), sort_keys=True, ensure_ascii=False),
-                   bool(mirrored), polarity, bool(profile))
-
-    @property
-    def target(self):
-        from .target import Target
-
-        return Target.from_descriptor(json.loads(self.descriptor))
-
-    def build(self):
-        """A new detector with these settings."""
-        from .detector import Detector
-
-        return Detector(self.target, mirrored=self.mirrored, polarity=self.polarity,
-                        profile=self.profile)
+def settings_record(detector, *, track: bool = False) -> dict:
+    """What a table's rows are measured with: the target's descriptor, the
+    detector's whole configuration and whether sequences are tracked."""
+    return {"target": detector.target.to_descriptor(), "detector": detector.config.to_dict(),
+            "track": bool(track)}
 
 
-def claim_table(table, settings: DetectorSettings, *, track: bool = False) -> None:
+def claim_table(table, detector, *, track: bool = False) -> None:
     """Record beside a table the settings it is measured with, or check them on resume.
 
-    The settings (target descriptor, side, polarity, profile step, tracking)
-    go to ``TABLE.settings.json``.  Resuming a table that holds rows measured
-    with other settings would mix two kinds of measurement in one table: it
-    is refused with a :class:`TableError` naming what differs.  A table that
+    The settings (:func:`settings_record`: the target descriptor, every
+    detector option, tracking) go to ``TABLE.settings.json``.  Resuming a
+    table that holds rows measured with other settings would mix two kinds
+    of measurement in one table: it is refused with a :class:`TableError`
+    naming what differs.  A table that
     holds no row yet (new, or opened with ``overwrite``) takes the settings
     as they are, and so does one without the file (written before it
     existed).
@@ -140,8 +114,8 @@ def claim_table(table, settings: DetectorSettings, *, track: bool = False) -> No
     from .target import atomic_write
 
     side = Path(str(table.path) + ".settings.json")
-    record = {"target": json.loads(settings.descriptor), "mirrored": settings.mirrored,
-              "polarity": settings.polarity, "profile": settings.profile, "track": bool(track)}
+    # Through JSON, so that tuples compare equal to the lists read back.
+    record = json.loads(json.dumps(settings_record(detector, track=track), ensure_ascii=False))
     if table.rows_written and side.exists():
         try:
             old = json.loads(side.read_text(encoding="utf-8"))
@@ -149,6 +123,10 @@ def claim_table(table, settings: DetectorSettings, *, track: bool = False) -> No
             old = None
         if isinstance(old, dict) and old != record:
             names = [k for k in record if old.get(k) != record[k]] or ["format"]
+            if "detector" in names and isinstance(old.get("detector"), dict):
+                names.remove("detector")
+                names += [k for k in record["detector"]
+                          if old["detector"].get(k) != record["detector"][k]]
             raise TableError(f"{table.path} holds measurements made with other settings "
                              f"({', '.join(names)} differ, see {side.name}): give the same "
                              "options, another table, or --overwrite")
@@ -396,7 +374,7 @@ def _measure(detector, task: FrameTask, *, in_worker: bool = False, keep: bool =
     if not (keep and m.valid):
         return row, None
     # Only the tracking state travels back from a worker, not every diagnostic.
-    return row, replace(m, diagnostics={"track_state": m.diagnostics["track_state"]})
+    return row, replace(m, diagnostics={}, stages=None)
 
 
 def _maybe_die(task: FrameTask) -> None:
@@ -409,27 +387,23 @@ def _maybe_die(task: FrameTask) -> None:
 
 
 _WORKER_DETECTOR = None
-_DASK_DETECTORS: dict = {}
 
 
-def _init_worker(settings: DetectorSettings) -> None:
+def _init_worker(detector) -> None:
     global _WORKER_DETECTOR
     # Ctrl-C reaches the whole process group: the main process decides what
     # to do; a worker must not die with a traceback on the terminal.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _WORKER_DETECTOR = settings.build()
+    _WORKER_DETECTOR = detector
 
 
 def _worker_measure(task: FrameTask, keep: bool = False) -> tuple:
     return _measure(_WORKER_DETECTOR, task, in_worker=True, keep=keep)
 
 
-def _dask_measure(settings: DetectorSettings, task: FrameTask, keep: bool = False) -> tuple:
-    """Run on a Dask worker: one detector per worker process and settings."""
-    det = _DASK_DETECTORS.get(settings)
-    if det is None:
-        det = _DASK_DETECTORS[settings] = settings.build()
-    return _measure(det, task, in_worker=True, keep=keep)
+def _dask_measure(detector, task: FrameTask, keep: bool = False) -> tuple:
+    """Run on a Dask worker, with the detector sent along."""
+    return _measure(detector, task, in_worker=True, keep=keep)
 
 
 # -- runners -------------------------------------------------------------------------
@@ -442,11 +416,11 @@ class InlineRunner:
     valid frame's measurement (None for the others), for tracking.
     """
 
-    def __init__(self, settings: DetectorSettings):
-        self.settings = settings
+    def __init__(self, detector):
+        self.detector = detector
 
     def run(self, tasks: Iterable[FrameTask], *, measurements: bool = False) -> Iterator:
-        detector = self.settings.build()
+        detector = self.detector
         for task in tasks:
             row, m = _measure(detector, task, keep=measurements)
             yield (task, row, m) if measurements else row
@@ -494,8 +468,8 @@ class LocalRunner:
     row, the others their measurement.
     """
 
-    def __init__(self, settings: DetectorSettings, jobs: int | None = None):
-        self.settings = settings
+    def __init__(self, detector, jobs: int | None = None):
+        self.detector = detector
         self.jobs = default_jobs() if jobs is None else int(jobs)
         if self.jobs < 1:
             raise ValueError(f"the number of jobs must be at least 1, got {jobs}")
@@ -506,12 +480,12 @@ class LocalRunner:
 
         return ProcessPoolExecutor(max_workers=workers,
                                    mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_init_worker, initargs=(self.settings,))
+                                   initializer=_init_worker, initargs=(self.detector,))
 
     def run(self, tasks: Iterable[FrameTask], *, measurements: bool = False) -> Iterator:
         from concurrent.futures.process import BrokenProcessPool
 
-        unit = self.settings.target.unit
+        unit = self.detector.target.unit
         pool = self._pool(self.jobs)
         keep = measurements
         # The pool is rebuilt when a worker dies: submit to the current one.
@@ -613,7 +587,7 @@ class DaskRunner:
 
     Parameters
     ----------
-    settings : DetectorSettings
+    detector : Detector
     address : str or distributed.Client
         The scheduler's address (``tcp://host:8786``), or a client.
 
@@ -627,13 +601,13 @@ class DaskRunner:
     culprit is measured, and the culprit gets a ``worker died`` row.
     """
 
-    def __init__(self, settings: DetectorSettings, address):
+    def __init__(self, detector, address):
         try:
             import distributed  # noqa: F401
         except ImportError:
             raise ValueError("--dask needs the optional 'dask' extra "
                              "(pip install 'phasepose[dask]')") from None
-        self.settings = settings
+        self.detector = detector
         self.address = address
 
     def run(self, tasks: Iterable[FrameTask], *, measurements: bool = False) -> Iterator:
@@ -645,7 +619,7 @@ class DaskRunner:
         except (OSError, TimeoutError) as exc:
             raise ValueError(f"cannot reach the Dask scheduler at {self.address} "
                              f"({exc})") from None
-        unit = self.settings.target.unit
+        unit = self.detector.target.unit
         threads = sum(client.nthreads().values()) or 1
         window = _Window(tasks, 4 * threads,
                          lambda task: self._submit(client, task, measurements), unit)
@@ -698,7 +672,7 @@ class DaskRunner:
                 client.close()
 
     def _submit(self, client, task, keep):
-        return client.submit(_dask_measure, self.settings, task, keep, pure=False)
+        return client.submit(_dask_measure, self.detector, task, keep, pure=False)
 
 
 # -- progress ----------------------------------------------------------------------------
@@ -822,7 +796,7 @@ class CampaignSummary:
             self.not_valid += 1
 
 
-def run_campaign(inputs, settings: DetectorSettings, *, tables=(), jobs: int | None = None,
+def run_campaign(inputs, detector, *, tables=(), jobs: int | None = None,
                  dask=None, track=False, on_row: Callable[[dict], None] | None = None,
                  progress: Progress | None = None, sync_interval: float = 1.0,
                  sync_rows: int = 1000) -> CampaignSummary:
@@ -832,8 +806,8 @@ def run_campaign(inputs, settings: DetectorSettings, *, tables=(), jobs: int | N
     ----------
     inputs : iterable of path-like
         Files, folders, glob patterns, TIFF stacks, videos (:func:`expand_inputs`).
-    settings : DetectorSettings
-        The detector every worker builds.
+    detector : Detector
+        The detector every worker measures with (sent to each worker).
     tables : sequence of CsvTable or ParquetTable
         Where rows go; a frame is measured unless every table holds it, and
         each table receives the rows it lacks.  They are closed on return.
@@ -877,7 +851,7 @@ def run_campaign(inputs, settings: DetectorSettings, *, tables=(), jobs: int | N
     tables = list(tables)
     try:
         for t in tables:
-            claim_table(t, settings, track=bool(track))
+            claim_table(t, detector, track=bool(track))
         paths = expand_inputs(inputs)
         summary = CampaignSummary()
         if tables:
@@ -891,16 +865,16 @@ def run_campaign(inputs, settings: DetectorSettings, *, tables=(), jobs: int | N
 
         source = FrameSource(paths, done, load_files=dask is not None, on_skip=on_skip)
         if dask is not None:
-            runner = DaskRunner(settings, dask)
+            runner = DaskRunner(detector, dask)
         elif (jobs or default_jobs()) == 1 or source.total < 3:
-            runner = InlineRunner(settings)
+            runner = InlineRunner(detector)
         else:
-            runner = LocalRunner(settings, jobs)
+            runner = LocalRunner(detector, jobs)
         if track:
             from .tracking import SequenceTracker, TrackingPolicy
 
             policy = track if isinstance(track, TrackingPolicy) else None
-            tracker = SequenceTracker(settings.build(), policy)
+            tracker = SequenceTracker(detector, policy)
             rows = tracker.run(runner.run(source, measurements=True))
         else:
             rows = runner.run(source)

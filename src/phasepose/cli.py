@@ -12,6 +12,8 @@ import json
 import sys
 from pathlib import Path
 
+from .config import PHASE_MODELS, POLARITIES
+
 __all__ = ["main"]
 
 
@@ -43,6 +45,51 @@ def _target(args):
     if args.bits is None or args.period is None:
         raise UsageError("a target is needed: --target FILE.json, or --bits N --period P")
     return Target(bits=args.bits, period=args.period, unit=args.unit)
+
+
+def _add_detector_options(p: argparse.ArgumentParser) -> None:
+    """The options of :class:`phasepose.DetectorConfig`, shared by measure and inspect."""
+    g = p.add_argument_group("detector options (phasepose.DetectorConfig; defaults are "
+                             "those of the Python API)")
+    g.add_argument("--mirrored", action="store_true",
+                   help="the target is seen from its back (through its glass); the wrong "
+                   "choice still gives a valid pose, with x and y exchanged")
+    g.add_argument("--polarity", choices=POLARITIES, default="bright",
+                   help="bright dots on dark (default), dark on bright, or decide per image "
+                        "(auto: not safe under very strong defocus, see docs/DECODER.md)")
+    g.add_argument("--profile", action="store_true",
+                   help="add the dot-profile fit: 2 to 3 times finer static resolution on "
+                        "noisy images, near the Cramer-Rao bound (docs/ROBUSTNESS.md)")
+    g.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
+                   help="remove the estimator's own bias, measured on an exact model image "
+                   "(default: on; --no-refine is the faster mode)")
+    g.add_argument("--phase-model", choices=PHASE_MODELS, default="radial",
+                   help="what is fitted to the lattice phase: planes and the lens's radial "
+                   "distortion (default), the paper's planes, or free cubic terms")
+    g.add_argument("--bandwidth", type=float, default=0.35, metavar="F",
+                   help="band-pass width, as a fraction of f0/3, 0.05 to 0.5 (default 0.35)")
+    g.add_argument("--period-range", type=float, nargs=2, default=(4.0, 40.0),
+                   metavar=("MIN", "MAX"), help="lattice periods searched, pixels "
+                   "(default 4 40)")
+    g.add_argument("--min-margin", type=float, default=12.0, metavar="NATS",
+                   help="least log-odds of each axis's code placement over the second best "
+                   "(default 12: odds of 160 000 to 1; see docs/ROBUSTNESS.md for the risk "
+                   "of each setting)")
+    g.add_argument("--extra-bits", type=int, default=1, metavar="N",
+                   help="decided code bits needed beyond the code depth on each axis, each a "
+                   "parity check of the code (default 1)")
+
+
+def _detector(args, target):
+    """The detector of the command line's options (ValueError: exit 2)."""
+    from .config import DetectorConfig, IntegrityPolicy
+    from .detector import Detector
+
+    policy = IntegrityPolicy(min_margin=args.min_margin, min_extra_bits=args.extra_bits)
+    return Detector(target, DetectorConfig(
+        mirrored=args.mirrored, polarity=args.polarity, profile=args.profile,
+        refine=args.refine, phase_model=args.phase_model, bandwidth=args.bandwidth,
+        period_range=tuple(args.period_range), policy=policy))
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -152,9 +199,7 @@ def _cmd_measure(args) -> int:
         raise UsageError("give --json, or a table (--csv, --parquet), not both")
     if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs must be at least 1, got {args.jobs}")
-    settings = campaign.DetectorSettings.from_target(target, mirrored=args.mirrored,
-                                                     polarity=args.polarity,
-                                                     profile=args.profile)
+    detector = _detector(args, target)
     paths = campaign.expand_inputs(args.images)  # ValueError: exit 2
     tables = []
     try:
@@ -189,7 +234,7 @@ def _cmd_measure(args) -> int:
     except ValueError:  # not the main thread
         old_term = None
     try:
-        summary = campaign.run_campaign(paths, settings, tables=tables, jobs=args.jobs,
+        summary = campaign.run_campaign(paths, detector, tables=tables, jobs=args.jobs,
                                         dask=args.dask, track=args.track, on_row=on_row,
                                         progress=progress)
     except KeyboardInterrupt:
@@ -246,7 +291,6 @@ def _cmd_plot(args) -> int:
 
 def _cmd_inspect(args) -> int:
     """Draw how one frame is measured, step by step (see plots.inspection_figure)."""
-    from .detector import Detector
     from .explain import explain
     from .io import VIDEO_SUFFIXES, ImageReadError, open_sequence, read_image
     from .plots import inspection_figure, save_figure
@@ -274,7 +318,7 @@ def _cmd_inspect(args) -> int:
     label = path.name + (f" frame {args.frame}" if stack else "")
     suffix = f"-frame{args.frame}" if stack else ""
     out = Path(args.output) if args.output else path.with_name(f"{path.stem}{suffix}-inspect.png")
-    ex = explain(Detector(target, mirrored=args.mirrored, polarity=args.polarity), image)
+    ex = explain(_detector(args, target), image)
     save_figure(inspection_figure(ex, title=label), out)
     print(f"wrote {out}")
     return 0 if ex.measurement.valid else 1
@@ -332,13 +376,7 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("images", nargs="+", metavar="IMAGE",
                    help="image files, folders, glob patterns, TIFF stacks, videos")
     _add_target_options(m)
-    m.add_argument("--mirrored", action="store_true", help="the target is seen from its back")
-    m.add_argument("--polarity", choices=("auto", "bright", "dark"), default="bright",
-                   help="bright dots on dark (default), dark on bright, or decide per image "
-                        "(auto: not safe under very strong defocus, see docs/DECODER.md)")
-    m.add_argument("--profile", action="store_true",
-                   help="add the dot-profile fit: 2 to 3 times finer static resolution on "
-                        "noisy images, near the Cramer-Rao bound (docs/ROBUSTNESS.md)")
+    _add_detector_options(m)
     out = m.add_mutually_exclusive_group()
     out.add_argument("--json", action="store_true", help="one JSON object per image")
     out.add_argument("--csv", metavar="FILE", help="write a CSV table (resumable)")
@@ -404,8 +442,7 @@ def _parser() -> argparse.ArgumentParser:
     ins = sub.add_parser("inspect", help="draw how one frame is measured, step by step")
     ins.add_argument("image", metavar="IMAGE", help="an image, TIFF stack or video")
     _add_target_options(ins)
-    ins.add_argument("--mirrored", action="store_true", help="the target is seen from its back")
-    ins.add_argument("--polarity", choices=("auto", "bright", "dark"), default="bright")
+    _add_detector_options(ins)
     ins.add_argument("--frame", type=int, default=0, help="frame of a stack or video")
     ins.add_argument("-o", "--output", help="OUT.png|svg|pdf (default: IMAGE-inspect.png)")
     ins.set_defaults(func=_cmd_inspect)

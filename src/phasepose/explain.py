@@ -4,9 +4,8 @@
 step of the method that the paper's Figures 2 to 5 show: the spectrum and its
 two lattice peaks, the band-passed lobes (the wrapped phase maps) and their
 fitted phase planes, the thumbnails, the 3x3 global cell and the coding lines
-with their decisions.  They are recomputed here with the public functions of
-:mod:`phasepose.phase` and :mod:`phasepose.decoding`, chained as the detector
-chains them; the pose and the verdict are the detector's own.  Figures are
+with their decisions.  They are the detector's own stage results
+(:class:`phasepose.stages.Stages`), kept by ``measure(image, keep_steps=True)``.  Figures are
 drawn by :func:`phasepose.plots.inspection_figure`.
 """
 
@@ -16,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import decoding
+from . import decoding, stages
 from .measurement import Measurement
 
 __all__ = ["Explanation", "explain"]
@@ -111,17 +110,23 @@ def explain(detector, image) -> Explanation:
         If ``image`` is not a 2-D array of finite grey levels.
     """
     m = detector.measure(image, keep_steps=True)
-    n = detector.target.bits
     img = np.asarray(image, dtype=np.float32)
-    st = m.diagnostics["steps"]
-    spec, peaks, lobes, planes = (st.get(k) for k in ("spectrum", "peaks", "lobes", "planes"))
-    pol, th, sync = st.get("polarity", 1), st.get("thumbnails"), st.get("cell")
-    if sync is None:
+    st = m.stages
+    lat, fit, sync, codes = st.lattice, st.phase, st.sync, st.codes
+    spec = None if lat is None else lat.spectrum
+    peaks = None if lat is None else lat.peaks
+    lobes, planes = (None, None) if fit is None else (fit.lobes, fit.planes)
+    pol = 1 if sync is None else sync.polarity
+    th = None if sync is None else sync.thumbnails
+    cell = None if sync is None else sync.cell
+    n = detector.target.bits
+    if cell is None:
         return Explanation(img, m, n, spec, peaks, lobes, planes, pol, th)
-    lines1, lines2 = st.get("lines") or decoding.coding_lines(th, sync)[:2]
-    refs = st.get("cell_references")
-    if refs is None:
-        refs = decoding.coding_lines(th, sync)[2]
-    x_plane = st.get("x_plane", 0)
-    return Explanation(img, m, n, spec, peaks, lobes, planes, pol, th, sync,
+    if codes is None:
+        # The cell was formed but judged ambiguous: read its lines anyway, to show them.
+        lines1, lines2, refs = decoding.coding_lines(th, cell)
+        x_plane = stages.AxisFrame.from_sync(planes, cell, pol, detector.mirrored).x_axis
+    else:
+        (lines1, lines2), refs, x_plane = codes.lines, codes.references, codes.frame.x_axis
+    return Explanation(img, m, n, spec, peaks, lobes, planes, pol, th, cell,
                        (lines1, lines2), refs, x_plane)

@@ -103,6 +103,12 @@ class Measurement:
     diagnostics : dict
         Figures of merit of each step (peak strength, fit residuals,
         global-cell score and margin, noise scale); not compared.
+    track_state : phasepose.stages.TrackState or None
+        What :meth:`phasepose.Detector.track` reuses from this valid
+        measurement for the next frame; not compared, not written.
+    stages : phasepose.stages.Stages or None
+        Every stage's result, when measured with ``keep_steps=True``; not
+        compared, not written.
     """
 
     found: bool
@@ -121,6 +127,8 @@ class Measurement:
     image_shape: tuple[int, int] = (0, 0)
     tracked: bool = False
     diagnostics: dict = field(default_factory=dict, compare=False, repr=False)
+    track_state: object = field(default=None, compare=False, repr=False)
+    stages: object = field(default=None, compare=False, repr=False)
 
     def to_dict(self) -> dict:
         """A JSON-ready dict (NaN becomes None)."""
@@ -134,7 +142,8 @@ class Measurement:
                 return [clean(x) for x in v]
             return v
 
-        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "diagnostics"}
+        d = {f.name: getattr(self, f.name) for f in fields(self)
+             if f.name not in ("diagnostics", "track_state", "stages")}
         d["uncertainty"] = asdict(self.uncertainty)
         d["bits"] = [asdict(b) for b in self.bits]
         return clean(d)

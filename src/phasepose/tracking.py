@@ -223,7 +223,7 @@ class SequenceTracker:
             return None, f"{type(exc).__name__}: {exc}"
         if not (m.tracked and m.valid):
             return None, (f"its lattice phase does not follow on from the frame before's (a "
-                          f"step above {self.detector.max_step:g} period, a change of scale "
+                          f"step above {self.detector.config.max_step:g} period, a change of scale "
                           "or a lost lobe)")
         deviation = max(abs(m.x - (2 * h1.x - h0.x)), abs(m.y - (2 * h1.y - h0.y))) / p
         if not deviation <= pol.max_deviation:

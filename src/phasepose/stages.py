@@ -1,0 +1,544 @@
+"""The stages of a measurement, each a function with its own frozen result.
+
+:meth:`phasepose.Detector.measure` composes them in this order:
+
+1. :func:`find_lattice`: the image's spectrum and its two lattice peaks;
+2. :func:`fit_phase`: the band-passed lobes and the phase model fitted to
+   them (paper Section III-A), then :func:`lattice_check`;
+3. :func:`synchronise`: site samples, thumbnails and the 3 x 3 global cell
+   (Section III-B, eqs. 4-15), then :func:`cell_check`;
+4. :func:`read_codes`: the coding lines of both axes and the place of each
+   axis's run in the code (eqs. 16-17 and the maximum-likelihood placement);
+5. :func:`estimate_pose`: the pose of SPEC section 2 and its uncertainty;
+6. refinements, after a valid decoding: :func:`profile_planes` (the dot
+   profile fit, optional) and :func:`bias_correction` (the estimator's own
+   bias, measured on the exact model image).
+
+:meth:`~phasepose.Detector.track`, :func:`phasepose.explain.explain` and the
+stage benchmark reuse them.  Every function is pure: nothing of one image is
+kept for the next.
+
+References
+----------
+A. N. André, P. Sandoz, B. Mauzé, M. Jacquot, G. J. Laurent, "Robust
+phase-based decoding for absolute (X, Y, Θ) positioning by vision", IEEE Trans.
+Instrum. Meas. 70 (2021), doi:10.1109/TIM.2020.3009353.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy import ndimage
+
+from . import decoding, dotprofile, phase
+from .config import DetectorConfig, IntegrityPolicy
+from .measurement import AxisCode, Uncertainty
+from .pose import Pose, wrap_angle
+from .sequence import code_bits, window_distances
+from .target import Target
+
+__all__ = ["Lattice", "LobeFilters", "PhaseFit", "Synchronisation", "AxisFrame", "Codes",
+           "PoseEstimate", "TrackState", "Stages", "find_lattice", "fit_phase", "lattice_check",
+           "synchronise", "cell_check", "read_codes", "estimate_pose", "profile_planes",
+           "bias_correction", "MAX_BIAS_CORRECTION"]
+
+#: Largest bias correction, as a fraction of a pixel, that :func:`bias_correction`
+#: applies.  The bias is a few thousandths of a pixel; a correction of more than
+#: a twentieth means the model's measurement went wrong, and the unrefined pose
+#: is kept rather than moved by that much.
+MAX_BIAS_CORRECTION = 0.05
+
+# Fraction of a dot's contrast under which the profile step counts a drawn dot
+# as hidden (occlusion, dust), and how far (cells) around a hidden dot the
+# dots are left out as likely cut by the same object's edge: with a margin of
+# one cell instead of two, the profile step's median error under 20 to 60 %
+# occlusion was 1.4 to 2.4 times larger; with three, larger too.
+_HIDDEN_CONTRAST = 0.25
+_HIDDEN_MARGIN_CELLS = 2
+
+
+# -- 1. the lattice -----------------------------------------------------------
+@dataclass(frozen=True)
+class Lattice:
+    """The spectrum of an image and its two lattice peaks (None: no lattice)."""
+
+    shape: tuple[int, int]
+    spectrum: np.ndarray
+    peaks: phase.LatticePeaks | None
+
+
+def find_lattice(image: np.ndarray, period_range: tuple[float, float], *,
+                 workers: int | None = None) -> Lattice:
+    """Prepare the image, take its spectrum and find the two lattice peaks."""
+    prepared, _ = phase.prepare(image)
+    spec = phase.spectrum(prepared, workers=workers)
+    lo, hi = period_range
+    return Lattice(image.shape, spec,
+                   phase.find_lattice_peaks(spec, image.shape, min_period=lo, max_period=hi))
+
+
+# -- 2. the phase model -------------------------------------------------------
+@dataclass(frozen=True)
+class LobeFilters:
+    """The band-pass filters of a detector: width relative to ``f0 / 3``, dot size."""
+
+    bandwidth: float
+    dot_fraction: float
+
+    def lobe(self, spec, shape, f, **options) -> phase.Lobe:
+        """The band-pass lobe at ``f`` (cycles/pixel)."""
+        options.setdefault("dot_fraction", self.dot_fraction)
+        return phase.lobe(spec, shape, f, self.bandwidth * math.hypot(*f) / 3.0, **options)
+
+
+@dataclass(frozen=True)
+class PhaseFit:
+    """The two lobes and the phase model fitted to them (planes None: the fit failed)."""
+
+    lobes: tuple
+    planes: tuple | None
+
+    @property
+    def period_px(self) -> float:
+        """Mean lattice period (pixels) over the central half of the field, both axes."""
+        return float(sum(np.pi / np.linalg.norm(pl.mean_gradient()) for pl in self.planes))
+
+    @property
+    def axis_skew(self) -> float:
+        """Departure (rad) of the two lattice axes from a right angle."""
+        g1, g2 = (pl.mean_gradient() for pl in self.planes)
+        cosang = abs(float(g1 @ g2)) / (np.linalg.norm(g1) * np.linalg.norm(g2))
+        return math.asin(min(1.0, cosang))
+
+    @property
+    def fit_rms(self) -> float:
+        """The larger of the two lobes' weighted phase residuals (rad RMS)."""
+        return max(pl.rms for pl in self.planes)
+
+
+def fit_phase(lattice: Lattice, filters: LobeFilters, model: str) -> PhaseFit:
+    """Filter both lobes and fit the phase model to them.
+
+    The filter must be centred on the lattice frequency itself.  Off centre
+    by ``df``, each dot's band-passed response turns by ``2 pi df`` per pixel
+    from the dot, and where the code has removed dots on one side that no
+    longer averages out: a bias of about 1e-3 pixel with the peak
+    interpolated from the spectrum (0.05 bin).  So a first lobe only
+    measures the frequency (phase steps between its samples,
+    :func:`phasepose.phase.start_gradient`), and the lobe that is fitted is
+    filtered there.
+    """
+    lobes = []
+    for f in (lattice.peaks.f1, lattice.peaks.f2):
+        first = filters.lobe(lattice.spectrum, lattice.shape, f, dot_fraction=None, cut=2.0)
+        f = np.array(phase.start_gradient(first)) / (2 * np.pi)
+        lobes.append(filters.lobe(lattice.spectrum, lattice.shape, f))
+    return PhaseFit(tuple(lobes), phase.fit_phase_planes(lobes, model=model))
+
+
+def lattice_check(fit: PhaseFit, policy: IntegrityPolicy) -> str | None:
+    """Why the fitted phases are not one square lattice, or None."""
+    if fit.planes is None:
+        return "no lattice found in the image"
+    p1, p2 = fit.planes
+    skew = fit.axis_skew
+    if skew > policy.max_axis_skew or abs(p1.period / p2.period - 1) > policy.max_period_ratio:
+        return ("the two spectral peaks do not form a square lattice (axes "
+                f"{math.degrees(math.pi / 2 - skew):.1f} deg apart)")
+    if not fit.fit_rms <= policy.max_fit_rms:
+        return (f"the phase planes do not fit the lobes (residual {fit.fit_rms:.2f} rad RMS, "
+                f"at most {policy.max_fit_rms:g})")
+    return None
+
+
+# -- 3. synchronisation -------------------------------------------------------
+@dataclass(frozen=True)
+class Synchronisation:
+    """Site samples, thumbnails and the global cell of the polarity kept.
+
+    ``cell`` is None when the global cell could not be formed.
+    """
+
+    samples: decoding.SiteSamples
+    polarity: int
+    thumbnails: decoding.Thumbnails
+    cell: decoding.GlobalCell | None
+
+
+_POLARITIES = {"bright": (1,), "dark": (-1,), "auto": (1, -1)}
+
+
+def synchronise(image: np.ndarray, fit: PhaseFit, polarity: str) -> Synchronisation:
+    """Sample the sites, form the thumbnails and synchronise them (eqs. 4-15).
+
+    With ``polarity="auto"`` both polarities are tried and the one whose
+    global cell correlates better with its pattern is kept.
+    """
+    p1, p2 = fit.planes
+    samples = decoding.sample_sites(image, p1, p2, fit.period_px)
+    best = None
+    for pol in _POLARITIES[polarity]:
+        th = decoding.thumbnails(samples, pol)
+        sync = decoding.global_cell(th)
+        if best is None or (sync is not None and (best.cell is None
+                                                  or sync.score > best.cell.score)):
+            best = Synchronisation(samples, pol, th, sync)
+    return best
+
+
+def cell_check(sync: Synchronisation, policy: IntegrityPolicy) -> str | None:
+    """Why the synchronisation cannot be trusted, or None."""
+    cell = sync.cell
+    if cell is None:
+        return "the global cell could not be formed"
+    if cell.score < policy.min_cell_score or cell.margin < policy.min_cell_margin:
+        return f"the global cell is ambiguous (score {cell.score:.2f}, margin {cell.margin:.2f})"
+    return None
+
+
+# -- 4. the codes -------------------------------------------------------------
+@dataclass(frozen=True)
+class AxisFrame:
+    """How the two phase planes map to the target axes, from the global cell.
+
+    ``x_axis`` and ``y_axis`` are the indices of the planes of the target's
+    x (columns) and y (rows); along axis ``i`` the target line index is
+    ``sign[i] (Phi_i / 2 pi - shift - corner[i]) + 3 offset`` where
+    ``offset`` is the code index of group 0, known once the code is placed.
+    """
+
+    x_axis: int
+    y_axis: int
+    sign: tuple[int, int]
+    corner: tuple[int, int]
+    polarity: int
+    mirrored: bool
+
+    @classmethod
+    def from_sync(cls, planes, cell: decoding.GlobalCell, polarity: int,
+                  mirrored: bool) -> "AxisFrame":
+        d = [cell.sign[i] * planes[i].mean_gradient() for i in (0, 1)]
+        cross = d[0][0] * d[1][1] - d[0][1] * d[1][0]
+        # Not mirrored, the target's y axis is its x axis turned by +90
+        # degrees in the image (v points down); mirrored, by -90 degrees.
+        x_axis = 0 if (cross > 0) != mirrored else 1
+        return cls(x_axis, 1 - x_axis, cell.sign, cell.corner, polarity, mirrored)
+
+    @property
+    def shift(self) -> float:
+        """Phase constant (turns) of a dot centre: 0 for bright dots, 1/2 for dark ones."""
+        return 0.0 if self.polarity > 0 else 0.5
+
+    def axes(self):
+        """``("x", plane index), ("y", plane index)``."""
+        return (("x", self.x_axis), ("y", self.y_axis))
+
+
+@dataclass(frozen=True)
+class Codes:
+    """The coding lines of both planes and the place of each axis's run in the code.
+
+    ``offsets[name]`` is the code index of group 0 of axis ``name``, None
+    where the placement was not conclusive; ``reasons`` say why.
+    """
+
+    frame: AxisFrame
+    lines: tuple
+    references: dict
+    x: AxisCode
+    y: AxisCode
+    offsets: dict
+    reasons: tuple[str, ...]
+
+
+def read_codes(sync: Synchronisation, fit: PhaseFit, target: Target, mirrored: bool,
+               policy: IntegrityPolicy) -> Codes:
+    """Read every coding line and place each axis's run in the code (eqs. 16-17)."""
+    frame = AxisFrame.from_sync(fit.planes, sync.cell, sync.polarity, mirrored)
+    lines1, lines2, refs = decoding.coding_lines(sync.thumbnails, sync.cell)
+    lines = (lines1, lines2)
+    axes, offsets, reasons = {}, {}, []
+    for name, ax in frame.axes():
+        axes[name], why, offsets[name] = _locate(name, lines[ax], target.bits, policy)
+        if why:
+            reasons.append(why)
+    return Codes(frame, lines, refs, axes["x"], axes["y"], offsets, tuple(reasons))
+
+
+def _locate(name: str, ln: decoding.CodingLines, depth: int, policy: IntegrityPolicy):
+    """Place one axis's run in the code; return its AxisCode, a reason if
+    it is not conclusive, and the code index of the run's first group."""
+    span = int(ln.groups[-1] - ln.groups[0]) + 1 if ln.groups.size else 0
+    bits = np.full(span, -1, dtype=int)
+    ratios = np.full(span, np.nan)
+    llr = np.zeros(span)
+    if span:
+        idx = ln.groups - ln.groups[0]
+        decided = ln.decided
+        bits[idx[decided]] = ln.bits[decided]
+        ratios[idx] = ln.ratio
+        llr[idx] = ln.llr
+    n_decided = int(np.count_nonzero(bits >= 0))
+    need = depth + policy.min_extra_bits
+    empty = AxisCode(name, tuple(bits.tolist()), tuple(ratios.tolist()), tuple(llr.tolist()))
+    if n_decided < need:
+        return empty, (f"{name}: {n_decided} code bits read, {need} needed "
+                       f"(image too small or too degraded)"), None
+    if span > code_bits(depth).size:
+        return empty, f"{name}: more code lines than the {depth}-bit code has", None
+    match = ln.locate(depth)
+    margin = 0.5 * match.margin
+    code = AxisCode(name, empty.bits, empty.coding_ratios, empty.llr, match.start,
+                    match.disagreements, margin)
+    if margin < policy.min_margin:
+        return code, (f"{name}: code position not conclusive (log-odds {margin:.1f} "
+                      f"< {policy.min_margin:g})"), None
+    radius = _correction_radius(depth, match.start, bits)
+    if match.disagreements > radius:
+        return code, (f"{name}: {match.disagreements} decoded bits disagree with the "
+                      f"code, more than the {radius} it can correct"), None
+    return code, None, match.start - int(ln.groups[0])
+
+
+def _correction_radius(depth: int, start: int, bits: np.ndarray) -> int:
+    """Errors the code corrects for sure at ``start``, on the decided positions.
+
+    ``(D - 1) // 2`` with ``D`` the least Hamming distance, on the decided
+    positions of the run, between the code at ``start`` and at any other place.
+    """
+    dist = window_distances(depth, start, bits >= 0).astype(float)
+    dist[start] = np.inf
+    return int((dist.min() - 1) // 2)
+
+
+# -- 5. the pose --------------------------------------------------------------
+@dataclass(frozen=True)
+class PoseEstimate:
+    """The pose of SPEC section 2 from the planes, in the target's unit.
+
+    ``x`` and ``y`` are NaN where the axis's code was not placed; ``fine``
+    is the position modulo one code cell (three periods), known whenever the
+    planes and their synchronisation are; ``u_x`` and ``u_y`` are the
+    standard uncertainties of x and y, ``uncertainty`` all of them.
+    """
+
+    x: float
+    y: float
+    theta: float
+    pixel_size: float
+    fine: tuple[float, float]
+    uncertainty: Uncertainty
+
+    def corrected(self, corr: "dict", period: float) -> "PoseEstimate":
+        """This pose less a bias correction (x, y, pixel size, theta)."""
+        x, y = self.x - corr["x"], self.y - corr["y"]
+        return replace(self, x=x, y=y, pixel_size=self.pixel_size - corr["pixel_size"],
+                       theta=wrap_angle(self.theta - corr["theta"]),
+                       fine=tuple(v % (3 * period) for v in (x, y)))
+
+
+def estimate_pose(planes, frame: AxisFrame, period: float, offsets: dict, *,
+                  pixel_size_uncertainty: float | None = None) -> PoseEstimate:
+    """Angle, pixel size, fine and absolute position, with their uncertainties.
+
+    The angle and pixel size are the mean over the central half of the
+    field (for planes, the same everywhere), both axes averaged.
+    ``pixel_size_uncertainty`` overrides the one computed from the planes'
+    gradients (tracking keeps the cold measurement's).
+    """
+    d = {name: frame.sign[ax] * planes[ax].mean_gradient() for name, ax in frame.axes()}
+    theta_x = math.atan2(d["x"][1], d["x"][0])
+    turn = math.pi / 2 if frame.mirrored else -math.pi / 2
+    theta_y = math.atan2(d["y"][1], d["y"][0]) + turn
+    theta = wrap_angle(theta_x + 0.5 * wrap_angle(theta_y - theta_x))
+    period_px = np.pi / np.linalg.norm(d["x"]) + np.pi / np.linalg.norm(d["y"])
+    pixel_size = period / period_px
+    fine, pos, unc = [], {}, {}
+    for name, ax in frame.axes():
+        pl = planes[ax]
+        t_centre = frame.sign[ax] * (pl.c / (2 * np.pi) - frame.shift - frame.corner[ax])
+        fine.append(period * (t_centre % 3.0))
+        off = offsets.get(name)
+        pos[name] = math.nan if off is None else period * (t_centre + 3 * off)
+        unc[name] = period / (2 * np.pi) * math.sqrt(max(pl.cov[2, 2], 0.0))
+    if pixel_size_uncertainty is None:
+        pixel_size_uncertainty = pixel_size * 0.5 * math.hypot(
+            *(math.sqrt(max(pl.cov[0, 0] + pl.cov[1, 1], 0.0)) / math.hypot(pl.a, pl.b)
+              for pl in planes))
+    return PoseEstimate(pos["x"], pos["y"], theta, pixel_size, tuple(fine),
+                        Uncertainty(x=unc["x"], y=unc["y"], theta=_theta_uncertainty(planes),
+                                    pixel_size=pixel_size_uncertainty))
+
+
+def _theta_uncertainty(planes) -> float:
+    """Standard uncertainty of theta from both planes' gradient covariances."""
+    variances = []
+    for pl in planes:
+        g2 = pl.a**2 + pl.b**2
+        jac = np.array([-pl.b, pl.a]) / g2
+        variances.append(float(jac @ pl.cov[:2, :2] @ jac))
+    return 0.5 * math.sqrt(sum(variances))
+
+
+# -- 6. refinements -----------------------------------------------------------
+def profile_planes(image: np.ndarray, planes, frame: AxisFrame, offsets: dict, target: Target,
+                   *, radial: bool, samples: decoding.SiteSamples | None = None, **options):
+    """The planes refined by the dot profile fit, and the fit (None: kept as they were).
+
+    ``samples``: the image's site samples at these planes, when the
+    decoding step already read them.  ``options`` go to
+    :func:`phasepose.dotprofile.fit_profile`.
+    """
+    def drawn(n1, n2):
+        n = (n1, n2)
+        cols = frame.sign[frame.x_axis] * (n[frame.x_axis] - frame.corner[frame.x_axis]) \
+            + 3 * offsets["x"]
+        rows = frame.sign[frame.y_axis] * (n[frame.y_axis] - frame.corner[frame.y_axis]) \
+            + 3 * offsets["y"]
+        return target.dot_present(rows, cols)
+
+    if samples is None:
+        samples = decoding.sample_sites(image, planes[0], planes[1],
+                                        PhaseFit((), planes).period_px)
+    present = _usable_dots(samples, frame.polarity, frame.shift, drawn)
+    fit = dotprofile.fit_profile(image, planes, present, shift=frame.shift, radial=radial,
+                                 **options)
+    return (planes, None) if fit is None else (fit.planes, fit)
+
+
+def _usable_dots(samples: decoding.SiteSamples, polarity: int, shift: float, drawn):
+    """``usable(n1, n2)``: the drawn dots at lattice indices ``(n1, n2)`` fit to use.
+
+    ``drawn(n1, n2)`` says which dots the code puts there.  A dot hidden by an
+    occluding object or dust reads, at its centre, no brighter than the four
+    cell corners around it (:func:`decoding.sample_sites`); a dot within
+    :data:`_HIDDEN_MARGIN_CELLS` cells of a hidden one is likely cut by the
+    same object's edge.  Their pixels would only bias the profile step, which
+    takes the code's dots as they are drawn, so both are left out.  A dot
+    counts as hidden when its contrast over its corners is under
+    :data:`_HIDDEN_CONTRAST` of the typical dot's; dots too near the border to
+    be sampled count as seen.
+    """
+    v = samples.values
+    corners = 0.25 * (v[:-2, :-2] + v[2:, :-2] + v[:-2, 2:] + v[2:, 2:])
+    contrast = np.full(v.shape, np.nan)
+    contrast[1:-1, 1:-1] = polarity * (v[1:-1, 1:-1] - corners)
+    # Dot centres sit at half-grid index 2 (n + shift - t_lo): one grid of dots.
+    off1 = int(round(2 * (shift - samples.t1_lo)))
+    off2 = int(round(2 * (shift - samples.t2_lo)))
+    dots = contrast[off1 % 2::2, off2 % 2::2]
+    n1_0, n2_0 = (off1 % 2 - off1) // 2, (off2 % 2 - off2) // 2
+    there = np.asarray(drawn(n1_0 + np.arange(dots.shape[0])[:, None],
+                             n2_0 + np.arange(dots.shape[1])[None, :]), dtype=bool)
+    finite = np.isfinite(dots)
+    typical = float(np.median(dots[finite & there])) if np.any(finite & there) else 0.0
+    if typical > 0:
+        hidden = there & finite & (dots < _HIDDEN_CONTRAST * typical)
+        side = 2 * _HIDDEN_MARGIN_CELLS + 1
+        near = ndimage.binary_dilation(hidden, structure=np.ones((side, side), bool))
+        grid = there & ~near
+    else:
+        grid = there
+
+    def usable(n1, n2):
+        a = np.asarray(n1) - n1_0
+        b = np.asarray(n2) - n2_0
+        inside = (a >= 0) & (a < grid.shape[0]) & (b >= 0) & (b < grid.shape[1])
+        held = grid[np.clip(a, 0, grid.shape[0] - 1), np.clip(b, 0, grid.shape[1] - 1)]
+        return np.where(inside, held, drawn(n1, n2))
+
+    return usable
+
+
+def bias_correction(target: Target, config: DetectorConfig, filters: LobeFilters,
+                    pose: PoseEstimate, planes, lattice: Lattice, frame: AxisFrame,
+                    offsets: dict, profile_fit=None, *, workers: int | None = None) -> dict | None:
+    """The estimator's own bias at this pose: ``{"x", "y", "pixel_size", "theta"}`` or None.
+
+    The phase step is biased by what the Fourier model leaves out: the
+    code's missing dots seen through a finite image, and harmonics aliased
+    into the band at small periods (up to about 2e-3 pixel at 40 periods in
+    view).  The bias is a smooth function of the pose, so measuring an exact
+    rendering of the target at the measured pose (:func:`phasepose.model.coverage`)
+    and subtracting what that measurement gets wrong leaves a second-order
+    error.  The model knows neither blur nor illumination, so on real images
+    the correction is partial.  None when the model's measurement failed or
+    its correction exceeds :data:`MAX_BIAS_CORRECTION` of a pixel.
+    """
+    from .model import coverage
+
+    model_pose = Pose(pose.x, pose.y, pose.theta, pose.pixel_size, config.mirrored)
+    model = coverage(target, model_pose, lattice.shape).astype(np.float32)
+    if frame.polarity < 0:
+        model = 1.0 - model
+    spec = phase.spectrum(phase.prepare(model)[0], workers=workers)
+    m_planes = fit_phase(replace(lattice, spectrum=spec), filters, config.phase_model).planes
+    if m_planes is None:
+        return None
+    if profile_fit is not None:
+        # The model at the image's grey levels, weighted as the image was,
+        # so that the profile step errs on both alike.
+        _, _, low, high = profile_fit.noise
+        if high > low:
+            model = low + (high - low) * model
+        m_planes, m_fit = profile_planes(model, m_planes, frame, offsets, target,
+                                         radial=config.phase_model == "radial",
+                                         bins=profile_fit.bins, tiles=profile_fit.tiles,
+                                         noise=profile_fit.noise)
+        if m_fit is None:
+            return None
+    # The model's phases are only known modulo 2 pi: take each the turn
+    # nearest the measured one, which the model was rendered from.
+    m_planes = tuple(replace(m, c=pl.c + math.remainder(m.c - pl.c, 2 * math.pi))
+                     for m, pl in zip(m_planes, planes, strict=True))
+    m_pose = estimate_pose(m_planes, frame, target.period, offsets)
+    corr = {"x": m_pose.x - model_pose.x, "y": m_pose.y - model_pose.y,
+            "pixel_size": m_pose.pixel_size - model_pose.pixel_size,
+            "theta": math.remainder(m_pose.theta - model_pose.theta, 2 * math.pi)}
+    if max(abs(corr["x"]), abs(corr["y"])) > MAX_BIAS_CORRECTION * pose.pixel_size:
+        return None
+    return corr
+
+
+# -- what a measurement keeps -------------------------------------------------
+@dataclass(frozen=True)
+class TrackState:
+    """What :meth:`phasepose.Detector.track` reuses from a valid measurement."""
+
+    shape: tuple[int, int]
+    freqs: tuple
+    c: tuple
+    frame: AxisFrame
+    offsets: dict
+    correction: dict | None
+    amplitude: tuple
+
+    @classmethod
+    def of(cls, shape, planes, frame, offsets, correction, amplitude=None) -> "TrackState":
+        """The state of planes ``planes``; ``amplitude`` defaults to theirs."""
+        if amplitude is None:
+            amplitude = tuple(pl.amplitude for pl in planes)
+        return cls(shape, tuple(pl.frequency for pl in planes), tuple(pl.c for pl in planes),
+                   frame, offsets, correction, tuple(amplitude))
+
+
+@dataclass(frozen=True)
+class Stages:
+    """The result of every stage a measurement reached (None: not reached).
+
+    Kept on a :class:`~phasepose.Measurement` by ``measure(image,
+    keep_steps=True)``, for :func:`phasepose.explain.explain`.
+    ``profile_fit`` is the dot profile fit, ``correction`` the bias
+    correction subtracted.
+    """
+
+    lattice: Lattice | None = None
+    phase: PhaseFit | None = None
+    sync: Synchronisation | None = None
+    codes: Codes | None = None
+    pose: PoseEstimate | None = None
+    profile_fit: object = None
+    correction: dict | None = None

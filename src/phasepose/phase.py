@@ -48,6 +48,29 @@ PHASE_MODELS = ("plane", "radial", "cubic")
 #: keeps when it takes every other one.
 MIN_FIT_SIDE = 64
 
+# The peak search's thresholds (:func:`find_lattice_peaks`).
+#: A comb point of the code counts as present once it stands this many times
+#: above the clutter at its radius: the code's random bits spread a continuous
+#: spectrum, and a Rayleigh-distributed clutter bin exceeds four times its
+#: median by chance with a probability of about 1.5e-5.
+COMB_OVER_CLUTTER = 4.0
+#: ... and above this fraction of the fundamental pair: a clean, blurred
+#: image has almost no clutter, and the pair's own side lobes must not pass.
+COMB_OVER_PAIR = 0.05
+#: A candidate fundamental whose half-sum and half-difference points hold more
+#: than this fraction of its amplitude is a diagonal harmonic ``f1 +- f2``: a
+#: true fundamental sees nothing there (amplitudes there can swap near 6 px
+#: per period, where harmonics alias onto the lattice).
+DIAGONAL_HARMONIC = 0.25
+#: The searched band reaches this much beyond ``1 / min_period`` and this
+#: fraction of ``1 / (3 max_period)`` (the code's sub-harmonics): a peak at
+#: the very end of the range is refined from bins on both sides of it.
+BAND_SLACK = (0.8, 1.05)
+#: Least fraction of its central value by which the dot-and-pixel transfer
+#: divides a lobe (:func:`lobe`): far from the band centre the transfer may
+#: cross zero, and dividing by it there would only amplify noise.
+MIN_TRANSFER = 0.1
+
 
 @dataclass(frozen=True)
 class PhasePlane:
@@ -186,20 +209,6 @@ class LatticePeaks:
 
 #: Fraction of each side of the image over which :func:`prepare` tapers it.
 TAPER = 0.05
-
-
-def taper_at(u, v, shape, fraction: float = TAPER):
-    """The taper of :func:`prepare` at (fractional) pixels ``(u, v)``."""
-    h, w = shape
-    return _taper_value(np.asarray(u, float), w, fraction) * \
-        _taper_value(np.asarray(v, float), h, fraction)
-
-
-def _taper_value(x, n, fraction):
-    m = max(1, int(round(fraction * n)))
-    # The ramp of _taper, continued to fractional positions.
-    t = np.clip(np.minimum(x + 0.5, n - 0.5 - x) / m, 0.0, 1.0)
-    return 0.5 - 0.5 * np.cos(np.pi * t)
 
 
 def prepare(image: np.ndarray, taper: float = TAPER) -> tuple[np.ndarray, float]:
@@ -357,13 +366,13 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     # clutter, so leakage alone would pass the first test).
     comb_pts = np.concatenate([pts[..., 2:6, :], pts[..., 8:12, :]], axis=2)
     comb = np.concatenate([vals[..., 2:6], vals[..., 8:12]], axis=2)
-    floor = np.maximum(4.0 * clutter_at(comb_pts), 0.05 * pair[..., None])
+    floor = np.maximum(COMB_OVER_CLUTTER * clutter_at(comb_pts), COMB_OVER_PAIR * pair[..., None])
     presence = np.prod(np.minimum(1.0, comb / floor), axis=2)
     # A diagonal harmonic taken for the fundamental sees the true
     # fundamentals at (f0 +- perp) / 2, where a true fundamental sees nothing
     # (amplitudes there can swap near 6 px per period, where harmonics
     # alias onto the lattice).
-    finer = np.minimum(vals[..., 6], vals[..., 7]) > 0.25 * pair
+    finer = np.minimum(vals[..., 6], vals[..., 7]) > DIAGONAL_HARMONIC * pair
     score = np.where(finer, 0.0, pair * presence)
     score = np.where(in_range, score, -np.inf)
     j, m = np.unravel_index(int(np.argmax(score)), score.shape)
@@ -404,7 +413,7 @@ def _search_grid(h: int, w: int, n_spec_cols: int, min_period: float,
     It depends on the shape and the period range only, so a stream of
     images of one size computes it once.
     """
-    hi = min(0.5, 1.0 / min_period * 1.05)
+    hi = min(0.5, 1.0 / min_period * BAND_SLACK[1])
     blk = max(1, min(h, w) // 256)
     # Only frequencies up to ``hi`` matter: |spec| of those rows and columns
     # alone (a quarter of the spectrum for a 4-pixel period), in blocks of
@@ -421,7 +430,7 @@ def _search_grid(h: int, w: int, n_spec_cols: int, min_period: float,
     cols = np.arange(n_cols // blk)[None, :] * blk + (blk - 1) / 2.0
     fv, fu = np.broadcast_arrays(np.where(rows < h / 2.0, rows, rows - h) / h, cols / w)
     radius = np.hypot(fu, fv)
-    lo = 1.0 / (3.0 * max_period) * 0.8
+    lo = 1.0 / (3.0 * max_period) * BAND_SLACK[0]
     allowed = (radius >= lo) & (radius <= hi)
     if not np.any(allowed):
         return None
@@ -612,8 +621,9 @@ def _transfer(fu, fv, f, dot_fraction):
                          np.divide(sine, arg, out=np.ones_like(sine), where=~small))
     t0 = np.sinc(d * radius) * np.sinc(f[0]) * np.sinc(f[1])
     # Far from the band centre the transfer may cross zero: never divide by
-    # less than a tenth of its central value.
-    return np.where(np.abs(t) > 0.1 * abs(t0), t / t0, 0.1 * np.sign(t0 * t + 1e-300))
+    # less than MIN_TRANSFER of its central value.
+    return np.where(np.abs(t) > MIN_TRANSFER * abs(t0), t / t0,
+                    MIN_TRANSFER * np.sign(t0 * t + 1e-300))
 
 
 def start_gradient(lb: Lobe) -> tuple[float, float]:

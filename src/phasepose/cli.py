@@ -28,22 +28,48 @@ class _Parser(argparse.ArgumentParser):
 
 # -- target options --------------------------------------------------------
 def _add_target_options(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("target (a descriptor, or depth and period)")
+    g = p.add_argument_group("target (a descriptor, or depth and period; --periodic for a "
+                             "plain lattice with no code)")
     g.add_argument("--target", metavar="FILE.json", help="target descriptor")
     g.add_argument("--bits", type=int, help="code depth, 4 to 20")
     g.add_argument("--period", type=float, help="lattice period, in --unit")
     g.add_argument("--unit", default="µm", help="length unit: nm, µm (um), mm, m (default µm)")
+    g.add_argument("--periodic", action="store_true",
+                   help="a plain periodic lattice (SPEC section 7): positions modulo one "
+                   "period, angles modulo a quarter turn")
+    g.add_argument("--rows", type=int, default=100,
+                   help="with --periodic --period: the lattice's extent in rows (default 100)")
+    g.add_argument("--cols", type=int, default=100,
+                   help="with --periodic --period: the lattice's extent in columns "
+                   "(default 100)")
 
 
 def _target(args):
+    from .periodic import PeriodicTarget, load_target
     from .target import Target
 
     if args.target:
         if args.bits is not None or args.period is not None:
             raise UsageError("give either --target or --bits and --period, not both")
-        return Target.load(args.target)
+        target = load_target(args.target)
+        periodic = isinstance(target, PeriodicTarget)
+        if periodic and not args.periodic:
+            raise UsageError(f"{args.target} describes a periodic target (PeriodicPattern): "
+                             "add --periodic")
+        if args.periodic and not periodic:
+            raise UsageError(f"{args.target} describes an encoded target (MegarenaPattern), "
+                             "not a periodic one: drop --periodic")
+        return target
+    if args.periodic:
+        if args.bits is not None:
+            raise UsageError("a periodic target has no code: give --period without --bits")
+        if args.period is None:
+            raise UsageError("a periodic target needs --period P (or --target FILE.json)")
+        return PeriodicTarget(period=args.period, unit=args.unit, n_rows=args.rows,
+                              n_cols=args.cols)
     if args.bits is None or args.period is None:
-        raise UsageError("a target is needed: --target FILE.json, or --bits N --period P")
+        raise UsageError("a target is needed: --target FILE.json, or --bits N --period P "
+                         "(or --periodic --period P)")
     return Target(bits=args.bits, period=args.period, unit=args.unit)
 
 

@@ -17,6 +17,7 @@ import numpy as np
 from . import phase, stages
 from .config import DetectorConfig, IntegrityPolicy
 from .measurement import Measurement
+from .periodic import PeriodicTarget
 from .target import Target
 
 __all__ = ["Detector"]
@@ -64,8 +65,9 @@ class Detector:
 
     def __init__(self, target: Target, config: DetectorConfig | None = None, *,
                  workers: int | None = None, **options):
-        if not isinstance(target, Target):
-            raise ValueError(f"target must be a phasepose.Target, got {type(target).__name__}")
+        if not isinstance(target, (Target, PeriodicTarget)):
+            raise ValueError(f"target must be a phasepose.Target or a PeriodicTarget, got "
+                             f"{type(target).__name__}")
         if config is None:
             config = DetectorConfig()
         elif not isinstance(config, DetectorConfig):
@@ -77,6 +79,9 @@ class Detector:
                 names = {f for f in DetectorConfig.__dataclass_fields__}
                 unknown = sorted(set(options) - names)
                 raise ValueError(f"unknown detector option(s): {', '.join(unknown)}") from None
+        if isinstance(target, PeriodicTarget) and config.polarity == "auto":
+            raise ValueError("a periodic target has no global cell to tell its polarity: "
+                             "give polarity 'bright' or 'dark'")
         self.target = target
         self.config = config
         self.workers = workers
@@ -127,13 +132,18 @@ class Detector:
 
         if min(img.shape) < 3 * cfg.period_range[0]:
             return result(f"image {img.shape[1]}x{img.shape[0]} is too small to hold a lattice")
+        coded = not isinstance(target, PeriodicTarget)
         done["lattice"] = lattice = stages.find_lattice(img, cfg.period_range,
-                                                        workers=self.workers)
+                                                        workers=self.workers, coded=coded)
         if lattice.peaks is None:
             return result("no lattice found in the image")
         done["phase"] = fit = stages.fit_phase(lattice, self._filters, cfg.phase_model)
         if why := stages.lattice_check(fit, policy):
             return result(why)
+        if not coded:
+            done["pose"], done["correction"] = stages.periodic_pose(
+                fit, lattice, target, cfg, self._filters, workers=self.workers)
+            return result(None)
         done["sync"] = sync = stages.synchronise(img, fit, cfg.polarity)
         if why := stages.cell_check(sync, policy):
             return result(why)
@@ -161,8 +171,10 @@ class Detector:
     def _result(self, shape, done: dict, reason: str | None, keep_steps: bool) -> Measurement:
         """The measurement of the stages ``done`` reached; valid when ``reason`` is None."""
         fit, sync, codes, pose = (done.get(k) for k in ("phase", "sync", "codes", "pose"))
+        periodic = isinstance(self.target, PeriodicTarget)
         out = dict(unit=self.target.unit, mirrored=self.config.mirrored, image_shape=shape,
-                   reason=reason, found=sync is not None, valid=reason is None)
+                   reason=reason, found=sync is not None or (periodic and pose is not None),
+                   valid=reason is None, absolute=not periodic)
         diag: dict = {}
         if fit is not None and fit.planes is not None:
             p1, p2 = fit.planes
@@ -178,7 +190,8 @@ class Detector:
             diag["noise_sigma"] = codes.references["sigma"]
         if pose is not None:
             out.update(theta=pose.theta, pixel_size=pose.pixel_size, fine=pose.fine,
-                       uncertainty=pose.uncertainty, bits=(codes.x, codes.y))
+                       uncertainty=pose.uncertainty,
+                       bits=() if codes is None else (codes.x, codes.y))
             if reason is None:
                 out.update(x=pose.x, y=pose.y)
         if "profile_fit" in done:

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .periodic import PeriodicTarget
 from .target import UNITS_IN_METRES, Target, atomic_write
 
 __all__ = [
@@ -65,8 +66,9 @@ _MAX_DATABASE_COORDINATE = 2**31 - 1
 # -- what is drawn -----------------------------------------------------------
 def _lines(target: Target, region) -> tuple[int, int, int, int]:
     """``(r0, r1, c0, c1)`` of a region, or of the region of interest, or of the whole target."""
-    if not isinstance(target, Target):
-        raise ValueError(f"expected a phasepose Target, got {type(target).__name__}")
+    if not isinstance(target, (Target, PeriodicTarget)):
+        raise ValueError(f"expected a phasepose Target or PeriodicTarget, got "
+                         f"{type(target).__name__}")
     return target.region_lines(region)
 
 
@@ -94,6 +96,8 @@ def dot_count(target: Target, region=None) -> int:
     region with ``s = 1`` and ``R3`` (``C3``) those that are multiples of 3.
     """
     r0, r1, c0, c1 = _lines(target, region)
+    if isinstance(target, PeriodicTarget):
+        return target.dot_count(region)
     s = target.line_sequence
     rows = int(np.count_nonzero(s[r0 : r1 + 1]))
     cols = int(np.count_nonzero(s[c0 : c1 + 1]))
@@ -198,7 +202,8 @@ def svg_text(target: Target, region=None) -> str:
         f'<rect x="{_num(x)}" y="{_num(y)}" width="{size}" height="{size}"/>\n'
         for x, y in zip(xs.tolist(), ys.tolist(), strict=True)
     )
-    title = _xml_escape(target.description or f"{target.bits}-bit target")
+    title = _xml_escape(target.description or (
+        "periodic target" if isinstance(target, PeriodicTarget) else f"{target.bits}-bit target"))
     return (
         '<?xml version="1.0" encoding="UTF-8"?>\n'
         '<svg xmlns="http://www.w3.org/2000/svg" version="1.1"\n'
@@ -268,6 +273,8 @@ def layout_library(target: Target, region=None):
     bits of GDSII.
     """
     gdstk = _require_gdstk()
+    if isinstance(target, PeriodicTarget):
+        return _periodic_layout(gdstk, target, region)
     r0, r1, c0, c1 = _lines(target, region)
     bits = target.code_bits
     p = target.period
@@ -307,6 +314,24 @@ def layout_library(target: Target, region=None):
     for cell in (*coding_cells.values(), *row_cells.values(), top):
         if cell is not None:
             library.add(cell)
+    return library
+
+
+def _periodic_layout(gdstk, target: PeriodicTarget, region):
+    """The layout of a plain lattice: one dot cell, placed by one array reference."""
+    r0, r1, c0, c1 = _lines(target, region)
+    p, half = target.period, target.dot_size / 2
+    library = gdstk.Library(name="PHASEPOSE_PERIODIC", unit=UNITS_IN_METRES[target.unit],
+                            precision=_database_precision(target, (r1, c1)))
+    dot = gdstk.Cell("DOT")
+    dot.add(gdstk.rectangle((-half, -half), (half, half), layer=DOT_LAYER,
+                            datatype=DOT_DATATYPE))
+    top = gdstk.Cell("PHASEPOSE_PERIODIC")
+    top.add(gdstk.Label(_descriptor_text(target, region), (c0 * p, -r0 * p),
+                        layer=_LABEL_LAYER, texttype=_LABEL_TEXTTYPE))
+    top.add(gdstk.Reference(dot, (c0 * p, -r0 * p), columns=c1 - c0 + 1, rows=r1 - r0 + 1,
+                            spacing=(p, -p)))
+    library.add(dot, top)
     return library
 
 

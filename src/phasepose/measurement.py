@@ -96,6 +96,10 @@ class Measurement:
         Mean lattice period in pixels.
     image_shape : tuple of int
         ``(H, W)`` of the image.
+    absolute : bool
+        True for an encoded target; False for a periodic one (SPEC section
+        7), whose ``x`` and ``y`` are known modulo one period, in
+        ``[0, period)``, and ``theta`` modulo a quarter turn.
     tracked : bool
         The absolute position was carried over from the previous frame by
         phase continuity (:meth:`phasepose.Detector.track`), not decoded
@@ -126,6 +130,7 @@ class Measurement:
     period_px: float = math.nan
     image_shape: tuple[int, int] = (0, 0)
     tracked: bool = False
+    absolute: bool = True
     diagnostics: dict = field(default_factory=dict, compare=False, repr=False)
     track_state: object = field(default=None, compare=False, repr=False)
     stages: object = field(default=None, compare=False, repr=False)

@@ -38,8 +38,10 @@ def check_shape(shape) -> tuple[int, int]:
 
 
 def check_target_pose(target, pose) -> None:
-    """Raise a ValueError unless ``target`` is a Target and ``pose`` a Pose."""
-    if not isinstance(target, Target):
+    """Raise a ValueError unless ``target`` is a (periodic) Target and ``pose`` a Pose."""
+    from .periodic import PeriodicTarget
+
+    if not isinstance(target, (Target, PeriodicTarget)):
         raise ValueError(f"target must be a phasepose.Target, got {type(target).__name__}")
     if not isinstance(pose, Pose):
         raise ValueError(f"pose must be a phasepose.Pose, got {type(pose).__name__}")

@@ -253,7 +253,8 @@ def spectrum(prepared: np.ndarray, workers: int | None = None) -> np.ndarray:
 
 
 def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
-                       max_period: float = 40.0, candidates: int = 16) -> LatticePeaks | None:
+                       max_period: float = 40.0, candidates: int = 16,
+                       coded: bool = True) -> LatticePeaks | None:
     """Find the two fundamental peaks of the dot lattice.
 
     Parameters
@@ -266,6 +267,11 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
         Range of lattice periods (pixels) to search.
     candidates : int
         Number of spectral maxima tried as a fundamental or a sub-harmonic.
+    coded : bool
+        The lattice carries the code's three-period cells (an encoded
+        target), whose comb of sub-harmonics each hypothesis must show; a
+        plain lattice (a periodic target, SPEC section 7) has none, and its
+        maxima are tried as the fundamental only.
 
     Returns
     -------
@@ -345,7 +351,7 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     r, c = np.divmod(blocks.reshape(bv.size, -1).argmax(axis=1), blk)
     row, col = kept[bv * blk + r], bu * blk + c
     g = np.stack([col / w, np.where(row < h / 2.0, row, row - h) / h], axis=1)
-    mults = np.array([1.0, 1.5, 3.0])
+    mults = np.array([1.0, 1.5, 3.0] if coded else [1.0])
     f0 = g[:, None, :] * mults[None, :, None]  # (cand, mult, 2)
     perp = np.stack([-f0[..., 1], f0[..., 0]], axis=-1)
     pts = np.stack([f0, perp, f0 / 3, perp / 3, 2 * f0 / 3, 2 * perp / 3,
@@ -367,7 +373,7 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     comb_pts = np.concatenate([pts[..., 2:6, :], pts[..., 8:12, :]], axis=2)
     comb = np.concatenate([vals[..., 2:6], vals[..., 8:12]], axis=2)
     floor = np.maximum(COMB_OVER_CLUTTER * clutter_at(comb_pts), COMB_OVER_PAIR * pair[..., None])
-    presence = np.prod(np.minimum(1.0, comb / floor), axis=2)
+    presence = np.prod(np.minimum(1.0, comb / floor), axis=2) if coded else 1.0
     # A diagonal harmonic taken for the fundamental sees the true
     # fundamentals at (f0 +- perp) / 2, where a true fundamental sees nothing
     # (amplitudes there can swap near 6 px per period, where harmonics

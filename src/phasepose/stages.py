@@ -42,7 +42,8 @@ from .target import Target
 
 __all__ = ["Lattice", "LobeFilters", "PhaseFit", "Synchronisation", "AxisFrame", "Codes",
            "PoseEstimate", "TrackState", "Stages", "find_lattice", "fit_phase", "lattice_check",
-           "synchronise", "cell_check", "read_codes", "estimate_pose", "profile_planes",
+           "synchronise", "cell_check", "read_codes", "estimate_pose", "periodic_frame",
+           "periodic_pose", "profile_planes",
            "bias_correction", "MAX_BIAS_CORRECTION"]
 
 #: Largest bias correction, as a fraction of a pixel, that :func:`bias_correction`
@@ -71,13 +72,15 @@ class Lattice:
 
 
 def find_lattice(image: np.ndarray, period_range: tuple[float, float], *,
-                 workers: int | None = None) -> Lattice:
-    """Prepare the image, take its spectrum and find the two lattice peaks."""
+                 workers: int | None = None, coded: bool = True) -> Lattice:
+    """Prepare the image, take its spectrum and find the two lattice peaks
+    (``coded``: of an encoded target's lattice, else of a plain one)."""
     prepared, _ = phase.prepare(image)
     spec = phase.spectrum(prepared, workers=workers)
     lo, hi = period_range
     return Lattice(image.shape, spec,
-                   phase.find_lattice_peaks(spec, image.shape, min_period=lo, max_period=hi))
+                   phase.find_lattice_peaks(spec, image.shape, min_period=lo, max_period=hi,
+                                            coded=coded))
 
 
 # -- 2. the phase model -------------------------------------------------------
@@ -371,6 +374,64 @@ def estimate_pose(planes, frame: AxisFrame, period: float, offsets: dict, *,
     return PoseEstimate(pos["x"], pos["y"], theta, pixel_size, tuple(fine),
                         Uncertainty(x=unc["x"], y=unc["y"], theta=_theta_uncertainty(planes),
                                     pixel_size=pixel_size_uncertainty))
+
+
+def periodic_frame(planes, polarity: int, mirrored: bool, period: float) -> AxisFrame:
+    """The axes of a plain lattice (SPEC section 7), which no code synchronises.
+
+    The target's x axis is taken as the lattice axis (a plane and its sign)
+    whose direction in the image makes θ fall in ``(-π/4, π/4]``, and its y
+    axis as the one a quarter turn from it (clockwise in the image when
+    mirrored).
+    """
+    turn = math.pi / 2 if mirrored else -math.pi / 2
+    angles = [math.atan2(pl.b, pl.a) for pl in planes]
+    best = None
+    for x_axis in (0, 1):
+        for sx in (1, -1):
+            y_axis = 1 - x_axis
+            tx = angles[x_axis] + (0.0 if sx > 0 else math.pi)
+            # The y plane's sign: its direction a quarter turn from x's.
+            sy = 1 if abs(math.remainder(angles[y_axis] + turn - tx, 2 * math.pi)) \
+                < math.pi / 2 else -1
+            sign = (sx, sy) if x_axis == 0 else (sy, sx)
+            frame = AxisFrame(x_axis, y_axis, sign, (0, 0), polarity, mirrored)
+            theta = estimate_pose(planes, frame, period, _LATTICE_MIDDLE).theta
+            # Exactly one candidate falls in the range, but for round-off at
+            # its ends: then the one nearest its middle.
+            key = (-math.pi / 4 < theta <= math.pi / 4, -abs(theta))
+            if best is None or key > best[0]:
+                best = (key, frame)
+    return best[1]
+
+
+#: Lines of the unbounded lattice that stands for a periodic target in its model
+#: image: the measured pose is put this many code cells (three periods) from its
+#: first line, so that the image falls well inside it.
+_MIDDLE_CELLS = 100_000
+_LATTICE_MIDDLE = {"x": _MIDDLE_CELLS, "y": _MIDDLE_CELLS}
+
+
+def periodic_pose(fit: PhaseFit, lattice: Lattice, target, config: DetectorConfig,
+                  filters: LobeFilters, *, workers: int | None = None):
+    """The pose of a plain lattice: x, y modulo one period, θ modulo π/2, and its bias
+    correction (None unless ``config.refine``).
+
+    The bias is measured as for an encoded target (:func:`bias_correction`),
+    on the model image of a lattice that extends far beyond the field.
+    """
+    polarity = 1 if config.polarity == "bright" else -1
+    frame = periodic_frame(fit.planes, polarity, config.mirrored, target.period)
+    pose = estimate_pose(fit.planes, frame, target.period, _LATTICE_MIDDLE)
+    corr = None
+    if config.refine:
+        model = replace(target, n_rows=6 * _MIDDLE_CELLS, n_cols=6 * _MIDDLE_CELLS)
+        corr = bias_correction(model, config, filters, pose, fit.planes, lattice, frame,
+                               _LATTICE_MIDDLE, workers=workers)
+        if corr is not None:
+            pose = pose.corrected(corr, target.period)
+    x, y = pose.x % target.period, pose.y % target.period
+    return replace(pose, x=x, y=y, fine=(x, y)), corr
 
 
 def _theta_uncertainty(planes) -> float:

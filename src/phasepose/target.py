@@ -193,6 +193,10 @@ class Target:
     @classmethod
     def from_descriptor(cls, data: Mapping[str, Any]) -> "Target":
         """Build a target from a parsed JSON descriptor (SPEC section 1)."""
+        if isinstance(data, Mapping) and "PeriodicPattern" in data:
+            raise ValueError("this descriptor is a periodic target (PeriodicPattern), not an "
+                             "encoded one: measure it with --periodic "
+                             "(phasepose.periodic.PeriodicTarget)")
         if not isinstance(data, Mapping) or not isinstance(data.get("MegarenaPattern"), Mapping):
             raise ValueError('a target descriptor must hold a "MegarenaPattern" object')
         d = dict(data["MegarenaPattern"])
@@ -242,6 +246,16 @@ class Target:
     def load(cls, path) -> "Target":
         """Read a JSON descriptor file."""
         path = Path(path)
+        data = cls.read_descriptor(path)
+        try:
+            return cls.from_descriptor(data)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+
+    @staticmethod
+    def read_descriptor(path) -> Any:
+        """The parsed JSON of a descriptor file (any target kind), or a ValueError."""
+        path = Path(path)
         try:
             text = path.read_text(encoding="utf-8")
         except OSError as exc:
@@ -254,10 +268,7 @@ class Target:
         except json.JSONDecodeError as exc:
             raise ValueError(f"target descriptor {path} is not valid JSON: {exc.msg} "
                              f"(line {exc.lineno})") from None
-        try:
-            return cls.from_descriptor(data)
-        except ValueError as exc:
-            raise ValueError(f"{path}: {exc}") from None
+        return data
 
     def save(self, path) -> None:
         """Write the JSON descriptor (atomically)."""

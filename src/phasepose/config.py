@@ -70,6 +70,21 @@ class IntegrityPolicy:
         light: a contrast of 6 grey levels), and the distortion of the real
         image of ``../shared/data`` 0.33 with the plane model.  Without this
         check such a fit once gave a valid position 0.3 pixel off.
+
+    Raises
+    ------
+    ValueError
+        For a threshold out of its range, naming it.
+
+    Examples
+    --------
+    >>> from phasepose import IntegrityPolicy
+    >>> IntegrityPolicy(min_margin=15.0).min_margin
+    15.0
+    >>> IntegrityPolicy(min_extra_bits=-1)
+    Traceback (most recent call last):
+    ...
+    ValueError: min_extra_bits must be a whole number from 0 to 64, got -1
     """
 
     min_margin: float = 12.0
@@ -135,6 +150,20 @@ class DetectorConfig:
         (above 0, below 0.5).
     policy : IntegrityPolicy
         The integrity thresholds of ``valid``.
+
+    Raises
+    ------
+    ValueError
+        For an option out of its range, naming it.
+
+    Examples
+    --------
+    >>> from phasepose import DetectorConfig, IntegrityPolicy
+    >>> cfg = DetectorConfig(refine=False, policy=IntegrityPolicy(min_margin=15.0))
+    >>> cfg.to_dict()["policy"]["min_margin"]
+    15.0
+    >>> DetectorConfig.from_dict(cfg.to_dict()) == cfg
+    True
     """
 
     mirrored: bool = False

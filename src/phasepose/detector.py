@@ -60,7 +60,24 @@ class Detector:
     -----
     A detector holds only settings; nothing of one image is kept for the
     next, so one detector may serve many threads, and it pickles to worker
-    processes.
+    processes.  :meth:`measure` implements Section III of [1]_, with the
+    departures of ``docs/DECODER.md``.
+
+    References
+    ----------
+    .. [1] A. N. André, P. Sandoz, B. Mauzé, M. Jacquot, G. J. Laurent, "Robust
+       phase-based decoding for absolute (X, Y, Θ) positioning by vision", IEEE
+       Trans. Instrum. Meas. 70 (2021), doi:10.1109/TIM.2020.3009353.
+
+    Examples
+    --------
+    >>> import phasepose
+    >>> target = phasepose.Target(bits=12, period=9.0)
+    >>> pose = phasepose.Pose(x=20013.7, y=30007.2, theta=0.41, pixel_size=9.0 / 11.0)
+    >>> image = phasepose.render(target, pose, (512, 512))
+    >>> m = phasepose.Detector(target).measure(image)
+    >>> m.valid, round(m.x, 4), round(m.y, 4), round(m.theta, 6)
+    (True, 20013.7, 30007.2, 0.41)
     """
 
     def __init__(self, target: Target, config: DetectorConfig | None = None, *,
@@ -122,6 +139,14 @@ class Detector:
         ------
         ValueError
             If ``image`` is not a non-empty 2-D array of finite numbers.
+
+        Examples
+        --------
+        >>> import numpy as np, phasepose
+        >>> detector = phasepose.Detector(phasepose.Target(bits=12, period=9.0))
+        >>> m = detector.measure(np.zeros((256, 256)))
+        >>> m.valid, m.reason
+        (False, 'no lattice found in the image')
         """
         img = _as_image(image)
         cfg, policy, target = self.config, self.config.policy, self.target
@@ -221,11 +246,40 @@ class Detector:
         (:attr:`IntegrityPolicy.max_fit_rms`) falls back to a full
         :meth:`measure`.
 
+        Parameters
+        ----------
+        image : array_like (H, W)
+            The next frame.
+        previous : Measurement or None
+            The measurement of the frame before (None: measure cold).
+
+        Returns
+        -------
+        Measurement
+            ``tracked = True`` when carried over, else that of :meth:`measure`.
+
+        Raises
+        ------
+        ValueError
+            If ``image`` is not a non-empty 2-D array of finite numbers.
+
         Notes
         -----
         Continuity cannot tell a step of ``d`` from ``d + 1`` period: the
         caller vouches that frames are close enough in time, and every frame
         measured cold re-anchors the absolute position to the code.
+
+        Examples
+        --------
+        >>> import phasepose
+        >>> target = phasepose.Target(bits=12, period=9.0)
+        >>> detector = phasepose.Detector(target)
+        >>> pose = phasepose.Pose(x=20013.7, y=30007.2, theta=0.41, pixel_size=9.0 / 11.0)
+        >>> first = detector.measure(phasepose.render(target, pose, (512, 512)))
+        >>> moved = phasepose.Pose(x=20014.2, y=30007.0, theta=0.41, pixel_size=9.0 / 11.0)
+        >>> m = detector.track(phasepose.render(target, moved, (512, 512)), first)
+        >>> m.tracked, round(m.x, 4), round(m.y, 4)
+        (True, 20014.2, 30007.0)
         """
         state = previous.track_state if previous is not None and previous.valid else None
         img = _as_image(image)

@@ -66,6 +66,16 @@ class PeriodicTarget:
     ------
     ValueError
         For a period, dot size or extent out of range, naming it.
+
+    Examples
+    --------
+    >>> import phasepose
+    >>> from phasepose.periodic import PeriodicTarget
+    >>> grid = PeriodicTarget(9.0, n_rows=6000, n_cols=6000)
+    >>> pose = phasepose.Pose(x=20013.7, y=30007.2, theta=0.41, pixel_size=9.0 / 11.0)
+    >>> m = phasepose.Detector(grid).measure(phasepose.render(grid, pose, (256, 256)))
+    >>> m.valid, m.absolute, round(m.x, 4), round(m.y, 4), round(m.theta, 4)
+    (True, False, 6.7, 1.2, 0.41)
     """
 
     period: float

@@ -23,6 +23,26 @@ References
 A. N. André, P. Sandoz, B. Mauzé, M. Jacquot, G. J. Laurent, "Robust
 phase-based decoding for absolute (X, Y, Θ) positioning by vision", IEEE Trans.
 Instrum. Meas. 70 (2021), doi:10.1109/TIM.2020.3009353.
+
+Examples
+--------
+The stages one by one, as :meth:`~phasepose.Detector.measure` composes them:
+
+>>> import phasepose
+>>> from phasepose import stages
+>>> target = phasepose.Target(bits=12, period=9.0)
+>>> pose = phasepose.Pose(x=20013.7, y=30007.2, theta=0.41, pixel_size=9.0 / 11.0)
+>>> image = phasepose.render(target, pose, (512, 512))
+>>> cfg = phasepose.DetectorConfig()
+>>> lattice = stages.find_lattice(image, cfg.period_range)
+>>> fit = stages.fit_phase(lattice, stages.LobeFilters(cfg.bandwidth, 0.5), cfg.phase_model)
+>>> stages.lattice_check(fit, cfg.policy) is None, round(fit.period_px, 3)
+(True, 11.0)
+>>> sync = stages.synchronise(image, fit, cfg.polarity)
+>>> codes = stages.read_codes(sync, fit, target, cfg.mirrored, cfg.policy)
+>>> est = stages.estimate_pose(fit.planes, codes.frame, target.period, codes.offsets)
+>>> codes.reasons, round(est.x, 2), round(est.y, 2)
+((), 20013.7, 30007.2)
 """
 
 from __future__ import annotations
@@ -73,8 +93,27 @@ class Lattice:
 
 def find_lattice(image: np.ndarray, period_range: tuple[float, float], *,
                  workers: int | None = None, coded: bool = True) -> Lattice:
-    """Prepare the image, take its spectrum and find the two lattice peaks
-    (``coded``: of an encoded target's lattice, else of a plain one)."""
+    """Prepare the image, take its spectrum and find the two lattice peaks (paper eq. 2).
+
+    Parameters
+    ----------
+    image : ndarray (H, W)
+        Grey levels, integer or float32.
+    period_range : (float, float)
+        Lattice periods searched, pixels.
+    workers : int, optional
+        FFT threads.
+    coded : bool
+        The lattice of an encoded target (with the code's comb of
+        sub-harmonics), or a plain one (:func:`phasepose.phase.find_lattice_peaks`).
+
+    Returns
+    -------
+    Lattice
+        Its ``peaks`` are None when no lattice was found.
+
+    See the module's Examples.
+    """
     prepared, _ = phase.prepare(image)
     spec = phase.spectrum(prepared, workers=workers)
     lo, hi = period_range
@@ -123,8 +162,24 @@ class PhaseFit:
 
 
 def fit_phase(lattice: Lattice, filters: LobeFilters, model: str) -> PhaseFit:
-    """Filter both lobes and fit the phase model to them.
+    """Filter both lobes and fit the phase model to them (paper eq. 3).
 
+    Parameters
+    ----------
+    lattice : Lattice
+        The spectrum and its peaks (not None).
+    filters : LobeFilters
+        The band-pass filters.
+    model : {"radial", "plane", "cubic"}
+        The phase model (:func:`phasepose.phase.fit_phase_planes`).
+
+    Returns
+    -------
+    PhaseFit
+        Its ``planes`` are None when the fit failed.
+
+    Notes
+    -----
     The filter must be centred on the lattice frequency itself.  Off centre
     by ``df``, each dot's band-passed response turns by ``2 pi df`` per pixel
     from the dot, and where the code has removed dots on one side that no
@@ -143,7 +198,18 @@ def fit_phase(lattice: Lattice, filters: LobeFilters, model: str) -> PhaseFit:
 
 
 def lattice_check(fit: PhaseFit, policy: IntegrityPolicy) -> str | None:
-    """Why the fitted phases are not one square lattice, or None."""
+    """Why the fitted phases are not one square lattice, or None.
+
+    Parameters
+    ----------
+    fit : PhaseFit
+    policy : IntegrityPolicy
+        ``max_axis_skew``, ``max_period_ratio`` and ``max_fit_rms`` are read.
+
+    Returns
+    -------
+    str or None
+    """
     if fit.planes is None:
         return "no lattice found in the image"
     p1, p2 = fit.planes
@@ -177,8 +243,18 @@ _POLARITIES = {"bright": (1,), "dark": (-1,), "auto": (1, -1)}
 def synchronise(image: np.ndarray, fit: PhaseFit, polarity: str) -> Synchronisation:
     """Sample the sites, form the thumbnails and synchronise them (eqs. 4-15).
 
-    With ``polarity="auto"`` both polarities are tried and the one whose
-    global cell correlates better with its pattern is kept.
+    Parameters
+    ----------
+    image : ndarray (H, W)
+    fit : PhaseFit
+        A fit that passed :func:`lattice_check`.
+    polarity : {"bright", "dark", "auto"}
+        With ``"auto"`` both polarities are tried and the one whose global
+        cell correlates better with its pattern is kept.
+
+    Returns
+    -------
+    Synchronisation
     """
     p1, p2 = fit.planes
     samples = decoding.sample_sites(image, p1, p2, fit.period_px)
@@ -193,7 +269,18 @@ def synchronise(image: np.ndarray, fit: PhaseFit, polarity: str) -> Synchronisat
 
 
 def cell_check(sync: Synchronisation, policy: IntegrityPolicy) -> str | None:
-    """Why the synchronisation cannot be trusted, or None."""
+    """Why the synchronisation cannot be trusted, or None.
+
+    Parameters
+    ----------
+    sync : Synchronisation
+    policy : IntegrityPolicy
+        ``min_cell_score`` and ``min_cell_margin`` are read.
+
+    Returns
+    -------
+    str or None
+    """
     cell = sync.cell
     if cell is None:
         return "the global cell could not be formed"
@@ -259,7 +346,25 @@ class Codes:
 
 def read_codes(sync: Synchronisation, fit: PhaseFit, target: Target, mirrored: bool,
                policy: IntegrityPolicy) -> Codes:
-    """Read every coding line and place each axis's run in the code (eqs. 16-17)."""
+    """Read every coding line and place each axis's run in the code (eqs. 16-17).
+
+    Parameters
+    ----------
+    sync : Synchronisation
+        A synchronisation that passed :func:`cell_check`.
+    fit : PhaseFit
+    target : Target
+        Its code depth is read.
+    mirrored : bool
+        The handedness the axes are assigned with.
+    policy : IntegrityPolicy
+        ``min_extra_bits`` and ``min_margin`` are read.
+
+    Returns
+    -------
+    Codes
+        Its ``reasons`` are empty when both axes were placed conclusively.
+    """
     frame = AxisFrame.from_sync(fit.planes, sync.cell, sync.polarity, mirrored)
     lines1, lines2, refs = decoding.coding_lines(sync.thumbnails, sync.cell)
     lines = (lines1, lines2)
@@ -347,10 +452,26 @@ def estimate_pose(planes, frame: AxisFrame, period: float, offsets: dict, *,
                   pixel_size_uncertainty: float | None = None) -> PoseEstimate:
     """Angle, pixel size, fine and absolute position, with their uncertainties.
 
+    Parameters
+    ----------
+    planes : tuple of 2 PhasePlane
+    frame : AxisFrame
+    period : float
+        The target's period (its unit).
+    offsets : dict
+        ``{"x": k, "y": k}``: code index of each axis's group 0, None where unknown.
+    pixel_size_uncertainty : float, optional
+        Overrides the one computed from the planes' gradients (tracking keeps
+        the cold measurement's).
+
+    Returns
+    -------
+    PoseEstimate
+
+    Notes
+    -----
     The angle and pixel size are the mean over the central half of the
     field (for planes, the same everywhere), both axes averaged.
-    ``pixel_size_uncertainty`` overrides the one computed from the planes'
-    gradients (tracking keeps the cold measurement's).
     """
     d = {name: frame.sign[ax] * planes[ax].mean_gradient() for name, ax in frame.axes()}
     theta_x = math.atan2(d["x"][1], d["x"][0])

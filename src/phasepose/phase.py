@@ -382,7 +382,8 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     score = np.where(finer, 0.0, pair * presence)
     score = np.where(in_range, score, -np.inf)
     j, m = np.unravel_index(int(np.argmax(score)), score.shape)
-    if not np.isfinite(score[j, m]):
+    # No hypothesis in range, or none with any amplitude (a blank image).
+    if not (np.isfinite(score[j, m]) and score[j, m] > 0):
         return None
     f1 = _refine_peak(spec, shape, f0[j, m], blk)
     f2 = _refine_peak(spec, shape, perp[j, m], blk)

@@ -96,6 +96,10 @@ class Measurement:
         Mean lattice period in pixels.
     image_shape : tuple of int
         ``(H, W)`` of the image.
+    absolute : bool
+        True for an encoded target; False for a periodic one (SPEC section
+        7), whose ``x`` and ``y`` are known modulo one period, in
+        ``[0, period)``, and ``theta`` modulo a quarter turn.
     tracked : bool
         The absolute position was carried over from the previous frame by
         phase continuity (:meth:`phasepose.Detector.track`), not decoded
@@ -103,6 +107,12 @@ class Measurement:
     diagnostics : dict
         Figures of merit of each step (peak strength, fit residuals,
         global-cell score and margin, noise scale); not compared.
+    track_state : phasepose.stages.TrackState or None
+        What :meth:`phasepose.Detector.track` reuses from this valid
+        measurement for the next frame; not compared, not written.
+    stages : phasepose.stages.Stages or None
+        Every stage's result, when measured with ``keep_steps=True``; not
+        compared, not written.
     """
 
     found: bool
@@ -120,7 +130,10 @@ class Measurement:
     period_px: float = math.nan
     image_shape: tuple[int, int] = (0, 0)
     tracked: bool = False
+    absolute: bool = True
     diagnostics: dict = field(default_factory=dict, compare=False, repr=False)
+    track_state: object = field(default=None, compare=False, repr=False)
+    stages: object = field(default=None, compare=False, repr=False)
 
     def to_dict(self) -> dict:
         """A JSON-ready dict (NaN becomes None)."""
@@ -134,7 +147,8 @@ class Measurement:
                 return [clean(x) for x in v]
             return v
 
-        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "diagnostics"}
+        d = {f.name: getattr(self, f.name) for f in fields(self)
+             if f.name not in ("diagnostics", "track_state", "stages")}
         d["uncertainty"] = asdict(self.uncertainty)
         d["bits"] = [asdict(b) for b in self.bits]
         return clean(d)

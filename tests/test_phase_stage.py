@@ -273,11 +273,8 @@ def test_a_blank_image_gives_no_planes():
     assert phase.fit_phase_planes(lobes) is None
 
 
-@pytest.mark.xfail(strict=True, reason="find_lattice_peaks returns peaks of strength 0 for an "
-                   "image with no content at all (a zero spectrum), where its docstring says "
-                   "None when no lattice is found; the fit then returns None, so the detector "
-                   "still says 'no lattice found'")
 def test_a_blank_image_has_no_lattice_peaks():
+    """Regression: a zero spectrum once gave peaks of strength 0."""
     spec = phase.spectrum(phase.prepare(np.full(SHAPE, 7.0))[0])
     assert phase.find_lattice_peaks(spec, SHAPE) is None
 
@@ -285,7 +282,7 @@ def test_a_blank_image_has_no_lattice_peaks():
 def test_noise_and_a_grating_are_not_a_lattice():
     """White noise: its 'peaks' fit no plane (on these 8 images, residuals of 0.86
     to 1.39 rad RMS, against under 0.05 on a lattice; on others down to 0.55, see
-    the strict xfail below).  A one-direction grating: no pair of peaks
+    test_white_noise_is_never_found).  A one-direction grating: no pair of peaks
     90 degrees apart at its period (measured: 85 degrees apart, at half the
     grating's frequency)."""
     for seed in range(8):
@@ -304,12 +301,25 @@ def test_noise_and_a_grating_are_not_a_lattice():
         assert skew > 0.05 or abs(r1 / r2 - 1) > 0.1 or abs(r1 - math.hypot(*F1)) > 0.01
 
 
-@pytest.mark.xfail(strict=True, reason="white noise passes the phase step's checks on 6 of 60 "
-                   "images of 200 x 256 pixels (the worse lobe's residual 0.55 to 0.97 rad "
-                   "RMS, under the DecodingPolicy.max_fit_rms of 1.0), so the detector reports "
-                   "found = True ('the periodic lattice was found', SPEC section 3); never valid")
 def test_white_noise_is_never_found():
+    """Regression: 6 of these 60 images once passed the phase step's checks (the
+    worse lobe's residual 0.55 to 0.97 rad RMS, under the policy's largest fit
+    RMS of 1.0), and were reported found: 'the periodic lattice was found'
+    (SPEC section 3)."""
     det = Detector(TARGET)
     found = [seed for seed in range(60)
              if det.measure(np.random.default_rng(100 + seed).normal(0.0, 1.0, SHAPE)).found]
+    assert found == []
+
+
+@pytest.mark.xfail(strict=True, reason="a one-direction grating with noise (amplitude 1, "
+                   "noise 0.3) is reported found on 3 of 40 images of 200 x 256 pixels: the "
+                   "peak search takes a noise bin for the perpendicular lattice axis and its "
+                   "lobe's residual stays under the policy's largest fit RMS; on one image 11 "
+                   "and 10 code bits are then read from the noise (never valid)")
+def test_a_noisy_grating_is_never_found():
+    det = Detector(TARGET)
+    grating = np.cos(2 * np.pi * (F1[0] * DU + F1[1] * DV))
+    found = [seed for seed in range(40)
+             if det.measure(grating + np.random.default_rng(seed).normal(0.0, 0.3, SHAPE)).found]
     assert found == []

@@ -10,6 +10,19 @@ Depths 4 to 12 use the taps of the published reference implementation, bit for
 bit.  Depths 13 to 20 use taps of our choice; each is checked to give a
 primitive characteristic polynomial (see :func:`is_primitive`), so the register
 has the maximal period ``2**n - 1``.
+
+References
+----------
+A. N. André, P. Sandoz, B. Mauzé, M. Jacquot, G. J. Laurent, "Robust
+phase-based decoding for absolute (X, Y, Θ) positioning by vision", IEEE Trans.
+Instrum. Meas. 70 (2021), Section II-C, doi:10.1109/TIM.2020.3009353.
+
+Examples
+--------
+>>> from phasepose.sequence import code_bits, code_position
+>>> bits = code_bits(12)
+>>> code_position(bits[1000:1012], 12)    # any 12 consecutive bits say where they are
+1000
 """
 
 from __future__ import annotations
@@ -63,7 +76,32 @@ MAX_DEPTH = max(TAPS)
 
 
 def check_depth(bits) -> int:
-    """Return ``bits`` as an int, or raise ValueError if it is not a supported depth."""
+    """Check a code depth.
+
+    Parameters
+    ----------
+    bits : int
+        The code depth to check.
+
+    Returns
+    -------
+    int
+        ``bits`` as a Python int.
+
+    Raises
+    ------
+    ValueError
+        If ``bits`` is not an integer from :data:`MIN_DEPTH` to :data:`MAX_DEPTH`.
+
+    Examples
+    --------
+    >>> check_depth(12)
+    12
+    >>> check_depth(3)
+    Traceback (most recent call last):
+    ...
+    ValueError: code depth 3 is not supported: use 4 to 20 bits
+    """
     if isinstance(bits, bool) or not isinstance(bits, (int, np.integer)):
         raise ValueError(f"code depth must be an integer, got {bits!r}")
     if not MIN_DEPTH <= int(bits) <= MAX_DEPTH:
@@ -74,7 +112,29 @@ def check_depth(bits) -> int:
 
 
 def code_length(bits: int) -> int:
-    """Number of code bits of depth ``bits``: ``2**bits + bits - 2``."""
+    """Number of code bits of depth ``bits``.
+
+    Parameters
+    ----------
+    bits : int
+        Code depth ``n``, 4 to 20.
+
+    Returns
+    -------
+    int
+        ``2**n + n - 2``: every window of ``n`` bits of the register's period,
+        without wrapping around.
+
+    Raises
+    ------
+    ValueError
+        If ``bits`` is not a supported depth.
+
+    Examples
+    --------
+    >>> code_length(12)
+    4106
+    """
     bits = check_depth(bits)
     return 2**bits + bits - 2
 
@@ -97,10 +157,34 @@ def _code_bits(bits: int) -> np.ndarray:
 
 
 def code_bits(bits: int) -> np.ndarray:
-    """The code bits of depth ``bits`` (read-only uint8 array of 0 and 1).
+    """The code bits of depth ``bits``.
 
-    ``bits - 1`` ones, the bit 1, then the first ``2**bits - 2`` bits the
-    register produces from the all-ones state; the last of those is always 1.
+    Parameters
+    ----------
+    bits : int
+        Code depth ``n``, 4 to 20.
+
+    Returns
+    -------
+    ndarray of uint8, shape (2**n + n - 2,)
+        Read-only array of 0 and 1: the ``n`` ones of the register's all-ones
+        start state, then the first ``2**n - 2`` bits the register produces
+        from it (the last of those is always 1).
+
+    Raises
+    ------
+    ValueError
+        If ``bits`` is not a supported depth.
+
+    References
+    ----------
+    A. N. André et al., IEEE Trans. Instrum. Meas. 70 (2021), Section II-C,
+    doi:10.1109/TIM.2020.3009353.
+
+    Examples
+    --------
+    >>> code_bits(4)
+    array([1, 1, 1, 1, 0, 1, 0, 1, 1, 0, 0, 1, 0, 0, 0, 1, 1, 1], dtype=uint8)
     """
     return _code_bits(check_depth(bits))
 
@@ -115,16 +199,59 @@ def _line_sequence(bits: int) -> np.ndarray:
 
 
 def line_sequence(bits: int) -> np.ndarray:
-    """The line sequence ``s`` of the target: ``s[3k] = s[3k+2] = 1``, ``s[3k+1] = bit k``."""
+    """The line sequence ``s`` of the target.
+
+    Parameters
+    ----------
+    bits : int
+        Code depth ``n``, 4 to 20.
+
+    Returns
+    -------
+    ndarray of uint8, shape (3 (2**n + n - 2),)
+        Read-only: ``s[3k] = s[3k + 2] = 1`` and ``s[3k + 1]`` is code bit
+        ``k``; a lattice line holds dots iff ``s`` is 1 there (SPEC section 1).
+
+    Raises
+    ------
+    ValueError
+        If ``bits`` is not a supported depth.
+
+    Examples
+    --------
+    >>> line_sequence(4)[9:18]            # code bits 3, 4 and 5: 1, 0, 1
+    array([1, 1, 1, 1, 0, 1, 1, 1, 1], dtype=uint8)
+    """
     return _line_sequence(check_depth(bits))
 
 
 def is_primitive(bits: int, taps: tuple[int, ...]) -> bool:
-    """True if the register of ``taps`` has the maximal period ``2**bits - 1``.
+    """Whether the register of ``taps`` has the maximal period ``2**bits - 1``.
 
+    Parameters
+    ----------
+    bits : int
+        Register length ``n``.
+    taps : tuple of int
+        Tap positions, as in :data:`TAPS` (bit 0 the newest).
+
+    Returns
+    -------
+    bool
+        True when the characteristic polynomial is primitive.
+
+    Notes
+    -----
     The output obeys ``b[t] = XOR_tap b[t - 1 - tap]``, whose characteristic
     polynomial is ``x**bits + sum_tap x**(bits - 1 - tap)`` over GF(2); the
     period is maximal iff ``x`` has order ``2**bits - 1`` modulo it.
+
+    Examples
+    --------
+    >>> is_primitive(4, TAPS[4])
+    True
+    >>> is_primitive(4, (0, 1, 2, 3))     # x^4 + x^3 + x^2 + x + 1 has order 5
+    False
     """
     poly = 1 << bits
     for t in taps:
@@ -177,9 +304,39 @@ def _window_table(bits: int) -> np.ndarray:
 
 
 def code_position(window, bits: int) -> int | None:
-    """Absolute index of the first of ``bits`` consecutive code bits, or None.
+    """Where a window of ``bits`` consecutive code bits is in the code.
 
-    O(1): a table of ``2**bits`` entries is built once per depth.
+    Parameters
+    ----------
+    window : array_like of int
+        ``bits`` values, 0 or 1, in code order.
+    bits : int
+        Code depth.
+
+    Returns
+    -------
+    int or None
+        Code index of the window's first bit, or None if no place of the code
+        holds that window.
+
+    Raises
+    ------
+    ValueError
+        If ``bits`` is not a supported depth, or ``window`` is not ``bits``
+        values of 0 and 1.
+
+    Notes
+    -----
+    O(1): a table of ``2**bits`` entries is built once per depth.  This is
+    the exact look-up; :func:`locate_run` places a longer, possibly wrong,
+    run by maximum likelihood.
+
+    Examples
+    --------
+    >>> code_position([1, 0, 0, 1], 4)
+    8
+    >>> code_position([0, 0, 0, 0], 4) is None     # never in a maximal-length code
+    True
     """
     bits = check_depth(bits)
     window = np.asarray(window, dtype=np.int64).ravel()
@@ -220,11 +377,22 @@ def window_distances(bits: int, start: int, used) -> np.ndarray:
         ``start + i`` and ``k + i`` differ, for every place ``k`` a window of
         that length fits in (``d[start] = 0``).
 
+    Raises
+    ------
+    ValueError
+        If the window does not fit in the code at ``start``.
+
     Notes
     -----
     The code is packed 64 bits to a word (one word per place, built once
     per depth), so each 64 positions of the window cost one XOR, AND and
     population count over all places.
+
+    Examples
+    --------
+    >>> d = window_distances(12, 100, [True] * 13)
+    >>> int(d[100]), int(d.min(initial=99, where=np.arange(d.size) != 100))
+    (0, 1)
     """
     bits = check_depth(bits)
     used = np.asarray(used, dtype=bool).ravel()
@@ -271,6 +439,12 @@ class CodeMatch:
         The second-best place.
     second_disagreements : int or None
         Disagreements at the second-best place.
+
+    Examples
+    --------
+    >>> m = locate_run(code_bits(8)[40:52], 8)
+    >>> m.start, m.disagreements, m.score
+    (40, 0, 12.0)
     """
 
     start: int
@@ -307,13 +481,40 @@ def locate_run(run, bits: int, weights=None) -> CodeMatch:
     CodeMatch
         The best place, its disagreements, and the margin over the second best.
 
+    Raises
+    ------
+    ValueError
+        If the run is empty, holds values other than 0 and 1, is longer than
+        the code, or its weights are not one finite non-negative value per bit.
+
     Notes
     -----
     With independent decisions of log-likelihood ratio ``w_i``, the
     log-likelihood of the run at place ``k`` is, up to a constant,
     ``1/2 sum_i w_i s_i(k)`` with ``s_i(k) = +1`` where the code agrees and
     ``-1`` where it does not; every place the run fits in is scored by one
-    correlation.
+    correlation.  The margin of the best place over the second best is then
+    twice their log-likelihood ratio.  The paper places hard decisions in the
+    code (Section III-B); these soft decisions are this library's departure
+    from it (``docs/DECODER.md``).
+
+    References
+    ----------
+    A. N. André et al., IEEE Trans. Instrum. Meas. 70 (2021), Section III-B,
+    doi:10.1109/TIM.2020.3009353.
+
+    Examples
+    --------
+    A run of 12 bits read at code index 40, one of them wrong but given a low
+    confidence, is still placed there:
+
+    >>> run = code_bits(8)[40:52].copy()
+    >>> run[3] ^= 1
+    >>> weights = np.ones(12)
+    >>> weights[3] = 0.1
+    >>> m = locate_run(run, 8, weights)
+    >>> m.start, m.disagreements, round(m.margin, 3)
+    (40, 1, 1.8)
     """
     bits = check_depth(bits)
     run = np.asarray(run).ravel()

@@ -5,6 +5,19 @@ A target is a square lattice of square dots of period ``period`` and side
 ``y = r period`` and is present iff ``s[r] == s[c] == 1`` and not
 ``r % 3 == c % 3 == 0``, ``s`` being the line sequence of
 :mod:`phasepose.sequence`.
+
+References
+----------
+A. N. André, P. Sandoz, B. Mauzé, M. Jacquot, G. J. Laurent, "Robust
+phase-based decoding for absolute (X, Y, Θ) positioning by vision", IEEE Trans.
+Instrum. Meas. 70 (2021), Section II, doi:10.1109/TIM.2020.3009353.
+
+Examples
+--------
+>>> from phasepose import Target
+>>> target = Target(bits=12, period=9.0, unit="µm")
+>>> target.n_lines, target.size            # lines, and the side in µm
+(12318, 110857.5)
 """
 
 from __future__ import annotations
@@ -29,7 +42,32 @@ _UNIT_ALIASES = {"um": "µm", "μm": "µm", "micron": "µm", "microns": "µm"}
 
 
 def normalise_unit(unit: str) -> str:
-    """Return the canonical spelling of a length unit, or raise ValueError."""
+    """The canonical spelling of a length unit.
+
+    Parameters
+    ----------
+    unit : str
+        ``"nm"``, ``"µm"`` (also ``"um"``, ``"μm"``, ``"micron"``), ``"mm"`` or ``"m"``.
+
+    Returns
+    -------
+    str
+        A key of :data:`UNITS_IN_METRES`.
+
+    Raises
+    ------
+    ValueError
+        If ``unit`` is not a string or not a known length unit.
+
+    Examples
+    --------
+    >>> normalise_unit("um")
+    'µm'
+    >>> normalise_unit("inch")
+    Traceback (most recent call last):
+    ...
+    ValueError: unknown unit 'inch': use one of nm, µm (or um), mm, m
+    """
     if not isinstance(unit, str):
         raise ValueError(f"unit must be a string, got {unit!r}")
     u = _UNIT_ALIASES.get(unit.strip(), unit.strip())
@@ -51,7 +89,24 @@ def _positive(name: str, value) -> float:
 def atomic_write(path, data: bytes | str) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename.
 
-    A failure leaves neither a partial file nor the temporary behind.
+    Parameters
+    ----------
+    path : str or path-like
+        The file to write; its folder must exist.
+    data : bytes or str
+        The whole content (a str is written as UTF-8).
+
+    Raises
+    ------
+    OSError
+        If the file cannot be written; neither a partial file nor the
+        temporary one is left behind.
+
+    Examples
+    --------
+    >>> atomic_write("note.txt", "written whole or not at all")
+    >>> open("note.txt").read()
+    'written whole or not at all'
     """
     path = Path(path)
     if isinstance(data, str):
@@ -86,6 +141,32 @@ class Target:
         Free text kept in the descriptor.
     extra : mapping, optional
         Unknown descriptor keys, kept so that a read-write round trip loses nothing.
+
+    Raises
+    ------
+    ValueError
+        If the depth is not supported, the period or dot size is not a
+        positive number, the dot is larger than the period, the unit is
+        unknown, or the region of interest is not four finite numbers with a
+        positive width and height.
+
+    See Also
+    --------
+    phasepose.export : write the target as JSON, PNG, SVG, GDSII or OASIS.
+
+    References
+    ----------
+    A. N. André et al., IEEE Trans. Instrum. Meas. 70 (2021), Section II,
+    doi:10.1109/TIM.2020.3009353; the descriptor is that of the authors'
+    "Megarena" tools (SPEC section 1).
+
+    Examples
+    --------
+    >>> target = Target(bits=12, period=9.0, unit="um")
+    >>> target.unit, target.dot_size
+    ('µm', 4.5)
+    >>> bool(target.dot_present(0, 1)), bool(target.dot_present(0, 0))
+    (True, False)
     """
 
     bits: int
@@ -142,7 +223,24 @@ class Target:
         return line_sequence(self.bits)
 
     def dot_present(self, r, c) -> np.ndarray:
-        """Boolean array: is dot ``(r, c)`` present?  Out-of-range lines have no dots."""
+        """Whether dot ``(r, c)`` is present.
+
+        Parameters
+        ----------
+        r, c : array_like of int
+            Line (row) and column indices, broadcast together.
+
+        Returns
+        -------
+        ndarray of bool
+            True where ``s[r] == s[c] == 1`` and not ``r % 3 == c % 3 == 0``;
+            lines and columns outside ``0 .. n_lines - 1`` have no dots.
+
+        Examples
+        --------
+        >>> Target(bits=12, period=9.0).dot_present([0, 0, 1, -1], [0, 1, 1, 1])
+        array([False,  True,  True, False])
+        """
         r = np.asarray(r)
         c = np.asarray(c)
         L = self.n_lines
@@ -154,16 +252,55 @@ class Target:
         return inside & (s[rr] == 1) & (s[cc] == 1) & ~corner
 
     def line_range(self, lo: float, hi: float) -> tuple[int, int]:
-        """First and last line whose dot overlaps ``[lo, hi]`` (target unit), clipped
-        to the target."""
+        """First and last line whose dots overlap an interval.
+
+        Parameters
+        ----------
+        lo, hi : float
+            The interval ``[lo, hi]`` along one target axis, in ``unit``.
+
+        Returns
+        -------
+        (int, int)
+            The first and last line index, clipped to the target; the first is
+            larger than the last when no line's dots reach the interval.
+
+        Examples
+        --------
+        >>> Target(bits=12, period=9.0).line_range(100.0, 130.0)
+        (11, 14)
+        """
         half = self.dot_size / 2
         first = max(0, math.ceil((lo - half) / self.period))
         last = min(self.n_lines - 1, math.floor((hi + half) / self.period))
         return first, last
 
     def region_lines(self, region=None) -> tuple[int, int, int, int]:
-        """``(r0, r1, c0, c1)``: inclusive line and column ranges of a region (default:
-        the region of interest, or all)."""
+        """The lines and columns whose dots overlap a region.
+
+        Parameters
+        ----------
+        region : tuple of 4 floats, optional
+            ``(x, y, width, height)`` in ``unit``; default the region of
+            interest, else the whole target.
+
+        Returns
+        -------
+        (int, int, int, int)
+            ``(r0, r1, c0, c1)``: the inclusive ranges of lines (along y) and
+            columns (along x).
+
+        Raises
+        ------
+        ValueError
+            If the region is not four finite numbers with a positive width and
+            height, or holds no dot of the target.
+
+        Examples
+        --------
+        >>> Target(bits=12, period=9.0).region_lines((100.0, 200.0, 50.0, 50.0))
+        (22, 28, 11, 16)
+        """
         region = region if region is not None else self.region_of_interest
         if region is None:
             return 0, self.n_lines - 1, 0, self.n_lines - 1
@@ -186,13 +323,59 @@ class Target:
         return r0, r1, c0, c1
 
     def with_(self, **changes) -> "Target":
-        """A copy with some fields changed."""
+        """A copy with some fields changed.
+
+        Parameters
+        ----------
+        **changes
+            New values of fields of :class:`Target`; the others are kept
+            (``dot_size`` too: pass it with a new ``period`` to change both).
+
+        Returns
+        -------
+        Target
+
+        Raises
+        ------
+        ValueError
+            If the new fields make an invalid target.
+
+        Examples
+        --------
+        >>> Target(bits=12, period=9.0).with_(region_of_interest=(0, 0, 90, 90)).region_lines()
+        (0, 10, 0, 10)
+        """
         return replace(self, **changes)
 
     # -- descriptor ----------------------------------------------------------
     @classmethod
     def from_descriptor(cls, data: Mapping[str, Any]) -> "Target":
-        """Build a target from a parsed JSON descriptor (SPEC section 1)."""
+        """Build a target from a parsed JSON descriptor (SPEC section 1).
+
+        Parameters
+        ----------
+        data : mapping
+            ``{"MegarenaPattern": {...}}`` with ``codeDepth`` (or the older
+            ``codeSize``), ``period`` and ``unit``, and optionally ``dotSize``,
+            ``regionOfInterest``, ``description``, ``author`` and ``date``;
+            other keys are kept in :attr:`extra`.
+
+        Returns
+        -------
+        Target
+
+        Raises
+        ------
+        ValueError
+            If a required key is missing or a value is invalid.
+
+        Examples
+        --------
+        >>> d = {"MegarenaPattern": {"codeDepth": 12, "period": 9, "unit": "um", "lens": "x10"}}
+        >>> target = Target.from_descriptor(d)
+        >>> target.bits, target.period, dict(target.extra)
+        (12, 9.0, {'lens': 'x10'})
+        """
         if not isinstance(data, Mapping) or not isinstance(data.get("MegarenaPattern"), Mapping):
             raise ValueError('a target descriptor must hold a "MegarenaPattern" object')
         d = dict(data["MegarenaPattern"])
@@ -221,7 +404,20 @@ class Target:
         )
 
     def to_descriptor(self) -> dict[str, Any]:
-        """The JSON descriptor of this target, unknown keys included."""
+        """The JSON descriptor of this target, unknown keys included.
+
+        Returns
+        -------
+        dict
+            ``{"MegarenaPattern": {...}}``, ready for :func:`json.dumps`;
+            :meth:`from_descriptor` reads it back to an equal target (an empty
+            description is written as ``"<n>-bit target"``).
+
+        Examples
+        --------
+        >>> Target(bits=4, period=1.0).to_descriptor()["MegarenaPattern"]
+        {'description': '4-bit target', 'unit': 'µm', 'codeDepth': 4, 'period': 1.0}
+        """
         d: dict[str, Any] = {"description": self.description or f"{self.bits}-bit target"}
         d["unit"] = self.unit
         d["codeDepth"] = self.bits
@@ -240,7 +436,29 @@ class Target:
 
     @classmethod
     def load(cls, path) -> "Target":
-        """Read a JSON descriptor file."""
+        """Read a JSON descriptor file.
+
+        Parameters
+        ----------
+        path : str or path-like
+            A UTF-8 JSON file, as written by :meth:`save`.
+
+        Returns
+        -------
+        Target
+
+        Raises
+        ------
+        ValueError
+            If the file cannot be read, is not JSON, or is not a valid
+            descriptor; the message names the file.
+
+        Examples
+        --------
+        >>> Target(bits=8, period=20.0, description="mask 1").save("t.json")
+        >>> Target.load("t.json").description
+        'mask 1'
+        """
         path = Path(path)
         try:
             text = path.read_text(encoding="utf-8")
@@ -260,5 +478,23 @@ class Target:
             raise ValueError(f"{path}: {exc}") from None
 
     def save(self, path) -> None:
-        """Write the JSON descriptor (atomically)."""
+        """Write the JSON descriptor (atomically).
+
+        Parameters
+        ----------
+        path : str or path-like
+            The file to write.
+
+        Raises
+        ------
+        OSError
+            If the file cannot be written; no partial file is left.
+
+        Examples
+        --------
+        >>> target = Target(bits=12, period=9.0, description="12-bit, 9 µm")
+        >>> target.save("target.json")
+        >>> Target.load("target.json") == target
+        True
+        """
         atomic_write(path, json.dumps(self.to_descriptor(), indent=4, ensure_ascii=False) + "\n")

@@ -23,6 +23,9 @@ MODULES = sorted(["phasepose"] + [m.name for m in pkgutil.walk_packages(phasepos
 DOCUMENTED = [
     "phasepose.sequence",
     "phasepose.target",
+    "phasepose.pose",
+    "phasepose.measurement",
+    "phasepose.allan",
 ]
 
 OPTIONS = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE

@@ -26,7 +26,24 @@ __all__ = ["allan_deviation", "octave_factors"]
 
 
 def octave_factors(n: int) -> np.ndarray:
-    """Averaging factors ``m = 1, 2, 4, ...`` for ``n`` samples (``2 m <= n - 1``)."""
+    """The octave averaging factors for a series of ``n`` samples.
+
+    Parameters
+    ----------
+    n : int
+        Number of samples.
+
+    Returns
+    -------
+    ndarray of int
+        ``m = 1, 2, 4, ...`` up to the largest with ``2 m <= n - 1``; empty
+        for fewer than 3 samples.
+
+    Examples
+    --------
+    >>> octave_factors(100)
+    array([ 1,  2,  4,  8, 16, 32])
+    """
     if n < 3:
         return np.zeros(0, dtype=int)
     top = int(np.floor(np.log2((n - 1) / 2)))
@@ -60,7 +77,28 @@ def allan_deviation(values, *, tau0: float = 1.0, factors=None):
     Raises
     ------
     ValueError
-        If ``values`` is not 1-D or ``tau0`` not positive.
+        If ``values`` is not 1-D, ``tau0`` not positive, or a factor not a
+        positive integer.
+
+    References
+    ----------
+    W. J. Riley, "Handbook of frequency stability analysis", NIST Special
+    Publication 1065 (2008), eq. (7).
+
+    Examples
+    --------
+    White noise of standard deviation 1 gives about ``tau ** -1/2``:
+
+    >>> rng = np.random.default_rng(0)
+    >>> tau, adev, pairs = allan_deviation(rng.normal(0.0, 1.0, 1000), tau0=0.1)
+    >>> tau[:4], adev[:4].round(2), pairs[:4]
+    (array([0.1, 0.2, 0.4, 0.8]), array([0.97, 0.69, 0.49, 0.36]), array([999, 997, 993, 985]))
+
+    A linear drift ``d`` per unit of time rises as ``d tau / sqrt 2``:
+
+    >>> tau, adev, _ = allan_deviation(0.01 * np.arange(100.0))
+    >>> np.allclose(adev, 0.01 * tau / np.sqrt(2))
+    True
     """
     y = np.asarray(values, dtype=np.float64)
     if y.ndim != 1:

@@ -1,4 +1,14 @@
-"""The result of a measurement (SPEC section 3): frozen dataclasses, no numerics."""
+"""The result of a measurement (SPEC section 3): frozen dataclasses, no numerics.
+
+Examples
+--------
+>>> import phasepose
+>>> target = phasepose.Target(bits=6, period=9.0)
+>>> truth = phasepose.Pose(x=300.0, y=200.0, theta=0.3, pixel_size=1.5)
+>>> m = phasepose.Detector(target).measure(phasepose.render(target, truth, (128, 128)))
+>>> m.valid, round(m.x, 3), round(m.y, 3), round(m.theta, 5)
+(True, 300.0, 200.0, 0.3)
+"""
 
 from __future__ import annotations
 
@@ -12,8 +22,25 @@ __all__ = ["Measurement", "Uncertainty", "AxisCode"]
 class Uncertainty:
     """Estimated standard uncertainties (k = 1) for one image.
 
-    ``x`` and ``y`` in the target unit, ``theta`` in rad, ``pixel_size`` in
-    target units per pixel; from the phase-plane fit residuals.
+    Attributes
+    ----------
+    x, y : float
+        Of the position, in the target unit.
+    theta : float
+        Of the angle, rad.
+    pixel_size : float
+        Of the pixel size, target units per pixel.
+
+    Notes
+    -----
+    They come from the residuals of the phase-plane fit (paper Section
+    III-A), or of the dot-profile fit when the detector has one; NaN when
+    not known.
+
+    Examples
+    --------
+    >>> Uncertainty()
+    Uncertainty(x=nan, y=nan, theta=nan, pixel_size=nan)
     """
 
     x: float = math.nan
@@ -43,6 +70,17 @@ class AxisCode:
         Decided bits that differ from the code at that place.
     margin : float or None
         Log-odds (nats) of the best place over the second best.
+
+    References
+    ----------
+    A. N. André et al., IEEE Trans. Instrum. Meas. 70 (2021), Section III-B,
+    doi:10.1109/TIM.2020.3009353.
+
+    Examples
+    --------
+    >>> code = AxisCode("x", bits=(1, 0, -1, 1), coding_ratios=(0.9, 0.1, math.nan, 0.8))
+    >>> code.decided
+    3
     """
 
     axis: str
@@ -55,7 +93,7 @@ class AxisCode:
 
     @property
     def decided(self) -> int:
-        """Number of bits with a usable decision."""
+        """Number of bits with a usable decision (not -1)."""
         return sum(1 for b in self.bits if b >= 0)
 
 
@@ -103,6 +141,31 @@ class Measurement:
     diagnostics : dict
         Figures of merit of each step (peak strength, fit residuals,
         global-cell score and margin, noise scale); not compared.
+
+    See Also
+    --------
+    phasepose.Detector.measure : makes one from an image.
+
+    Examples
+    --------
+    >>> import phasepose
+    >>> target = phasepose.Target(bits=6, period=9.0)
+    >>> truth = phasepose.Pose(x=300.0, y=200.0, theta=0.3, pixel_size=1.5)
+    >>> detector = phasepose.Detector(target)
+    >>> m = detector.measure(phasepose.render(target, truth, (128, 128)))
+    >>> m.found, m.valid, m.reason
+    (True, True, None)
+    >>> abs(m.x - truth.x) < 1e-3 and abs(m.y - truth.y) < 1e-3
+    True
+
+    An image too small to hold enough code bits gives its lattice, not its
+    position, and says why:
+
+    >>> m = detector.measure(phasepose.render(target, truth, (48, 48)))
+    >>> m.found, m.valid, math.isnan(m.x)
+    (True, False, True)
+    >>> print(m.reason)     # doctest: +ELLIPSIS
+    x: 3 code bits read, 7 needed (image too small or too degraded); y: ...
     """
 
     found: bool
@@ -123,7 +186,23 @@ class Measurement:
     diagnostics: dict = field(default_factory=dict, compare=False, repr=False)
 
     def to_dict(self) -> dict:
-        """A JSON-ready dict (NaN becomes None)."""
+        """A JSON-ready dict of the measurement.
+
+        Returns
+        -------
+        dict
+            Every field but ``diagnostics``; ``uncertainty`` and ``bits`` as
+            dicts, tuples as lists, and NaN or infinite numbers as None.
+
+        Examples
+        --------
+        >>> import json
+        >>> d = Measurement(found=False, valid=False, reason="no lattice").to_dict()
+        >>> d["x"], d["reason"], d["uncertainty"]["x"]
+        (None, 'no lattice', None)
+        >>> json.loads(json.dumps(d)) == d
+        True
+        """
 
         def clean(v):
             if isinstance(v, float):

@@ -8,6 +8,13 @@ with ``centre = ((W - 1) / 2, (H - 1) / 2)``, ``u`` the column index, ``v`` the
 row index, ``s`` the pixel size (target unit per pixel), ``R`` the rotation by
 ``theta`` (from ``+u`` towards ``+v``) and ``M = diag(1, -1)`` for a mirrored
 target (seen from its back), the identity otherwise.
+
+Examples
+--------
+>>> from phasepose import Pose
+>>> pose = Pose(x=100.0, y=50.0, theta=0.5, pixel_size=2.0)
+>>> [float(c) for c in pose.to_image(100.0, 50.0, shape=(101, 201))]   # the image centre
+[100.0, 50.0]
 """
 
 from __future__ import annotations
@@ -21,7 +28,26 @@ __all__ = ["Pose", "wrap_angle", "image_centre"]
 
 
 def wrap_angle(theta):
-    """Wrap an angle (rad) into ``(-pi, pi]``."""
+    """Wrap an angle into ``(-pi, pi]``.
+
+    Parameters
+    ----------
+    theta : float or array_like
+        Angle(s), rad.
+
+    Returns
+    -------
+    float or ndarray
+        ``theta`` plus the multiple of ``2 pi`` that brings it into
+        ``(-pi, pi]``; angles already there are returned exactly as given.
+
+    Examples
+    --------
+    >>> wrap_angle(4.0)
+    -2.2831853071795862
+    >>> wrap_angle(-math.pi) == math.pi
+    True
+    """
     t = np.asarray(theta, dtype=float)
     # Angles already in range are returned exactly as given.
     w = np.where((t > -np.pi) & (t <= np.pi), t, np.pi - np.mod(np.pi - t, 2 * np.pi))
@@ -29,7 +55,23 @@ def wrap_angle(theta):
 
 
 def image_centre(shape) -> tuple[float, float]:
-    """``(u, v)`` of the image centre for an array of ``shape = (H, W)``."""
+    """The image centre, the point whose pose is measured.
+
+    Parameters
+    ----------
+    shape : tuple of int
+        ``(H, W, ...)`` of an image array.
+
+    Returns
+    -------
+    (float, float)
+        ``(u, v) = ((W - 1) / 2, (H - 1) / 2)``: column, then row.
+
+    Examples
+    --------
+    >>> image_centre((480, 640))
+    (319.5, 239.5)
+    """
     h, w = shape[:2]
     return (w - 1) / 2.0, (h - 1) / 2.0
 
@@ -48,6 +90,26 @@ class Pose:
         Target units per pixel.
     mirrored : bool
         True when the target is seen from its back (``M = diag(1, -1)``).
+
+    Raises
+    ------
+    ValueError
+        If ``x``, ``y``, ``theta`` or ``pixel_size`` is not a finite number,
+        or the pixel size is not positive.
+
+    Examples
+    --------
+    ``theta`` is wrapped into ``(-pi, pi]``:
+
+    >>> Pose(x=34827.5, y=26760.0, theta=7.0, pixel_size=0.6118)
+    Pose(x=34827.5, y=26760.0, theta=0.7168146928204138, pixel_size=0.6118, mirrored=False)
+
+    A mirrored pose turns the target's y axis the other way in the image:
+
+    >>> [float(c) for c in Pose(0, 0, 0, 1.0).to_image(0.0, 1.0, (3, 3))]
+    [1.0, 2.0]
+    >>> [float(c) for c in Pose(0, 0, 0, 1.0, mirrored=True).to_image(0.0, 1.0, (3, 3))]
+    [1.0, 0.0]
     """
 
     x: float
@@ -69,13 +131,33 @@ class Pose:
 
     @property
     def matrix(self) -> np.ndarray:
-        """The 2x2 matrix ``R(theta) M / s`` taking target offsets to pixel offsets."""
+        """The 2 x 2 matrix ``R(theta) M / s`` taking target offsets to pixel offsets."""
         c, s = math.cos(self.theta), math.sin(self.theta)
         m = -1.0 if self.mirrored else 1.0
         return np.array([[c, -s * m], [s, c * m]]) / self.pixel_size
 
     def to_image(self, X, Y, shape):
-        """Pixel coordinates ``(u, v)`` of target points ``(X, Y)`` in an image of ``shape``."""
+        """Where target points are imaged.
+
+        Parameters
+        ----------
+        X, Y : float or array_like
+            Target coordinates, in the target unit (broadcast together).
+        shape : tuple of int
+            ``(H, W)`` of the image.
+
+        Returns
+        -------
+        u, v : float or ndarray
+            Pixel coordinates: column ``u``, row ``v`` (SPEC section 2).
+
+        Examples
+        --------
+        >>> pose = Pose(x=100.0, y=50.0, theta=0.5, pixel_size=2.0)
+        >>> u, v = pose.to_image([100.0, 102.0], [50.0, 50.0], shape=(101, 201))
+        >>> u.round(4), v.round(4)
+        (array([100.    , 100.8776]), array([50.    , 50.4794]))
+        """
         cu, cv = image_centre(shape)
         a = self.matrix
         dx = np.asarray(X, dtype=float) - self.x
@@ -83,7 +165,27 @@ class Pose:
         return cu + a[0, 0] * dx + a[0, 1] * dy, cv + a[1, 0] * dx + a[1, 1] * dy
 
     def to_target(self, u, v, shape):
-        """Target coordinates ``(X, Y)`` of pixels ``(u, v)`` in an image of ``shape``."""
+        """The target points seen at given pixels; the inverse of :meth:`to_image`.
+
+        Parameters
+        ----------
+        u, v : float or array_like
+            Pixel coordinates: column, row (broadcast together).
+        shape : tuple of int
+            ``(H, W)`` of the image.
+
+        Returns
+        -------
+        X, Y : float or ndarray
+            Target coordinates, in the target unit.
+
+        Examples
+        --------
+        >>> pose = Pose(x=100.0, y=50.0, theta=0.5, pixel_size=2.0)
+        >>> X, Y = pose.to_target(*pose.to_image(102.0, 47.0, (101, 201)), (101, 201))
+        >>> round(float(X), 9), round(float(Y), 9)
+        (102.0, 47.0)
+        """
         cu, cv = image_centre(shape)
         b = np.linalg.inv(self.matrix)
         du = np.asarray(u, dtype=float) - cu
@@ -91,5 +193,17 @@ class Pose:
         return self.x + b[0, 0] * du + b[0, 1] * dv, self.y + b[1, 0] * du + b[1, 1] * dv
 
     def to_dict(self) -> dict:
+        """The pose as a JSON-ready dict.
+
+        Returns
+        -------
+        dict
+            ``x``, ``y``, ``theta``, ``pixel_size`` and ``mirrored``.
+
+        Examples
+        --------
+        >>> Pose(x=100.0, y=50.0, theta=0.5, pixel_size=2.0).to_dict()
+        {'x': 100.0, 'y': 50.0, 'theta': 0.5, 'pixel_size': 2.0, 'mirrored': False}
+        """
         return {"x": self.x, "y": self.y, "theta": self.theta,
                 "pixel_size": self.pixel_size, "mirrored": self.mirrored}

@@ -26,6 +26,8 @@ DOCUMENTED = [
     "phasepose.pose",
     "phasepose.measurement",
     "phasepose.allan",
+    "phasepose.model",
+    "phasepose.simulator",
 ]
 
 OPTIONS = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE

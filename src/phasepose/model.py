@@ -4,6 +4,15 @@
 sections 1 and 2).  It is core code: the detector's bias refinement measures
 it, and the camera simulator (:mod:`phasepose.simulator`) adds the camera's
 degradations to it.
+
+Examples
+--------
+>>> from phasepose import Pose, Target
+>>> from phasepose.model import coverage
+>>> c = coverage(Target(bits=6, period=9.0), Pose(x=300, y=200, theta=0.3, pixel_size=1.5),
+...              (64, 64))
+>>> c.shape, c.dtype, bool(c.min() >= 0 and c.max() <= 1)
+((64, 64), dtype('float64'), True)
 """
 
 from __future__ import annotations
@@ -25,7 +34,32 @@ _TILE = 64
 _CHUNK = 1 << 17
 
 def check_shape(shape) -> tuple[int, int]:
-    """``(H, W)`` as two positive ints, or a ValueError naming the bad size."""
+    """Check an image size.
+
+    Parameters
+    ----------
+    shape : tuple of 2 int
+        ``(H, W)``, in pixels.
+
+    Returns
+    -------
+    (int, int)
+        ``(H, W)`` as Python ints.
+
+    Raises
+    ------
+    ValueError
+        If ``shape`` is not two positive integers; the message names it.
+
+    Examples
+    --------
+    >>> check_shape((480, 640))
+    (480, 640)
+    >>> check_shape((0, 3))
+    Traceback (most recent call last):
+    ...
+    ValueError: image size must be two positive integers (height, width), got (0, 3)
+    """
     message = f"image size must be two positive integers (height, width), got {shape!r}"
     try:
         h, w = shape
@@ -64,6 +98,12 @@ def coverage(target: Target, pose: Pose, shape) -> np.ndarray:
         ``(u, v)`` (column ``u``, row ``v``): 1 inside a dot, 0 on the
         background, the exact covered fraction on a dot's edge.
 
+    Raises
+    ------
+    ValueError
+        If ``target`` is not a :class:`~phasepose.Target`, ``pose`` not a
+        :class:`~phasepose.Pose`, or ``shape`` not two positive integers.
+
     Notes
     -----
     A dot is the square of side ``target.dot_size`` centred at ``(c p, r p)``
@@ -91,6 +131,26 @@ def coverage(target: Target, pose: Pose, shape) -> np.ndarray:
     Dots much larger than a pixel are cut into tiles; there the error grows
     like the ulp of the dot's corner coordinates (about 1e-11 for a dot of
     10 000 pixels).
+
+    Examples
+    --------
+    Dot ``(1, 1)`` of a 9 µm lattice, 4.5 µm wide, at the centre of a 5 x 5
+    image of 1 µm pixels: its edges cut the outer pixels at a quarter, so
+    they are three quarters covered, and the corners nine sixteenths:
+
+    >>> target = Target(bits=6, period=9.0)
+    >>> coverage(target, Pose(x=9.0, y=9.0, theta=0.0, pixel_size=1.0), (5, 5))
+    array([[0.5625, 0.75  , 0.75  , 0.75  , 0.5625],
+           [0.75  , 1.    , 1.    , 1.    , 0.75  ],
+           [0.75  , 1.    , 1.    , 1.    , 0.75  ],
+           [0.75  , 1.    , 1.    , 1.    , 0.75  ],
+           [0.5625, 0.75  , 0.75  , 0.75  , 0.5625]])
+
+    The covered area is the dot's, ``4.5 ** 2``, wherever the dot falls:
+
+    >>> c = coverage(target, Pose(x=9.3, y=8.9, theta=0.4, pixel_size=1.0), (9, 9))
+    >>> round(float(c.sum()), 12)
+    20.25
     """
     check_target_pose(target, pose)
     h, w = check_shape(shape)

@@ -22,6 +22,16 @@ References
 A. N. André, P. Sandoz, B. Mauzé, M. Jacquot, G. J. Laurent, "Robust
 phase-based decoding for absolute (X, Y, Θ) positioning by vision", IEEE Trans.
 Instrum. Meas. 70 (2021), Section IV, doi:10.1109/TIM.2020.3009353.
+
+Examples
+--------
+>>> from phasepose import Degradations, Pose, Target, render
+>>> camera = Degradations(blur_sigma=1.0, black=200, white=3500, bit_depth=12,
+...                       shot_noise=True, read_noise=2.0)
+>>> image = render(Target(bits=6, period=9.0), Pose(300, 200, 0.3, 1.5), (128, 128), camera,
+...                seed=1)
+>>> image.dtype, image.shape
+(dtype('uint16'), (128, 128))
 """
 
 from __future__ import annotations
@@ -149,6 +159,29 @@ class Degradations:
     ------
     ValueError
         If a parameter is out of its range; the message names it.
+
+    References
+    ----------
+    A. N. André et al., IEEE Trans. Instrum. Meas. 70 (2021), Section IV
+    (B: low light, C: defocus, D: noise and illumination, E: occlusion),
+    doi:10.1109/TIM.2020.3009353.
+
+    Examples
+    --------
+    The camera of the paper's Table I, and the same with a third of the image
+    hidden:
+
+    >>> nominal = Degradations(black=0, white=3754, bit_depth=12, shot_noise=True,
+    ...                        read_noise=1.0)
+    >>> nominal.white_level, nominal.full_well
+    (3754.0, 10000.0)
+    >>> from dataclasses import replace
+    >>> replace(nominal, occlusion=0.3).occlusion
+    0.3
+    >>> Degradations(bit_depth=9)
+    Traceback (most recent call last):
+    ...
+    ValueError: bit_depth must be one of 8, 10, 12, 16, got 9
     """
 
     blur_sigma: float = 0.0
@@ -224,6 +257,14 @@ class RenderMasks:
         Fraction of each pixel covered by dust specks (before the blur).
     illumination : ndarray of float, shape (H, W)
         The illumination field, 1 where uniform.
+
+    Examples
+    --------
+    >>> from phasepose import Pose, Target
+    >>> _, masks = render(Target(bits=6, period=9.0), Pose(300, 200, 0.3, 1.5), (128, 128),
+    ...                   Degradations(occlusion=0.2), seed=1, return_masks=True)
+    >>> 0.2 <= masks.occluded_fraction < 0.25     # at least what was asked
+    True
     """
 
     occlusion: np.ndarray
@@ -256,6 +297,12 @@ def occlusion_mask(shape, fraction: float, *, radius=(20.0, 75.0), seed=None) ->
     ndarray of bool, shape (H, W)
         True on the pixels whose centre lies in a disc.
 
+    Raises
+    ------
+    ValueError
+        If ``shape`` is not two positive integers, ``fraction`` not in
+        ``[0, 1]``, or ``radius`` not two numbers ``0 < min <= max``.
+
     Notes
     -----
     Discs of random radius and centre (uniform over the image) are added one
@@ -264,6 +311,18 @@ def occlusion_mask(shape, fraction: float, *, radius=(20.0, 75.0), seed=None) ->
     given seed the discs come in the same order whatever ``fraction``: a
     larger fraction extends the mask of a smaller one, which gives the
     paper's progressive occlusion.
+
+    References
+    ----------
+    A. N. André et al., IEEE Trans. Instrum. Meas. 70 (2021), Section IV-E,
+    doi:10.1109/TIM.2020.3009353.
+
+    Examples
+    --------
+    >>> small = occlusion_mask((100, 100), 0.3, seed=0)
+    >>> large = occlusion_mask((100, 100), 0.5, seed=0)
+    >>> bool(small.mean() >= 0.3), bool((small & ~large).any())   # nested masks
+    (True, False)
     """
     h, w = check_shape(shape)
     fraction = _fraction("occlusion fraction", fraction)
@@ -433,6 +492,13 @@ def render(target: Target, pose: Pose, shape, degradations: Degradations | None 
     masks : RenderMasks
         Only when ``return_masks`` is true.
 
+    Raises
+    ------
+    ValueError
+        If ``target``, ``pose`` or ``degradations`` is not of its type,
+        ``shape`` is not two positive integers, or ``seed`` is not a
+        non-negative integer, a SeedSequence or None.
+
     Notes
     -----
     With degradations, the grey level of a pixel before noise is
@@ -447,6 +513,32 @@ def render(target: Target, pose: Pose, shape, degradations: Degradations | None 
     :class:`Degradations`), read noise (Gaussian, grey levels), rounding and
     clipping.  With a blur, the coverage is rendered with a margin around the
     image, so that the blur near the image edges sees the target beyond them.
+
+    References
+    ----------
+    A. N. André et al., IEEE Trans. Instrum. Meas. 70 (2021), Section IV,
+    doi:10.1109/TIM.2020.3009353.
+
+    Examples
+    --------
+    Render a known pose and measure it back:
+
+    >>> from phasepose import Detector, Pose, Target
+    >>> target = Target(bits=6, period=9.0)
+    >>> truth = Pose(x=300.0, y=200.0, theta=0.3, pixel_size=1.5)
+    >>> camera = Degradations(blur_sigma=1.0, black=200, white=3500, bit_depth=12,
+    ...                       shot_noise=True, read_noise=2.0)
+    >>> image = render(target, truth, (128, 128), camera, seed=1)
+    >>> image.dtype, int(image.max()) <= 4095
+    (dtype('uint16'), True)
+    >>> m = Detector(target).measure(image)
+    >>> m.valid, abs(m.x - truth.x) < 0.05, abs(m.y - truth.y) < 0.05
+    (True, True, True)
+
+    The same seed gives the same image:
+
+    >>> bool((render(target, truth, (128, 128), camera, seed=1) == image).all())
+    True
     """
     if degradations is None:
         image = coverage(target, pose, shape)

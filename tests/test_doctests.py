@@ -28,6 +28,7 @@ DOCUMENTED = [
     "phasepose.allan",
     "phasepose.model",
     "phasepose.simulator",
+    "phasepose.exports",
 ]
 
 OPTIONS = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE

@@ -17,6 +17,14 @@ a file of a few hundred kilobytes; see :func:`layout_library`.
 
 Every file is written through a temporary file in the destination folder and a
 rename, so a failure never leaves a partial file behind.
+
+Examples
+--------
+>>> from phasepose import Target, export
+>>> target = Target(bits=8, period=20.0, unit="µm")
+>>> export(target, "region.svg", region=(1000.0, 2000.0, 600.0, 600.0))
+>>> open("region.svg").read().count("<rect")      # the background and 602 dots
+603
 """
 
 from __future__ import annotations
@@ -86,12 +94,23 @@ def dot_count(target: Target, region=None) -> int:
     int
         Number of present dots among lines ``r0..r1`` and columns ``c0..c1``.
 
+    Raises
+    ------
+    ValueError
+        If ``target`` is not a Target or the region holds no dot.
+
     Notes
     -----
     Dot ``(r, c)`` is present iff ``s[r] = s[c] = 1`` and not
     ``r % 3 = c % 3 = 0``; every corner line (``r % 3 = 0``) has ``s[r] = 1``, so
     the count is ``R C - R3 C3``, with ``R`` (``C``) the rows (columns) of the
     region with ``s = 1`` and ``R3`` (``C3``) those that are multiples of 3.
+
+    Examples
+    --------
+    >>> target = Target(bits=8, period=20.0)
+    >>> dot_count(target), dot_count(target, (1000.0, 2000.0, 100.0, 60.0))
+    (365637, 16)
     """
     r0, r1, c0, c1 = _lines(target, region)
     s = target.line_sequence
@@ -122,6 +141,28 @@ def dot_image(target: Target, region=None) -> np.ndarray:
     ndarray of uint8, shape (2 (r1 - r0) + 1, 2 (c1 - c0) + 1)
         255 at pixel ``(2 (r - r0), 2 (c - c0))`` for every present dot
         ``(r, c)``, 0 elsewhere (SPEC section 4).
+
+    Raises
+    ------
+    ValueError
+        If the region holds no dot, or the raster would exceed
+        :data:`MAX_PNG_PIXELS`.
+
+    Examples
+    --------
+    The first 5 x 5 lines of a target: line and column 0 are reference lines
+    without their corner dot, line and column 1 carry code bit 0 (a 1):
+
+    >>> dot_image(Target(bits=4, period=1.0), (0, 0, 4, 4)) // 255
+    array([[0, 0, 1, 0, 1, 0, 0, 0, 1],
+           [0, 0, 0, 0, 0, 0, 0, 0, 0],
+           [1, 0, 1, 0, 1, 0, 1, 0, 1],
+           [0, 0, 0, 0, 0, 0, 0, 0, 0],
+           [1, 0, 1, 0, 1, 0, 1, 0, 1],
+           [0, 0, 0, 0, 0, 0, 0, 0, 0],
+           [0, 0, 1, 0, 1, 0, 0, 0, 1],
+           [0, 0, 0, 0, 0, 0, 0, 0, 0],
+           [1, 0, 1, 0, 1, 0, 1, 0, 1]], dtype=uint8)
     """
     r0, r1, c0, c1 = _lines(target, region)
     shape = (2 * (r1 - r0) + 1, 2 * (c1 - c0) + 1)
@@ -175,6 +216,19 @@ def svg_text(target: Target, region=None) -> str:
         covers ``[c0 p - m, c1 p + m] x [r0 p - m, r1 p + m]`` with
         ``m = max(p / 4, dot_size / 2)``; the dots are the ``<rect>`` elements
         of the group ``id="dots"``.
+
+    Raises
+    ------
+    ValueError
+        If the region holds no dot, or more than :data:`MAX_SVG_DOTS`.
+
+    Examples
+    --------
+    >>> svg = svg_text(Target(bits=8, period=20.0), (1000.0, 2000.0, 100.0, 60.0))
+    >>> svg.count("<rect") - 1                   # the dots, without the background
+    16
+    >>> print(svg.splitlines()[2].strip())
+    width="0.11mm" height="0.07mm"
     """
     r0, r1, c0, c1 = _lines(target, region)
     count = dot_count(target, region)
@@ -246,6 +300,12 @@ def layout_library(target: Target, region=None):
         region as its region of interest) as a text label on layer 0, at the
         centre of the region's first dot.
 
+    Raises
+    ------
+    ValueError
+        If gdstk (the ``layout`` extra) is not installed, the region holds no
+        dot, or the layout reaches beyond the 32-bit coordinates of GDSII.
+
     Notes
     -----
     The dots of the 3 x 3 coding cell ``(i, j)`` (lines ``3i..3i+2``, columns
@@ -266,6 +326,12 @@ def layout_library(target: Target, region=None):
     9 µm period, 1 µm for a 1 mm period.  When no power down to a millionth of
     that is exact, it is the finest one that keeps the coordinates within the 32
     bits of GDSII.
+
+    Examples
+    --------
+    >>> library = layout_library(Target(bits=4, period=1.0))   # needs the layout extra
+    >>> sorted(cell.name for cell in library.cells)
+    ['CELL_00', 'CELL_01', 'CELL_10', 'CELL_11', 'PHASEPOSE_4BIT', 'ROW_0', 'ROW_1']
     """
     gdstk = _require_gdstk()
     r0, r1, c0, c1 = _lines(target, region)
@@ -433,6 +499,18 @@ def export(target: Target, path, region=None) -> None:
     -----
     The file is written to a temporary file in the same folder and renamed, so
     it is either complete or not there at all.
+
+    Examples
+    --------
+    >>> target = Target(bits=8, period=20.0, unit="µm")
+    >>> export(target, "target.json")
+    >>> export(target, "region.png", region=(1000.0, 2000.0, 600.0, 600.0))
+    >>> Target.load("target.json") == target.with_(description="8-bit target")
+    True
+    >>> export(target, "target.bmp")
+    Traceback (most recent call last):
+    ...
+    ValueError: cannot export to target.bmp: unknown extension '.bmp', use one of .json, ...
     """
     path = Path(os.fspath(path))
     ext = path.suffix.lower()

@@ -238,8 +238,8 @@ def _cumulative_area(x: np.ndarray, y: np.ndarray, n: int) -> np.ndarray:
     ``x >= 0`` and cancels in the 2-D finite difference anyway.
     See the Notes of :func:`coverage`.  The polygons are the last axis of
     every array: numpy's inner loops then run over the N polygons of a chunk,
-    not over the few corners of a patch (the coverage takes a quarter less
-    time, ``docs/SIMULATOR.md``).
+    not over the few corners of a patch, which is faster (measured in
+    ``docs/SIMULATOR.md``, section Speed).
     """
     x, y = np.ascontiguousarray(x.T), np.ascontiguousarray(y.T)  # (E, N)
     x1 = np.roll(x, -1, axis=0)

@@ -29,6 +29,8 @@ DOCUMENTED = [
     "phasepose.model",
     "phasepose.simulator",
     "phasepose.exports",
+    "phasepose.crb",
+    "phasepose.phase",
 ]
 
 OPTIONS = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE

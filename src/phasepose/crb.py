@@ -29,6 +29,15 @@ References
 ----------
 S. M. Kay, *Fundamentals of Statistical Signal Processing: Estimation Theory*,
 Prentice Hall (1993), eq. (3.31).
+
+Examples
+--------
+>>> from phasepose import Degradations, Pose, Target
+>>> from phasepose.crb import pose_crb
+>>> camera = Degradations(black=0, white=3754, bit_depth=12, shot_noise=True, read_noise=1.0)
+>>> bound = pose_crb(Target(bits=6, period=9.0), Pose(300, 200, 0.3, 1.5), (64, 64), camera)
+>>> f"{bound.x_px:.2g} px, {bound.theta:.2g} rad"
+'0.00026 px, 9.9e-06 rad'
 """
 
 from __future__ import annotations
@@ -76,6 +85,17 @@ class CramerRaoBound:
         for ``x``, ``y`` and ``pixel_size``, rad, grey levels).
     covariance : ndarray (n, n)
         Its inverse, the bound on the covariance of the parameters.
+
+    Examples
+    --------
+    >>> camera = Degradations(black=0, white=3754, bit_depth=12, shot_noise=True,
+    ...                       read_noise=1.0)
+    >>> bound = pose_crb(Target(bits=6, period=9.0), Pose(300, 200, 0.3, 1.5), (64, 64),
+    ...                  camera)
+    >>> bound.parameters
+    ('x', 'y', 'theta', 'pixel_size', 'black', 'white')
+    >>> bound.bound("x") == bound.x
+    True
     """
 
     x_px: float
@@ -88,7 +108,33 @@ class CramerRaoBound:
     covariance: np.ndarray
 
     def bound(self, name: str) -> float:
-        """Bound (standard deviation) on the parameter ``name``."""
+        """Bound (standard deviation) on one estimated parameter.
+
+        Parameters
+        ----------
+        name : str
+            One of :attr:`parameters`.
+
+        Returns
+        -------
+        float
+            ``sqrt(covariance[i, i])``, in the unit of the parameter.
+
+        Raises
+        ------
+        ValueError
+            If ``name`` is not an estimated parameter.
+
+        Examples
+        --------
+        >>> camera = Degradations(black=0, white=3754, bit_depth=12, shot_noise=True)
+        >>> bound = pose_crb(Target(bits=6, period=9.0), Pose(300, 200, 0.3, 1.5), (64, 64),
+        ...                  camera, nuisance=())
+        >>> bound.bound("pixel_size")
+        Traceback (most recent call last):
+        ...
+        ValueError: 'pixel_size' is not one of the estimated parameters x, y, theta
+        """
         if name not in self.parameters:
             raise ValueError(f"{name!r} is not one of the estimated parameters "
                              f"{', '.join(self.parameters)}")
@@ -136,6 +182,32 @@ def pose_crb(target: Target, pose: Pose, shape, degradations: Degradations, *,
     differences of :func:`~phasepose.model.coverage` (two renderings per
     parameter); those with respect to ``black`` and ``white`` are exact
     (``1 - c`` and ``c``).
+
+    References
+    ----------
+    S. M. Kay, *Fundamentals of Statistical Signal Processing: Estimation
+    Theory*, Prentice Hall (1993), eq. (3.31).  The detector's resolution
+    that this bound is compared with is that of the paper's Table I: A. N.
+    André et al., IEEE Trans. Instrum. Meas. 70 (2021), Section IV-A,
+    doi:10.1109/TIM.2020.3009353.
+
+    Examples
+    --------
+    An estimator that knew the pixel size and the grey levels could do no
+    worse than one that must estimate them too:
+
+    >>> target = Target(bits=6, period=9.0)
+    >>> pose = Pose(x=300.0, y=200.0, theta=0.3, pixel_size=1.5)
+    >>> camera = Degradations(black=0, white=3754, bit_depth=12, shot_noise=True,
+    ...                       read_noise=1.0)
+    >>> full = pose_crb(target, pose, (64, 64), camera)
+    >>> known = pose_crb(target, pose, (64, 64), camera, nuisance=())
+    >>> bool(known.x_px <= full.x_px)
+    True
+    >>> pose_crb(target, pose, (64, 64), Degradations(blur_sigma=1.0, read_noise=1.0))
+    Traceback (most recent call last):
+    ...
+    ValueError: the bound's image model has no blur_sigma: set them to 0
     """
     if not isinstance(degradations, Degradations):
         raise ValueError("degradations must be a phasepose.simulator.Degradations, "

@@ -18,6 +18,30 @@ Two departures from the paper, both for speed and robustness:
   of the image count little, and samples whose phase disagrees with the plane
   by far more than their noise (occlusion edges, dust) are down-weighted by a
   biweight (iteratively reweighted least squares).
+
+References
+----------
+A. N. André, P. Sandoz, B. Mauzé, M. Jacquot, G. J. Laurent, "Robust
+phase-based decoding for absolute (X, Y, Θ) positioning by vision", IEEE Trans.
+Instrum. Meas. 70 (2021), Section III-A, doi:10.1109/TIM.2020.3009353.
+
+Examples
+--------
+The whole step on an image of a 9 µm lattice seen at 1.5 µm per pixel:
+
+>>> import numpy as np
+>>> import phasepose
+>>> from phasepose import phase
+>>> target = phasepose.Target(bits=6, period=9.0)
+>>> truth = phasepose.Pose(x=300.0, y=200.0, theta=0.3, pixel_size=1.5)
+>>> image = phasepose.render(target, truth, (128, 128))
+>>> spec = phase.spectrum(phase.prepare(image)[0])
+>>> peaks = phase.find_lattice_peaks(spec, image.shape)
+>>> lobes = [phase.lobe(spec, image.shape, f, float(np.hypot(*f)) / 3)
+...          for f in (peaks.f1, peaks.f2)]
+>>> planes = phase.fit_phase_planes(lobes)
+>>> [round(p.period, 2) for p in planes]                   # pixels: 9 / 1.5
+[6.0, 6.0]
 """
 
 from __future__ import annotations
@@ -85,6 +109,22 @@ class PhasePlane:
         Coefficients (rad) of ``x^2, x y, y^2, x^3, x^2 y, x y^2, y^3``.
     half_size : tuple of float
         ``(su, sv)`` in pixels.
+
+    References
+    ----------
+    A. N. André et al., IEEE Trans. Instrum. Meas. 70 (2021), Section III-A
+    and Fig. 2.d, doi:10.1109/TIM.2020.3009353.
+
+    Examples
+    --------
+    A plane of period 6 pixels along ``u``:
+
+    >>> plane = PhasePlane(a=2 * math.pi / 6, b=0.0, c=0.5, cov=np.zeros((3, 3)), rms=0.0,
+    ...                    amplitude=1.0, samples=100)
+    >>> plane.period, float(plane(3.0, 0.0) - plane(0.0, 0.0)) == math.pi
+    (6.0, True)
+    >>> plane.frequency.round(4)
+    array([0.1667, 0.    ])
     """
 
     a: float
@@ -109,7 +149,7 @@ class PhasePlane:
         return 2 * np.pi / math.hypot(self.a, self.b)
 
     def __call__(self, du, dv):
-        """The unwrapped phase at offsets ``(du, dv)`` from the image centre."""
+        """The unwrapped phase (rad) at pixel offsets ``(du, dv)`` from the image centre."""
         lin = self.a * du + self.b * dv
         out = lin + self.c
         if self.radial:
@@ -123,16 +163,43 @@ class PhasePlane:
         return out
 
     def distortion_bound(self) -> float:
-        """Bound (rad) of ``|D|``, the departure from the plane, over the image."""
+        """Bound of ``|D|``, the departure from the plane, over the image.
+
+        Returns
+        -------
+        float
+            An upper bound (rad) of ``|D(du, dv)|`` over the image.
+
+        Examples
+        --------
+        >>> plane = PhasePlane(a=1.0, b=0.0, c=0.0, cov=np.zeros((3, 3)), rms=0.0,
+        ...                    amplitude=1.0, samples=100, half_size=(64.0, 64.0))
+        >>> plane.distortion_bound(), replace(plane, radial=1e-3).distortion_bound()
+        (0.0, 0.064)
+        """
         su, sv = self.half_size
         return abs(self.radial) * (abs(self.a) * su + abs(self.b) * sv) \
             + float(sum(abs(h) for h in self.higher))
 
     def distortion_slope(self) -> float:
-        """Bound (rad / pixel) of the gradient of ``D`` over the image.
+        """Bound of the gradient of ``D`` over the image.
 
+        Returns
+        -------
+        float
+            An upper bound (rad / pixel) of the gradient's norm.
+
+        Notes
+        -----
         Radial: ``k (g r^2 + 2 (g . d) d) / R^2``, at most ``3 |k| |(a, b)|``;
         each higher term: ``(i + j) |h| / min(su, sv)``.
+
+        Examples
+        --------
+        >>> plane = PhasePlane(a=1.0, b=0.0, c=0.0, cov=np.zeros((3, 3)), rms=0.0,
+        ...                    amplitude=1.0, samples=100, radial=1e-3)
+        >>> round(plane.distortion_slope(), 12)
+        0.003
         """
         su, sv = self.half_size
         higher = sum((i + j) * abs(h) for h, (i, j) in zip(self.higher, _HIGHER_TERMS,
@@ -140,13 +207,35 @@ class PhasePlane:
         return 3 * abs(self.radial) * math.hypot(self.a, self.b) + higher / min(su, sv)
 
     def mean_gradient(self, fraction: float = 0.5) -> np.ndarray:
-        """Mean phase gradient (rad / pixel) over the central ``fraction`` of the image.
+        """Mean phase gradient over the central part of the image.
 
+        Parameters
+        ----------
+        fraction : float
+            Side of the central region, as a fraction of each image side.
+
+        Returns
+        -------
+        ndarray (2,)
+            The mean of the local gradient, rad / pixel, along ``u`` and ``v``.
+
+        Notes
+        -----
         For a plane it is ``(a, b)``.  With distortion terms it is the mean
         local gradient over the central region, which is how the published
         reference implementation defines the pixel size and angle (it fits
         a plane to the central half of the image only); here all the image
         took part in the fit.
+
+        Examples
+        --------
+        >>> plane = PhasePlane(a=1.0, b=0.5, c=0.0, cov=np.zeros((3, 3)), rms=0.0,
+        ...                    amplitude=1.0, samples=100)
+        >>> plane.mean_gradient()
+        array([1. , 0.5])
+        >>> bent = replace(plane, radial=0.01, half_size=(64.0, 64.0))
+        >>> bool(bent.mean_gradient()[0] > 1.0)        # barrel or pincushion
+        True
         """
         su, sv = self.half_size
         ga, gb = self.a, self.b
@@ -174,9 +263,26 @@ _HIGHER_TERMS = ((2, 0), (1, 1), (0, 2), (3, 0), (2, 1), (1, 2), (0, 3))
 class LatticePeaks:
     """The two fundamental peaks of the lattice, in cycles per pixel ``(fu, fv)``.
 
-    ``f2`` is ``f1`` turned by about +90 degrees (then taken with ``fu >= 0``).
-    ``strength`` is the mean amplitude of the two peaks over the median
-    spectral amplitude around them, a signal-to-clutter ratio.
+    Attributes
+    ----------
+    f1, f2 : ndarray (2,)
+        The two fundamental frequencies, cycles per pixel; ``f2`` is ``f1``
+        turned by about 90 degrees, both taken with ``fu >= 0``.
+    strength : float
+        The mean amplitude of the two peaks over the median spectral
+        amplitude around them, a signal-to-clutter ratio.
+
+    Examples
+    --------
+    >>> import phasepose
+    >>> target = phasepose.Target(bits=6, period=9.0)
+    >>> truth = phasepose.Pose(x=300.0, y=200.0, theta=0.3, pixel_size=1.5)  # 6 px per period
+    >>> image = phasepose.render(target, truth, (128, 128))
+    >>> peaks = find_lattice_peaks(spectrum(prepare(image)[0]), image.shape)
+    >>> [round(1 / float(np.hypot(*f)), 1) for f in (peaks.f1, peaks.f2)]  # periods, pixels
+    [6.0, 6.0]
+    >>> bool(peaks.strength > 10)
+    True
     """
 
     f1: np.ndarray
@@ -205,10 +311,31 @@ def _taper_value(x, n, fraction):
 def prepare(image: np.ndarray, taper: float = TAPER) -> tuple[np.ndarray, float]:
     """Centre the image on its mean and taper its borders.
 
-    A Tukey taper over ``taper`` of each side removes the border
-    discontinuity that a circular FFT would otherwise spread along the axes
-    and wrap into the lobes.  Returns the float32 array and the mean level.
-    Integer grey levels are read as they are: one pass converts and centres.
+    Parameters
+    ----------
+    image : ndarray (H, W)
+        Grey levels, of any integer or float type.
+    taper : float
+        Fraction of each side over which the image is tapered.
+
+    Returns
+    -------
+    prepared : ndarray of float32 (H, W)
+        ``image - mean``, times a Tukey window over ``taper`` of each side.
+    mean : float
+        The mean grey level.
+
+    Notes
+    -----
+    The taper removes the border discontinuity that a circular FFT would
+    otherwise spread along the axes and wrap into the lobes.  Integer grey
+    levels are read as they are: one pass converts and centres.
+
+    Examples
+    --------
+    >>> prepared, mean = prepare(np.full((64, 64), 7, dtype=np.uint16))
+    >>> prepared.dtype, mean, float(abs(prepared).max())
+    (dtype('float32'), 7.0, 0.0)
     """
     img = np.asarray(image)
     if img.dtype.kind not in "iu":
@@ -239,7 +366,25 @@ def _taper(n: int, fraction: float) -> np.ndarray:
 
 
 def spectrum(prepared: np.ndarray, workers: int | None = None) -> np.ndarray:
-    """Real FFT of a prepared image (rows: all frequencies; columns: ``fu >= 0``)."""
+    """Real FFT of a prepared image.
+
+    Parameters
+    ----------
+    prepared : ndarray (H, W)
+        The output of :func:`prepare`.
+    workers : int, optional
+        Threads of :func:`scipy.fft.rfft2`.
+
+    Returns
+    -------
+    ndarray of complex, shape (H, W // 2 + 1)
+        Rows: every frequency ``fv``; columns: ``fu >= 0``.
+
+    Examples
+    --------
+    >>> spectrum(prepare(np.zeros((128, 100)))[0]).shape
+    (128, 51)
+    """
     return sfft.rfft2(prepared, workers=workers)
 
 
@@ -261,7 +406,8 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     Returns
     -------
     LatticePeaks or None
-        None when no lattice is found.
+        None when no lattice is found.  A found pair may still be clutter:
+        its ``strength`` tells (the detector sets the threshold).
 
     Notes
     -----
@@ -283,6 +429,23 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     blocks of ``b x b`` bins (``b = min(H, W) // 256``): a lobe is a few
     bins wide, so none is lost, and the peak is then refined at full
     resolution.
+
+    References
+    ----------
+    A. N. André et al., IEEE Trans. Instrum. Meas. 70 (2021), Section III-A,
+    doi:10.1109/TIM.2020.3009353.
+
+    Examples
+    --------
+    >>> import phasepose
+    >>> target = phasepose.Target(bits=6, period=9.0)
+    >>> truth = phasepose.Pose(x=300.0, y=200.0, theta=0.3, pixel_size=1.5)  # 6 px per period
+    >>> image = phasepose.render(target, truth, (128, 128))
+    >>> peaks = find_lattice_peaks(spectrum(prepare(image)[0]), image.shape)
+    >>> round(1 / float(np.hypot(*peaks.f1)), 1)              # the period, pixels
+    6.0
+    >>> round(float(np.arctan2(peaks.f1[1], peaks.f1[0])), 1)  # the angle, rad
+    0.3
     """
     h, w = shape
     grid = _search_grid(h, w, spec.shape[1], min_period, max_period)
@@ -539,6 +702,30 @@ def lobe(spec: np.ndarray, shape, f: np.ndarray, sigma_f: float, *,
          dot_fraction: float | None = 0.5, cut: float = 3.5) -> Lobe:
     """Gaussian band-pass of the lobe at ``f`` (cycles/pixel), on a coarse grid.
 
+    Parameters
+    ----------
+    spec : ndarray
+        Real FFT of the prepared image (:func:`spectrum`).
+    shape : tuple of int
+        Image shape ``(H, W)``.
+    f : array_like (2,)
+        Centre of the band, ``(fu, fv)`` in cycles per pixel.
+    sigma_f : float
+        Standard deviation of the Gaussian filter, cycles per pixel.
+    dot_fraction : float or None
+        Dot side over period, to divide by a dot's transfer (see Notes);
+        None for the plain Gaussian.
+    cut : float
+        Where the filter is cut, in ``sigma_f``.
+
+    Returns
+    -------
+    Lobe
+        The band-passed image, demodulated by the integer carrier nearest
+        ``f``, on a grid of about ``2 cut sigma_f`` times the image size.
+
+    Notes
+    -----
     The filter ``exp(-|k - f|^2 / (2 sigma_f^2))`` is cut at ``cut`` sigma;
     the cut box is shifted to base band and inverse-transformed at its own
     size, which samples the band-passed image on a grid of step ``W / Mu``
@@ -551,6 +738,23 @@ def lobe(spec: np.ndarray, shape, f: np.ndarray, sigma_f: float, *,
     the lobe's amplitude but not its phase, and the phase is linear to
     within the unknown blur's tilt of the band; without it the code biases
     the fitted phase by up to about 1e-3 pixel.
+
+    References
+    ----------
+    A. N. André et al., IEEE Trans. Instrum. Meas. 70 (2021), Section III-A
+    (the band-pass of each fundamental lobe), doi:10.1109/TIM.2020.3009353.
+
+    Examples
+    --------
+    >>> import phasepose
+    >>> target = phasepose.Target(bits=6, period=9.0)
+    >>> truth = phasepose.Pose(x=300.0, y=200.0, theta=0.3, pixel_size=1.5)  # 6 px per period
+    >>> image = phasepose.render(target, truth, (128, 128))
+    >>> spec = spectrum(prepare(image)[0])
+    >>> peaks = find_lattice_peaks(spec, image.shape)
+    >>> lb = lobe(spec, image.shape, peaks.f1, float(np.hypot(*peaks.f1)) / 3)
+    >>> lb.field.shape, lb.with_carrier().shape             # a coarse grid
+    ((54, 54), (54, 54))
     """
     h, w = shape
     if f[0] < 0:  # the half-spectrum holds fu >= 0; the lobe at -f is the same
@@ -619,6 +823,19 @@ def _transfer(fu, fv, f, dot_fraction):
 def start_gradient(lb: Lobe) -> tuple[float, float]:
     """Phase gradient (rad/pixel) of a lobe from its neighbouring samples.
 
+    Parameters
+    ----------
+    lb : Lobe
+        A lobe of :func:`lobe`.
+
+    Returns
+    -------
+    (float, float)
+        The mean phase gradient ``(a, b)`` along ``u`` and ``v``, rad per
+        pixel.
+
+    Notes
+    -----
     Why: the residuals of the fit are wrapped, so its starting plane must be
     within a fraction of a cycle of the truth across the whole image; a
     spectral peak interpolated to 0.1 bin is not (1 bin is one cycle across
@@ -626,6 +843,18 @@ def start_gradient(lb: Lobe) -> tuple[float, float]:
     the phase step between neighbouring coarse samples, averaged as
     ``angle(sum z[i+1] conj(z[i]))``, is the small remainder of the
     frequency, unambiguous up to half a coarse-grid sample per cycle.
+
+    Examples
+    --------
+    >>> import phasepose
+    >>> target = phasepose.Target(bits=6, period=9.0)
+    >>> truth = phasepose.Pose(x=300.0, y=200.0, theta=0.3, pixel_size=1.5)  # 6 px per period
+    >>> image = phasepose.render(target, truth, (128, 128))
+    >>> spec = spectrum(prepare(image)[0])
+    >>> peaks = find_lattice_peaks(spec, image.shape)
+    >>> a, b = start_gradient(lobe(spec, image.shape, peaks.f1, float(np.hypot(*peaks.f1)) / 3))
+    >>> round(2 * math.pi / math.hypot(a, b), 1)             # the period, pixels
+    6.0
     """
     z = lb.field
     h, w = lb.shape
@@ -664,6 +893,11 @@ def fit_phase_planes(lobes, *, model: str = "radial",
     (PhasePlane, PhasePlane) or None
         None when a lobe has no usable signal.
 
+    Raises
+    ------
+    ValueError
+        If ``model`` is not one of :data:`PHASE_MODELS`.
+
     Notes
     -----
     Weights are ``|field|^2`` (the inverse of the phase-noise variance) times
@@ -686,6 +920,27 @@ def fit_phase_planes(lobes, *, model: str = "radial",
     error, to 2e-4 pixel; on 2048-pixel images no change).  So the fit takes
     every other sample only where at least :data:`MIN_FIT_SIDE` remain on
     each side: on lobes of images of about 1500 pixels and more.
+
+    References
+    ----------
+    A. N. André et al., IEEE Trans. Instrum. Meas. 70 (2021), Section III-A
+    and Fig. 2.d (the phase plane), doi:10.1109/TIM.2020.3009353.
+
+    Examples
+    --------
+    >>> import phasepose
+    >>> target = phasepose.Target(bits=6, period=9.0)
+    >>> truth = phasepose.Pose(x=300.0, y=200.0, theta=0.3, pixel_size=1.5)  # 6 px per period
+    >>> image = phasepose.render(target, truth, (128, 128))
+    >>> spec = spectrum(prepare(image)[0])
+    >>> peaks = find_lattice_peaks(spec, image.shape)
+    >>> lobes = [lobe(spec, image.shape, f, float(np.hypot(*f)) / 3) for f in (peaks.f1, peaks.f2)]
+    >>> planes = fit_phase_planes(lobes, model="plane")
+    >>> [round(p.period, 3) for p in planes]
+    [6.0, 6.0]
+    >>> theta = math.atan2(planes[0].b, planes[0].a)         # the lattice's angle, rad
+    >>> round(theta, 3)
+    0.3
     """
     if model not in PHASE_MODELS:
         raise ValueError(f"phase model must be one of {PHASE_MODELS}, got {model!r}")

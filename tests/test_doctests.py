@@ -31,6 +31,7 @@ DOCUMENTED = [
     "phasepose.exports",
     "phasepose.crb",
     "phasepose.phase",
+    "phasepose.dotprofile",
 ]
 
 OPTIONS = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE

@@ -35,8 +35,23 @@ by up to a few 1e-4 pixel: the pixels of a bin and those of its mirror bin
 do not sit alike within them.
 
 This is a maximum-likelihood fit of the image model; on the simulator's
-images its standard deviations are 1.05 to 1.12 times the Cramér-Rao bound
-(``docs/ROBUSTNESS.md``), against 3 to 4 for the planes of the lobes alone.
+images its standard deviations come close to the Cramér-Rao bound
+(:mod:`phasepose.crb`), several times below those of the planes of the lobes
+alone: the measured figures are in ``docs/ROBUSTNESS.md``.
+
+References
+----------
+A. N. André, P. Sandoz, B. Mauzé, M. Jacquot, G. J. Laurent, "Robust
+phase-based decoding for absolute (X, Y, Θ) positioning by vision", IEEE Trans.
+Instrum. Meas. 70 (2021), Section V (weighting by the local signal-to-noise
+ratio), doi:10.1109/TIM.2020.3009353.  This step is not in the paper.
+
+Examples
+--------
+The detector runs it after the code is read when asked to:
+
+>>> import phasepose
+>>> detector = phasepose.Detector(phasepose.Target(bits=12, period=9.0), profile=True)
 """
 
 from __future__ import annotations
@@ -80,6 +95,14 @@ class ProfileFit:
     noise : (float, float, float, float)
         ``(gain, offset, low, high)`` of the fitted noise variance
         ``gain * clip(level, low, high) + offset`` (grey levels squared).
+
+    Examples
+    --------
+    :func:`fit_profile` makes one; its fields are:
+
+    >>> from dataclasses import fields
+    >>> [f.name for f in fields(ProfileFit)]
+    ['planes', 'correction', 'bins', 'tiles', 'chi2', 'noise']
     """
 
     planes: tuple
@@ -143,6 +166,49 @@ def fit_profile(image: np.ndarray, planes, present, *, shift: float = 0.0,
     pixel, because the pixels of a bin and of its mirror bin do not sit
     alike; the pixel step leaves only what the profile's own small,
     symmetric error makes of an uneven sampling.
+
+    Raises
+    ------
+    ValueError
+        If ``bins``, ``tiles`` or ``iterations`` is out of its range.
+
+    Examples
+    --------
+    The planes of the phase step on a noisy image, and the dots the code says
+    are present (here taken from the true pose, as the decoding step would
+    have read them):
+
+    >>> import phasepose
+    >>> from phasepose import phase
+    >>> target = phasepose.Target(bits=6, period=9.0)
+    >>> truth = phasepose.Pose(x=300.0, y=200.0, theta=0.3, pixel_size=1.5)
+    >>> camera = phasepose.Degradations(blur_sigma=1.0, black=200, white=3500, bit_depth=12,
+    ...                                 shot_noise=True, read_noise=2.0)
+    >>> image = phasepose.render(target, truth, (128, 128), camera, seed=1)
+    >>> spec = phase.spectrum(phase.prepare(image)[0])
+    >>> peaks = phase.find_lattice_peaks(spec, image.shape)
+    >>> lobes = [phase.lobe(spec, image.shape, f, float(np.hypot(*f)) / 3)
+    ...          for f in (peaks.f1, peaks.f2)]
+    >>> planes = phase.fit_phase_planes(lobes, model="plane")
+    >>> to_pixels = np.linalg.inv([[p.a, p.b] for p in planes])
+    >>> def present(n1, n2):  # the node where both phases are whole turns, and its dot
+    ...     turns = np.stack(np.broadcast_arrays(2 * np.pi * n1 - planes[0].c,
+    ...                                          2 * np.pi * n2 - planes[1].c), axis=-1)
+    ...     du, dv = np.moveaxis(turns @ to_pixels.T, -1, 0)
+    ...     X, Y = truth.to_target(du + 63.5, dv + 63.5, image.shape)
+    ...     return target.dot_present(np.rint(Y / 9.0).astype(int), np.rint(X / 9.0).astype(int))
+    >>> fit = fit_profile(image, planes, present, tiles=1)
+
+    The phase at the centre is closer to the truth (the centre is a third of
+    a period past column 33, so ``2 pi / 3``), and its standard deviation
+    smaller:
+
+    >>> bool(abs(fit.planes[0].c - 2 * np.pi / 3) < abs(planes[0].c - 2 * np.pi / 3))
+    True
+    >>> bool(fit.planes[0].cov[2, 2] < planes[0].cov[2, 2] / 4)
+    True
+    >>> fit.bins, fit.tiles
+    (32, 1)
     """
     if bins is not None and not (isinstance(bins, int) and 8 <= bins <= 256 and bins % 2 == 0):
         raise ValueError(f"bins must be an even integer from 8 to 256, got {bins!r}")

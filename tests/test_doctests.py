@@ -21,6 +21,7 @@ MODULES = sorted(["phasepose"] + [m.name for m in pkgutil.walk_packages(phasepos
 # Parameters, Returns and a doctested Examples section (issue 16).  The others are being
 # reshaped; add each here once its docstrings are written.
 DOCUMENTED = [
+    "phasepose",
     "phasepose.sequence",
     "phasepose.target",
     "phasepose.pose",

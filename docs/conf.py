@@ -21,7 +21,7 @@ from pathlib import Path
 import phasepose
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))  # for gallery_scraper.py
+sys.path.insert(0, str(HERE))  # for gallery_helpers.py
 
 # Headless plotting for the gallery.
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -79,8 +79,8 @@ sphinx_gallery_conf = {
     "ignore_pattern": r"__init__\.py",
     "download_all_examples": False,
     "remove_config_comments": True,
-    "within_subsection_order": "FileNameSortKey",
-    "image_scrapers": ("gallery_scraper.figure_scraper", "matplotlib"),
+    "within_subsection_order": "gallery_helpers.GalleryOrder",
+    "image_scrapers": ("gallery_helpers.figure_scraper", "matplotlib"),
     "show_memory": False,
     "write_computation_times": False,
     "abort_on_example_error": True,

@@ -3,7 +3,7 @@ A measurement campaign and its plots
 ====================================
 
 A campaign measures every frame of a set of images, TIFF stacks or videos into
-one table, resumably and in parallel (``docs/CAMPAIGNS.md``).  Here a simulated
+one table, resumably and in parallel (:doc:`/CAMPAIGNS`).  Here a simulated
 stage moves the target along a circle while a camera records 40 frames into a
 TIFF stack; ``phasepose measure`` turns the stack into a CSV table, and
 :func:`phasepose.plots.campaign_figure` (the ``phasepose plot`` command) draws it.

@@ -7,7 +7,7 @@ A target is defined by its code depth and its period (:class:`phasepose.Target`)
 file extension: a JSON descriptor, a PNG or SVG picture, or a GDSII or OASIS
 layout for a mask shop (``.gds`` and ``.oas`` need the optional ``layout`` extra,
 ``pip install 'phasepose[layout]'``, and take whole targets: see
-``docs/EXPORTS.md``).
+:doc:`/EXPORTS`).
 """
 
 import tempfile

@@ -7,7 +7,7 @@ counts how often the absolute position is still right (Fig. 10).  This is a
 tiny version of that protocol: 10 random poses, images of 256 pixels, the discs
 of each pose nested from one covered fraction to the next.  The full protocol
 (300 poses, 1024 pixels) is ``phasepose experiment occlusion``; its figures are
-in ``docs/ROBUSTNESS.md``.
+in :doc:`/ROBUSTNESS`.
 
 A measurement is *right* when it is valid and within a quarter period of the
 truth; a valid but wrong position would be counted apart (the detector's

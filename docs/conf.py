@@ -102,3 +102,30 @@ html_theme_options = {
 rst_prolog = r"""
 .. |LLR| replace:: \|LLR\|
 """
+
+
+# -- cross-references to the top package's names ------------------------------------
+def _resolve_exported(app, env, node, contnode):
+    """Resolve ``render`` or ``phasepose.simulator.render`` to ``phasepose.render``, and
+    ``Target.save`` to ``phasepose.Target.save``.
+
+    The names the top package exports are documented once, under ``phasepose.``;
+    docstrings refer to them by their short or module names.
+    """
+    if node.get("refdomain") != "py":
+        return None
+    parts = node["reftarget"].lstrip(".~").split(".")
+    if parts[0] == "phasepose":
+        parts = parts[1:]
+        if len(parts) > 1 and parts[0] not in autosummary_context["toplevel"]:
+            parts = parts[1:]  # the module: phasepose.simulator.render
+    if not parts or parts[0] not in autosummary_context["toplevel"]:
+        return None
+    name = ".".join(parts)  # Target, or a member such as Target.save
+    domain = env.get_domain("py")
+    return domain.resolve_xref(env, node.get("refdoc", ""), app.builder, node["reftype"],
+                               f"phasepose.{name}", node, contnode)
+
+
+def setup(app):
+    app.connect("missing-reference", _resolve_exported)

@@ -9,6 +9,8 @@ import doctest
 import importlib
 import inspect
 import pkgutil
+import re
+from pathlib import Path
 
 import pytest
 
@@ -106,3 +108,13 @@ def test_a_missing_section_is_noticed():
         return x
 
     assert _missing_sections(undocumented) == ["Examples", "Parameters", "Returns"]
+
+
+def test_every_module_is_in_the_api_reference():
+    page = Path(__file__).resolve().parents[1] / "docs" / "api" / "modules.rst"
+    if not page.exists():
+        pytest.skip("the docs folder is not beside the tests")
+    listed = set(re.findall(r"^   (phasepose\.\w+)$", page.read_text(encoding="utf-8"), re.M))
+    modules = {m for m in MODULES if m.count(".") == 1 and not m.split(".")[1].startswith("_")}
+    assert modules - listed == set(), "add these modules to docs/api/modules.rst"
+    assert listed - modules == set(), "docs/api/modules.rst lists modules that do not exist"

@@ -613,8 +613,8 @@ def median(values: np.ndarray) -> float:
 def _medians(values: np.ndarray, labels: np.ndarray, n: int, empty: float) -> np.ndarray:
     """Median of ``values`` (>= 0) for each label ``0 .. n - 1``, ``empty`` where none.
 
-    One sort for all labels, where a loop of ``np.median`` calls cost a
-    millisecond in the peak search.
+    One sort for all labels, not a loop of ``np.median`` calls (the time it
+    saves in the peak search is in ``docs/BENCHMARKS.md``, "What was tried").
     """
     # One float sort of the label plus the value scaled into [0, 1), from
     # which the sorted values are read back (a sort, not an argsort: three
@@ -798,8 +798,8 @@ def _transfer(fu, fv, f, dot_fraction):
 
     ``fu`` is a row (1, n) and ``fv`` a column (m, 1) of the box.  The dot's
     sinc arguments are linear in ``(fu, fv)``, so their sines are products
-    of a row and a column of phasors: no sine over the whole box, which cost
-    half of a lobe at 2048 pixels.
+    of a row and a column of phasors: no sine over the whole box (the time
+    saved is in ``docs/BENCHMARKS.md``, "What was tried").
     """
     radius = math.hypot(*f)
     d = dot_fraction / radius  # dot side in pixels

@@ -69,7 +69,6 @@ numpydoc_xref_param_type = False
 # -- prose pages (Markdown) -------------------------------------------------------
 myst_enable_extensions = ["dollarmath"]
 myst_heading_anchors = 3
-suppress_warnings = ["myst.header"]
 
 # -- gallery ---------------------------------------------------------------------
 sphinx_gallery_conf = {

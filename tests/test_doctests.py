@@ -7,6 +7,7 @@ which is not installed is skipped, never half-imported.
 
 import doctest
 import importlib
+import importlib.util
 import inspect
 import pkgutil
 import re
@@ -18,6 +19,16 @@ import phasepose
 
 MODULES = sorted(["phasepose"] + [m.name for m in pkgutil.walk_packages(phasepose.__path__,
                                                                           "phasepose.")])
+
+
+def _has_examples(name: str) -> bool:
+    """Whether the module's source holds a doctest, read without importing it."""
+    origin = importlib.util.find_spec(name).origin
+    return ">>> " in Path(origin).read_text(encoding="utf-8")
+
+
+# The modules with Examples; a module gains its test with its first example.
+WITH_EXAMPLES = [name for name in MODULES if _has_examples(name)]
 
 # Modules whose every public function, class and method has a numpydoc docstring with
 # Parameters, Returns and a doctested Examples section (issue 16).  The others are being
@@ -47,12 +58,11 @@ def _import(name):
         pytest.skip(f"{name} needs {exc.name}, not installed")
 
 
-@pytest.mark.parametrize("name", MODULES)
+@pytest.mark.parametrize("name", WITH_EXAMPLES)
 def test_docstring_examples_run(name, tmp_path, monkeypatch):
     module = _import(name)
     tests = [t for t in doctest.DocTestFinder().find(module, name) if t.examples]
-    if not tests:
-        pytest.skip(f"{name} has no Examples yet")
+    assert tests, f"{name} has '>>> ' in its source but no docstring example was found"
     monkeypatch.chdir(tmp_path)  # an example that writes a file writes it here
     report = []
     runner = doctest.DocTestRunner(optionflags=OPTIONS)
@@ -92,6 +102,10 @@ def _missing_sections(obj) -> list[str]:
         if signature.return_annotation not in (None, "None") and "Returns\n-------" not in doc:
             missing.append("Returns")
     return missing
+
+
+def test_the_documented_modules_have_examples():
+    assert set(DOCUMENTED) <= set(WITH_EXAMPLES)
 
 
 @pytest.mark.parametrize("name", DOCUMENTED)

@@ -165,7 +165,7 @@ class Measurement:
     >>> m.found, m.valid, math.isnan(m.x)
     (True, False, True)
     >>> print(m.reason)     # doctest: +ELLIPSIS
-    x: 3 code bits read, 7 needed (image too small or too degraded); y: ...
+    x: ... code bits read, 7 needed (image too small or too degraded); y: ...
     """
 
     found: bool

@@ -7,6 +7,11 @@ weights.  Writes 8- or 16-bit PNG and TIFF, atomically.
 Sequences of frames, multi-page TIFF stacks and videos (the latter with the
 optional ``video`` extra, PyAV), are read one frame at a time by
 :func:`open_sequence`, with their frame indices and timestamps.
+
+Every reader refuses, with an :class:`ImageReadError`, what is not a regular
+file (a folder, a FIFO, a device such as ``/dev/zero``) before opening it for
+reading, and an image whose header claims more than :data:`MAX_PIXELS`
+pixels before any pixel is decoded.
 """
 
 from __future__ import annotations
@@ -14,6 +19,11 @@ from __future__ import annotations
 import contextlib
 import io
 import logging
+import os
+import re
+import stat
+import struct
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -21,18 +31,146 @@ import numpy as np
 from .target import atomic_write
 
 __all__ = ["read_image", "write_image", "ImageReadError", "FrameSequence", "open_sequence",
-           "IMAGE_SUFFIXES", "VIDEO_SUFFIXES"]
+           "IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "MAX_PIXELS", "check_pixels", "open_regular_file"]
 
 _TIFF = {".tif", ".tiff"}
+_TIFF_MAGIC = (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+")  # classic and BigTIFF
 #: File name suffixes read as single images (a TIFF may hold a stack).
 IMAGE_SUFFIXES = frozenset({".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".gif", ".webp"})
 #: File name suffixes read as videos (optional ``video`` extra).
 VIDEO_SUFFIXES = frozenset({".mp4", ".m4v", ".mov", ".avi", ".mkv", ".webm", ".mpg", ".mpeg",
                             ".wmv", ".flv", ".mxf", ".ts"})
 
+#: Largest image (or frame) read, in pixels (width x height), checked from the file's header
+#: before any pixel is decoded, so that a forged header cannot make a reader allocate without
+#: bound.  Measuring takes about 32 bytes per pixel (a 4096 x 4096 image peaks at 0.53 GB), so
+#: 2**27 pixels (134 Mpx, 11585 x 11585) asks about 4 GB; the largest camera sensors are near
+#: 150 Mpx.  It is also below Pillow's own refusal (179 Mpx, ``PIL.Image.MAX_IMAGE_PIXELS``
+#: times 2), which must be raised with it for larger PNG or JPEG files.  A whole-target picture
+#: of ``phasepose generate`` (607 Mpx for 12 bits) is above it: it is not a camera image.
+MAX_PIXELS = 2**27
+
 
 class ImageReadError(ValueError):
     """An image file could not be read; the message names the file and why."""
+
+
+def _kind(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def open_regular_file(path, what: str = "an image file", *, error=ImageReadError):
+    """Open ``path`` for binary reading if it is a regular file, else raise ``error``.
+
+    A FIFO would block the reader until something writes into it, and a
+    device such as ``/dev/zero`` never ends: both are refused (symbolic links
+    are followed) before any byte is read.
+
+    Returns
+    -------
+    (file, int)
+        The open file and its size in bytes.
+    """
+    path = Path(path)
+    try:
+        mode = os.stat(path).st_mode
+        if stat.S_ISREG(mode):
+            # O_NONBLOCK: a file swapped for a FIFO after the stat must not block the open.
+            fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0)
+                         | getattr(os, "O_BINARY", 0))
+            st = os.fstat(fd)
+            if stat.S_ISREG(st.st_mode):
+                return os.fdopen(fd, "rb"), st.st_size
+            os.close(fd)
+            mode = st.st_mode
+    except OSError as exc:
+        raise error(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if stat.S_ISDIR(mode):
+        raise error(f"{path}: is a folder, not {what}")
+    raise error(f"{path}: is {_kind(mode)}, not {what}: not read")
+
+
+def check_pixels(path, width: int, height: int, max_pixels: int | None = None,
+                 what: str = "") -> None:
+    """Raise :class:`ImageReadError` if a ``width`` x ``height`` image is above the limit.
+
+    ``max_pixels`` defaults to :data:`MAX_PIXELS` (read at call time).
+    """
+    limit = MAX_PIXELS if max_pixels is None else max_pixels
+    n = int(width) * int(height)
+    if n > limit:
+        raise ImageReadError(
+            f"{path}{what} is {width} x {height} = {n / 1e6:.1f} Mpx, above the limit of "
+            f"{limit / 1e6:.1f} Mpx; not read (raise phasepose.io.MAX_PIXELS to read larger "
+            "images)")
+
+
+_RAW_BYTES = re.compile(r"""\s*(\w+=)?b(['"])(?:\\.|(?!\2).)*\2""")
+
+
+def _reason(exc: BaseException) -> str:
+    """A library's error message on one short line, without raw file bytes."""
+    text = _RAW_BYTES.sub("", str(exc))
+    text = " ".join(text.split()).rstrip(":,; ") or type(exc).__name__
+    return text if len(text) <= 160 else text[:157] + "..."
+
+
+# -- image sizes from the headers, before decoding ----------------------------------
+def _header_size(fh) -> tuple[int, int] | None:
+    """``(width, height)`` claimed by a PNG, JPEG, GIF or BMP header, else None."""
+    fh.seek(0)
+    head = fh.read(32)
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR" and len(head) >= 24:
+        return struct.unpack(">II", head[16:24])
+    if head[:6] in (b"GIF87a", b"GIF89a") and len(head) >= 10:
+        return struct.unpack("<HH", head[6:10])
+    if head[:2] == b"BM" and len(head) >= 26:
+        if struct.unpack("<I", head[14:18])[0] == 12:  # OS/2 bitmap header
+            return struct.unpack("<HH", head[18:22])
+        w, h = struct.unpack("<ii", head[18:26])
+        return abs(w), abs(h)
+    if head[:2] == b"\xff\xd8":
+        return _jpeg_size(fh)
+    return None
+
+
+_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+
+
+def _jpeg_size(fh) -> tuple[int, int] | None:
+    """The size in the first start-of-frame segment of a JPEG, walking its segments."""
+    fh.seek(2)
+    for _ in range(4096):  # segments before the frame header: a real file has a dozen
+        byte = fh.read(1)
+        if byte != b"\xff":
+            return None
+        marker = fh.read(1)
+        while marker == b"\xff":  # fill bytes
+            marker = fh.read(1)
+        if not marker:
+            return None
+        code = marker[0]
+        if code == 0x01 or 0xD0 <= code <= 0xD8:  # markers without a length
+            continue
+        raw = fh.read(2)
+        if len(raw) < 2:
+            return None
+        length = struct.unpack(">H", raw)[0]
+        if code in _JPEG_SOF:
+            raw = fh.read(5)
+            if len(raw) < 5:
+                return None
+            height, width = struct.unpack(">xHH", raw)
+            return width, height
+        if length < 2:
+            return None
+        fh.seek(length - 2, os.SEEK_CUR)
+    return None
 
 
 def _to_gray(arr: np.ndarray, path) -> np.ndarray:
@@ -49,53 +187,120 @@ def _to_gray(arr: np.ndarray, path) -> np.ndarray:
     raise ImageReadError(f"{path}: not a single 2-D image (array of shape {arr.shape})")
 
 
-def read_image(path) -> np.ndarray:
+def read_image(path, *, max_pixels: int | None = None) -> np.ndarray:
     """Read one grayscale image as a 2-D array (its own integer or float dtype).
+
+    Parameters
+    ----------
+    path : path-like
+        A regular file: PNG, TIFF (its first page), JPEG or another format
+        Pillow reads.
+    max_pixels : int, optional
+        Largest width x height read; default :data:`MAX_PIXELS`.  It is
+        checked from the file's header, before any pixel is decoded.
 
     Raises
     ------
     ImageReadError
-        If the file is missing, empty, truncated or not an image.
+        If the file is missing, empty, not a regular file, truncated, above
+        the size limit or not an image: always this type, with a one-line
+        message that names the file.
     """
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except IsADirectoryError:
-        raise ImageReadError(f"{path}: is a folder, not an image file") from None
-    except OSError as exc:
-        raise ImageReadError(f"{path}: cannot be read ({exc.strerror or exc})") from None
-    if not data:
-        raise ImageReadError(f"{path}: the file is empty")
-    if path.suffix.lower() in _TIFF or data[:4] in (b"II*\x00", b"MM\x00*"):
-        import tifffile
-
+    fh, size = open_regular_file(path)
+    with fh:
+        if not size:
+            raise ImageReadError(f"{path}: the file is empty")
         try:
-            with tifffile.TiffFile(io.BytesIO(data)) as tif:
-                arr = tif.pages[0].asarray()
-        except Exception as exc:  # tifffile raises many types for bad files
-            raise ImageReadError(f"{path}: not a readable TIFF image ({exc})") from None
-    else:
-        from PIL import Image, UnidentifiedImageError
-
-        try:
-            with Image.open(io.BytesIO(data)) as im:
-                im.load()
-                if im.mode in ("I;16", "I;16B", "I;16L", "I"):
-                    arr = np.asarray(im).astype(np.uint16 if im.mode != "I" else np.int32)
-                elif im.mode in ("L", "F"):
-                    arr = np.asarray(im)
-                elif im.mode == "1":
-                    arr = np.asarray(im.convert("L"))
-                else:
-                    arr = np.asarray(im.convert("RGB"))
-        except UnidentifiedImageError:
-            raise ImageReadError(f"{path}: not an image file Pillow can read") from None
-        except (OSError, ValueError, SyntaxError) as exc:
-            raise ImageReadError(f"{path}: truncated or corrupt image ({exc})") from None
+            head = fh.read(4)
+            if path.suffix.lower() in _TIFF or head in _TIFF_MAGIC:
+                arr = _read_tiff(fh, size, head, path, max_pixels)
+            else:
+                arr = _read_pillow(fh, path, max_pixels)
+        except ImageReadError:
+            raise
+        except Exception as exc:  # a reader's bug or an odd file must still be one row
+            raise ImageReadError(f"{path}: truncated or corrupt image ({_reason(exc)})") from None
     arr = _to_gray(np.asarray(arr), path)
     if arr.size == 0:
         raise ImageReadError(f"{path}: the image has no pixels")
     return arr
+
+
+def _read_pillow(fh, path: Path, max_pixels) -> np.ndarray:
+    from PIL import Image, UnidentifiedImageError
+
+    claimed = _header_size(fh)
+    if claimed is not None:
+        check_pixels(path, *claimed, max_pixels)
+    fh.seek(0)
+    try:
+        with warnings.catch_warnings():
+            # Pillow warns above 89 Mpx: the limit here is MAX_PIXELS, checked just below.
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            with Image.open(fh) as im:
+                check_pixels(path, *im.size, max_pixels)
+                im.load()
+                if im.mode in ("I;16", "I;16B", "I;16L", "I"):
+                    return np.asarray(im).astype(np.uint16 if im.mode != "I" else np.int32)
+                if im.mode in ("L", "F"):
+                    return np.asarray(im)
+                if im.mode == "1":
+                    return np.asarray(im.convert("L"))
+                return np.asarray(im.convert("RGB"))
+    except UnidentifiedImageError:
+        raise ImageReadError(f"{path}: not an image file Pillow can read") from None
+    except Image.DecompressionBombError as exc:
+        found = re.search(r"\((\d+) pixels\)", str(exc))
+        claim = f"{int(found.group(1)) / 1e6:.1f} Mpx" if found else "an image"
+        raise ImageReadError(
+            f"{path} is {claim}, above the limit of Pillow (PIL.Image.MAX_IMAGE_PIXELS "
+            "times 2); not read") from None
+    except (OSError, ValueError, SyntaxError, EOFError) as exc:
+        if isinstance(exc, ImageReadError):
+            raise
+        raise ImageReadError(f"{path}: truncated or corrupt image ({_reason(exc)})") from None
+
+
+def _page_size(page) -> tuple[int, int]:
+    width = getattr(page, "imagewidth", None)
+    if width is None:  # a TiffFrame: the size is its key frame's
+        page = page.keyframe
+        width = page.imagewidth
+    return int(width), int(page.imagelength)
+
+
+def _check_page(page, size: int, path, max_pixels, what: str = "") -> None:
+    """Refuse a TIFF page above the size limit, or whose pixel data run past the end of the
+    file, before decoding it."""
+    check_pixels(path, *_page_size(page), max_pixels, what)
+    if getattr(page, "imagedepth", 1) > 1:
+        raise ImageReadError(f"{path}{what}: not a single 2-D image (a volume of "
+                             f"{page.imagedepth} slices)")
+    ends = [int(o) + int(n) for o, n in zip(page.dataoffsets, page.databytecounts,
+                                                  strict=False) if n]
+    if ends and max(ends) > size:
+        raise ImageReadError(f"{path}{what}: truncated (the file ends {max(ends) - size} "
+                             "bytes before the end of its pixel data)")
+
+
+def _read_tiff(fh, size: int, head: bytes, path: Path, max_pixels) -> np.ndarray:
+    import tifffile
+
+    if head not in _TIFF_MAGIC:
+        raise ImageReadError(f"{path}: not a TIFF file (it does not begin with a TIFF header)")
+    fh.seek(0)
+    try:
+        with _quiet_tifffile(), tifffile.TiffFile(fh, name=path.name) as tif:
+            if not len(tif.pages):
+                raise ImageReadError(f"{path}: the TIFF file holds no image")
+            page = tif.pages[0]
+            _check_page(page, size, path, max_pixels)
+            return page.asarray()
+    except ImageReadError:
+        raise
+    except Exception as exc:  # tifffile raises many types for bad files
+        raise ImageReadError(f"{path}: not a readable TIFF image ({_reason(exc)})") from None
 
 
 def write_image(path, image: np.ndarray, *, bit_depth: int | None = None) -> None:
@@ -202,57 +407,126 @@ class FrameSequence:
 
 
 class _TiffSequence(FrameSequence):
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, max_pixels=None):
         import tifffile
 
         self.path = path
+        self._max_pixels = max_pixels
+        fh, self._size = open_regular_file(path)
+        self._fh = fh
+        self._tif = None
+        head = fh.read(4)
+        if head not in _TIFF_MAGIC:
+            self.close()
+            raise ImageReadError(f"{path}: not a TIFF file (it does not begin with a TIFF header)"
+                                 if head else f"{path}: the file is empty")
+        fh.seek(0)
         try:
             with _quiet_tifffile():
-                self._tif = tifffile.TiffFile(path)
-                self.n_frames = len(self._tif.pages)
-                first = self._tif.pages[0]
+                self._tif = tifffile.TiffFile(fh, name=path.name)
+                self._pages = len(self._tif.pages)
+                first = self._tif.pages[0] if self._pages else None
+                meta = self._tif.imagej_metadata or {}
+                shaped = self._tif.shaped_metadata if self._tif.is_shaped else None
         except Exception as exc:  # tifffile raises many types for bad files
-            raise ImageReadError(f"{path}: not a readable TIFF image ({exc})") from None
-        if self.n_frames == 0:
+            self.close()
+            raise ImageReadError(f"{path}: not a readable TIFF image ({_reason(exc)})") from None
+        if first is None:
             self.close()
             raise ImageReadError(f"{path}: the TIFF file holds no image")
+        self.n_frames = self._pages
         self.shape = tuple(first.shape[:2])
-        meta = self._tif.imagej_metadata or {}
+        self._lost = None  # why frames from self._pages on cannot be read
+        self._header_cut = False  # the file ends inside the header of its last page
+        said = self._frames_said(meta, shaped, first)
+        if said is not None and said[0] > self._pages:
+            self.n_frames, source = said
+            self._lost = f"truncated (the file ends before this frame; {source})"
+        elif (cut := self._chain_cut()) is not None:
+            # Nothing says how many frames were lost: one row says the stack was cut here.
+            self.n_frames = self._pages + 1
+            self._lost = cut
         self._contiguous = None
-        images = meta.get("images")
-        if isinstance(images, int) and images > self.n_frames and first.is_contiguous \
-                and first.compression == 1 and first.samplesperpixel == 1:
-            # An ImageJ stack is written as one block of pixels, its IFDs after it:
+        if self._lost and first.is_contiguous and first.compression == 1 \
+                and first.samplesperpixel == 1 and said is not None:
+            # ImageJ and tifffile write a stack as one block of pixels, its IFDs after it:
             # cut short, the file keeps its first frames even if not their IFDs.
             dtype = first.dtype.newbyteorder(self._tif.byteorder)
             self._contiguous = (first.dataoffsets[0], first.nbytes, dtype, first.shape)
-            self.n_frames = images
         interval = meta.get("finterval")
         # ImageJ stores the frame interval of a time-lapse; other TIFFs say nothing.
         self._interval = float(interval) if isinstance(interval, (int, float)) and interval > 0 \
             else None
 
+    @staticmethod
+    def _frames_said(meta, shaped, first):
+        """Frames the file's metadata announce, and where it says so (or None)."""
+        images = meta.get("images")
+        if isinstance(images, int) and not isinstance(images, bool) and images > 0:
+            return images, f"its ImageJ header says {images} frames"
+        if shaped:
+            shape = shaped[0].get("shape") if isinstance(shaped[0], dict) else None
+            page = int(np.prod(first.shape))
+            if isinstance(shape, list) and all(isinstance(v, int) and v > 0 for v in shape) \
+                    and page and int(np.prod(shape)) % page == 0:
+                n = int(np.prod(shape)) // page
+                return n, f"its first page says {n} frames"
+        return None
+
+    def _chain_cut(self) -> str | None:
+        """Why the chain of IFDs stops early (the last one read points to a next one that
+        is past the end of the file or cannot be read), or None if it ends as it should."""
+        tif = self._tif
+        if getattr(tif, "is_ndpi", False):
+            return None
+        count, entry, offset = ("Q", 20, "Q") if tif.is_bigtiff else ("H", 12, "I")
+        order = tif.byteorder
+        fh = self._fh
+        try:
+            fh.seek(tif.pages[self._pages - 1].offset)
+            raw = fh.read(struct.calcsize(count))
+            (tags,) = struct.unpack(order + count, raw)
+            fh.seek(fh.tell() + tags * entry)
+            (nxt,) = struct.unpack(order + offset, fh.read(struct.calcsize(offset)))
+        except (struct.error, OSError, ValueError):
+            self._header_cut = True  # the last frame's own header: its read says so
+            return None
+        if nxt == 0 or nxt in {p.offset for p in tif.pages}:  # the end, or a loop tifffile saw
+            return None
+        if nxt + struct.calcsize(count) + 4 * entry > self._size:
+            return ("truncated (the file ends before this frame's header: the frames from "
+                    "here on are lost)")
+        return "corrupt (this frame's header cannot be read: the frames from here on are lost)"
+
     def frames(self, start=0):
         for i in range(start, self.n_frames):
             t = None if self._interval is None else i * self._interval
+            what = f" frame {i}"
             try:
-                with _quiet_tifffile():
-                    if self._contiguous is not None:
-                        arr = self._read_contiguous(i)
-                    else:
-                        arr = self._tif.pages[i].asarray()
-                yield i, t, _to_gray(np.asarray(arr), f"{self.path} frame {i}")
+                if self._contiguous is not None:
+                    arr = self._read_contiguous(i)
+                elif i >= self._pages:
+                    raise ImageReadError(f"{self.path}{what}: {self._lost}")
+                else:
+                    with _quiet_tifffile():
+                        page = self._tif.pages[i]
+                        _check_page(page, self._size, self.path, self._max_pixels, what)
+                        arr = page.asarray()
+                yield i, t, _to_gray(np.asarray(arr), f"{self.path}{what}")
             except ImageReadError as exc:
                 yield i, t, exc
             except Exception as exc:  # truncated data, bad compression, ...
-                yield i, t, ImageReadError(f"{self.path} frame {i}: truncated or corrupt "
-                                           f"({exc})")
+                why = ("the file ends inside this frame's header" if self._header_cut
+                       and i == self._pages - 1 else _reason(exc))
+                yield i, t, ImageReadError(f"{self.path}{what}: truncated or corrupt ({why})")
 
     def _read_contiguous(self, i):
         offset, nbytes, dtype, shape = self._contiguous
-        fh = self._tif.filehandle
+        fh = self._fh
         fh.seek(offset + i * nbytes)
         data = fh.read(nbytes)
+        if not data:
+            raise ImageReadError(f"{self.path} frame {i}: {self._lost}")
         if len(data) < nbytes:
             raise ImageReadError(f"{self.path} frame {i}: truncated (the file ends "
                                  f"{nbytes - len(data)} bytes early)")
@@ -262,10 +536,13 @@ class _TiffSequence(FrameSequence):
         tif = getattr(self, "_tif", None)
         if tif is not None:
             tif.close()
+        fh = getattr(self, "_fh", None)
+        if fh is not None:
+            fh.close()
 
 
 class _VideoSequence(FrameSequence):
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, max_pixels=None):
         try:
             import av
         except ImportError:
@@ -273,37 +550,71 @@ class _VideoSequence(FrameSequence):
                                  "(pip install 'phasepose[video]')") from None
         self.path = path
         self._av = av
+        open_regular_file(path, "a video file")[0].close()  # a FIFO would hang the demuxer
         try:
             self._container = av.open(str(path))
             stream = self._container.streams.video[0]
-        except (IndexError, av.FFmpegError, OSError) as exc:
-            raise ImageReadError(f"{path}: not a readable video ({exc})") from None
-        self.n_frames = int(stream.frames) or None
+        except IndexError:
+            self.close()
+            raise ImageReadError(f"{path}: not a readable video (it holds no video stream)") \
+                from None
+        except (av.FFmpegError, OSError, ValueError) as exc:
+            self.close()
+            raise ImageReadError(f"{path}: not a readable video ({_reason(exc)})") from None
         ctx = stream.codec_context
         self.shape = (int(ctx.height), int(ctx.width))
+        try:
+            check_pixels(path, self.shape[1], self.shape[0], max_pixels, " (video frames)")
+        except ImageReadError:
+            self.close()
+            raise
+        self.n_frames = int(stream.frames) or None
         fmt = ctx.format.name if ctx.format is not None else ""
         # Keep the camera's depth: 9 to 16-bit formats are read as 16-bit gray.
         deep = any(tag in fmt for tag in ("9", "10", "12", "14", "16"))
         self._gray = "gray16le" if deep else "gray"
         rate = stream.average_rate
         self._interval = 1.0 / float(rate) if rate else None
+        # What the container says of its length, to tell a cut file from a short video.
+        self._said = None
+        if self.n_frames:
+            self._said = (self.n_frames, f"its header says {self.n_frames} frames")
+        elif self._container.duration and rate:
+            seconds = self._container.duration / 1e6
+            n = round(seconds * float(rate))
+            self._said = (n, f"its header says {seconds:.3g} s at {float(rate):.3g} frames/s, "
+                             f"about {n} frames")
 
     def frames(self, start=0):
         av = self._av
         index = 0
         stream = self._container.streams.video[0]
+        t = None
         try:
             for frame in self._container.decode(stream):
+                if frame.width * frame.height > self.shape[0] * self.shape[1]:
+                    check_pixels(self.path, frame.width, frame.height, None, f" frame {index}")
+                t = frame.time
+                if t is None and self._interval is not None:
+                    t = index * self._interval
+                t = None if t is None else float(t)
                 if index >= start:
-                    t = frame.time
-                    if t is None and self._interval is not None:
-                        t = index * self._interval
-                    yield index, (None if t is None else float(t)), \
-                        frame.to_ndarray(format=self._gray)
+                    yield index, t, frame.to_ndarray(format=self._gray)
                 index += 1
         except av.FFmpegError as exc:
             yield index, None, ImageReadError(f"{self.path} frame {index} and after: the "
-                                              f"video cannot be decoded further ({exc})")
+                                              f"video cannot be decoded further "
+                                              f"({_reason(exc)})")
+            return
+        except ImageReadError as exc:
+            yield index, None, exc
+            return
+        # One frame of slack: a container's duration is rounded.
+        if self._said is not None and index < self._said[0] - 1 and index >= start:
+            later = None if t is None or self._interval is None else t + self._interval
+            yield index, later, ImageReadError(
+                f"{self.path} frame {index} and after: truncated (the video ends after "
+                f"{index} frame{'s' if index != 1 else ''}; {self._said[1]})")
 
     def close(self):
         container = getattr(self, "_container", None)
@@ -311,22 +622,40 @@ class _VideoSequence(FrameSequence):
             container.close()
 
 
-def open_sequence(path) -> FrameSequence:
+def open_sequence(path, *, max_pixels: int | None = None) -> FrameSequence:
     """Open a multi-page TIFF stack or a video to read its frames in order.
 
     A single-page TIFF is a sequence of one frame.  Videos need the optional
     ``video`` extra (PyAV); frames are converted to gray (8-bit, or 16-bit
     for deeper formats).
 
+    A stack cut short yields, for each frame it announces but no longer
+    holds, an :class:`ImageReadError` saying ``truncated``: the frame count
+    comes from an ImageJ or tifffile header, else one item tells where the
+    chain of pages breaks.  A video that ends before the length its
+    container gives yields one such item after its last frame.
+
+    Parameters
+    ----------
+    path : path-like
+        The file (a regular file).
+    max_pixels : int, optional
+        Largest frame read, width x height; default :data:`MAX_PIXELS`.
+
     Raises
     ------
     ImageReadError
-        If the file is missing or not a readable TIFF or video.
+        If the file is missing, not a regular file, above the size limit, or
+        not a readable TIFF or video.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ImageReadError(f"{path}: cannot be read (no such file)" if not path.exists()
-                             else f"{path}: is a folder, not an image file")
     if path.suffix.lower() in VIDEO_SUFFIXES:
-        return _VideoSequence(path)
-    return _TiffSequence(path)
+        return _VideoSequence(path, max_pixels)
+    seq = _TiffSequence(path, max_pixels)
+    try:
+        check_pixels(path, seq.shape[1], seq.shape[0], max_pixels,
+                     " frame 0" if seq.n_frames > 1 else "")
+    except ImageReadError:
+        seq.close()
+        raise
+    return seq

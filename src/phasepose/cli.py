@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -137,23 +138,88 @@ def _degradations(args):
     return Degradations(**kw) if kw else None
 
 
+# -- guarded output: every command that writes goes through these ---------------------
+def _output(path, *, inputs=(), what: str = "") -> Path:
+    """The path of an output file, checked before anything is computed or written.
+
+    Refuses, with a one-line UsageError: a folder or a non-regular file in its place, a
+    missing or unwritable folder, and a path that is one of ``inputs`` (``what`` names
+    that input in the message).
+    """
+    path = Path(path)
+    folder = path.parent
+    if path.is_dir():
+        raise UsageError(f"cannot write {path}: it is a folder")
+    if path.exists() and not path.is_file():
+        raise UsageError(f"cannot write {path}: it is not a regular file")
+    if not folder.exists():
+        raise UsageError(f"cannot write {path}: folder {folder} does not exist")
+    if not folder.is_dir():
+        raise UsageError(f"cannot write {path}: {folder} is not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise UsageError(f"cannot write {path}: folder {folder} is not writable")
+    for given in inputs:
+        if given is not None and _same_file(path, Path(given)):
+            raise UsageError(f"cannot write {path}: it is {what or 'an input of this command'}")
+    return path
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+        return a.resolve() == b.resolve()
+    except OSError:
+        return False
+
+
+def _output_folder(path) -> Path:
+    """A folder to write into (made if missing): one line if it cannot be."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"cannot write into {path}: it is not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"cannot make folder {path}: {exc.strerror or exc}") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise UsageError(f"cannot write into {path}: the folder is not writable")
+    return path
+
+
+def _write_output(path: Path, data) -> None:
+    """Write an output file atomically (target.atomic_write): a failure, a full disk
+    say, is one line and leaves the file as it was."""
+    from . import target
+
+    try:
+        target.atomic_write(path, data)
+    except OSError as exc:
+        raise UsageError(f"cannot write {path}: {exc.strerror or exc}") from None
+
+
 # -- commands ------------------------------------------------------------------
 def _cmd_generate(args) -> int:
     from .exports import export
 
     target = _target(args)
-    export(target, args.output, region=args.region)
-    print(f"wrote {args.output}")
+    out = _output(args.output, inputs=[args.target], what="the --target descriptor read")
+    try:
+        export(target, out, region=args.region)
+    except ValueError as exc:
+        if args.region is None and "export a region" in str(exc):
+            raise UsageError(f"{exc} (give --region X Y W H, in {target.unit})") from None
+        raise
+    print(f"wrote {out}")
     return 0
 
 
 def _cmd_render(args) -> int:
     import numpy as np
 
-    from .pose import Pose
     from .io import write_image
+    from .pose import Pose
     from .simulator import render
-    from .target import atomic_write
 
     target = _target(args)
     w, h = _size(args.size)
@@ -161,19 +227,23 @@ def _cmd_render(args) -> int:
     out = Path(args.output)
     if out.suffix.lower() not in (".png", ".tif", ".tiff"):
         raise UsageError(f"render writes .png, .tif or .tiff, not {out.name!r}")
+    _output(out, inputs=[args.target], what="the --target descriptor read")
+    # The true pose goes beside the image, as OUT.json (SPEC section 4).
+    sidecar = _output(out.with_suffix(".json"), inputs=[args.target],
+                      what=f"the --target descriptor, and render writes the true pose of "
+                      f"{out.name} beside it as {out.stem}.json: name the image otherwise")
     deg = _degradations(args)
-    image = render(target, pose, (h, w), deg, seed=args.seed)
+    image = render(target, pose, (h, w), deg, seed=args.seed)  # ValueError above MAX_PIXELS
     if image.dtype.kind == "f":
         depth = 16
         image = np.rint(np.clip(image, 0, 1) * 65535).astype(np.uint16)
     else:
         depth = 8 if image.dtype == np.uint8 else 16
     write_image(out, image, bit_depth=depth)
-    sidecar = out.with_suffix(".json")
     truth = {"file": out.name, "target": target.to_descriptor(), **pose.to_dict(),
              "unit": target.unit, "size": [w, h], "seed": args.seed,
              "degradations": None if deg is None else _jsonable(deg)}
-    atomic_write(sidecar, json.dumps(truth, indent=2, ensure_ascii=False) + "\n")
+    _write_output(sidecar, json.dumps(truth, indent=2, ensure_ascii=False) + "\n")
     print(f"wrote {out} and {sidecar}")
     return 0
 
@@ -274,16 +344,23 @@ def _cmd_plot(args) -> int:
     from .plots import campaign_figure, save_figure
     from .tables import read_table
 
+    table = Path(args.table)
+    if table.is_dir():
+        raise UsageError(f"{table} is a folder, not a table: give the file of measure --csv "
+                         "or --parquet")
+    if table.exists() and not table.is_file():
+        raise UsageError(f"{table} is not a regular file, not a table: not read")
+    out = _output(args.output if args.output else table.with_suffix(".png"),
+                  inputs=[table], what="the table to draw")
     rows = read_table(args.table)
     if args.file:
         rows = [r for r in rows if fnmatch.fnmatchcase(r["file"], args.file)
                 or fnmatch.fnmatchcase(Path(r["file"]).name, args.file)]
         if not rows:
             raise UsageError(f"no row of {args.table} comes from a file matching {args.file!r}")
-    out = Path(args.output) if args.output else Path(args.table).with_suffix(".png")
     static = {"static": True, "moving": False}.get(args.kind)
     fig = campaign_figure(rows, static=static, frame_interval=args.frame_interval,
-                          title=args.title or Path(args.table).name)
+                          title=args.title or table.name)
     save_figure(fig, out)
     print(f"wrote {out}")
     return 0
@@ -300,6 +377,11 @@ def _cmd_inspect(args) -> int:
     stack = path.suffix.lower() in VIDEO_SUFFIXES or path.suffix.lower() in (".tif", ".tiff")
     if args.frame < 0:
         raise UsageError(f"--frame must be 0 or more, got {args.frame}")
+    suffix = f"-frame{args.frame}" if stack else ""
+    # The default name ends in -inspect.png: measure, given the folder, skips it.
+    out = _output(args.output if args.output else
+                  path.with_name(f"{path.stem}{suffix}-inspect.png"),
+                  inputs=[path, args.target], what="an input of this command")
     if stack:
         image = None
         with open_sequence(path) as seq:
@@ -316,8 +398,6 @@ def _cmd_inspect(args) -> int:
     else:
         image = read_image(path)
     label = path.name + (f" frame {args.frame}" if stack else "")
-    suffix = f"-frame{args.frame}" if stack else ""
-    out = Path(args.output) if args.output else path.with_name(f"{path.stem}{suffix}-inspect.png")
     ex = explain(_detector(args, target), image)
     save_figure(inspection_figure(ex, title=label), out)
     print(f"wrote {out}")
@@ -348,9 +428,28 @@ def _cmd_demo(args) -> int:
 
 
 def _cmd_experiment(args) -> int:
-    from .experiments import main as run_experiment
+    import warnings
 
-    return run_experiment(args)
+    from .experiments import main as run_experiment
+    from .experiments.runner import read_rows
+
+    out = _output_folder(args.out)
+    with warnings.catch_warnings():
+        # Statistics of empty or all-NaN columns: said below in one line instead.
+        warnings.simplefilter("ignore", RuntimeWarning)
+        try:
+            code = run_experiment(args)
+        except OSError as exc:
+            raise UsageError(f"cannot write the {args.name} experiment in {out}: "
+                             f"{exc.strerror or exc}") from None
+    table = out / f"{args.name}.csv"
+    rows = read_rows(table) if table.is_file() else []
+    if rows and "valid" in rows[0] and not any(r.get("valid") is True for r in rows):
+        print(f"phasepose: no trial of the {args.name} experiment gave a valid measurement "
+              f"({len(rows)} rows in {table}, all failed): at --size {args.size} the images "
+              "are too small or too degraded for it", file=sys.stderr)
+        return 1
+    return code
 
 
 def _cmd_bench(args) -> int:
@@ -395,22 +494,32 @@ def _parser() -> argparse.ArgumentParser:
                    "on from the frames before (tracked rows; see docs/CAMPAIGNS.md)")
     m.set_defaults(func=_cmd_measure)
 
-    r = sub.add_parser("render", help="render the camera image of a target at a pose")
+    r = sub.add_parser("render", help="render the camera image of a target at a pose",
+                       description="Render the camera image of a target at a pose, and write "
+                       "the true pose beside it as OUT.json (same name, .json): an existing "
+                       "OUT.json is replaced, unless it is the --target descriptor (refused). "
+                       "See docs/SIMULATOR.md.")
     _add_target_options(r)
     r.add_argument("--x", type=float, required=True, help="x of the image centre, in --unit")
     r.add_argument("--y", type=float, required=True, help="y of the image centre, in --unit")
     r.add_argument("--theta", type=float, required=True, help="angle, rad")
     r.add_argument("--pixel-size", type=float, required=True, help="unit per pixel")
     r.add_argument("--size", required=True, help="WxH in pixels")
-    r.add_argument("--mirrored", action="store_true")
+    r.add_argument("--mirrored", action="store_true",
+                   help="show the target from its back (through its glass); measure such an "
+                   "image with --mirrored: measured without, it still gives a valid pose, with "
+                   "x and y exchanged and another theta")
     _add_degradation_options(r)
-    r.add_argument("-o", "--output", required=True, help="OUT.png or OUT.tif")
+    r.add_argument("-o", "--output", required=True,
+                   help="OUT.png or OUT.tif; the true pose is written as OUT.json beside it")
     r.set_defaults(func=_cmd_render)
 
     g = sub.add_parser("generate", help="write a target as json, png, svg, gds or oas")
     _add_target_options(g)
     g.add_argument("--region", type=float, nargs=4, metavar=("X", "Y", "W", "H"),
-                   help="region to draw, in the target unit")
+                   help="region to draw, in the target unit (default: the descriptor's region "
+                   "of interest, else the whole target: only .gds, .oas and .json take a "
+                   "whole target of many bits)")
     g.add_argument("-o", "--output", required=True, help="OUT.json|png|svg|gds|oas")
     g.set_defaults(func=_cmd_generate)
 
@@ -419,7 +528,8 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("name", choices=("occlusion", "noise-light", "defocus", "resolution"))
     e.add_argument("--trials", type=int, default=None, help="trials (default: the protocol's)")
     e.add_argument("--seed", type=int, default=0, help="seed of the run (default 0)")
-    e.add_argument("--size", type=int, default=1024, help="image side, pixels (default 1024)")
+    e.add_argument("--size", type=int, default=1024,
+                   help="image side, pixels (default 1024; exit 1 if no trial is valid at it)")
     e.add_argument("--out", default="experiments", help="output folder (default ./experiments)")
     e.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
     e.set_defaults(func=_cmd_experiment)
@@ -444,7 +554,10 @@ def _parser() -> argparse.ArgumentParser:
     _add_target_options(ins)
     _add_detector_options(ins)
     ins.add_argument("--frame", type=int, default=0, help="frame of a stack or video")
-    ins.add_argument("-o", "--output", help="OUT.png|svg|pdf (default: IMAGE-inspect.png)")
+    ins.add_argument("-o", "--output",
+                     help="OUT.png|svg|pdf (default: IMAGE-inspect.png beside the image, "
+                     "IMAGE-frameN-inspect.png for a stack; measure, given the folder, skips "
+                     "files ending in -inspect.png)")
     ins.set_defaults(func=_cmd_inspect)
 
     d = sub.add_parser("demo", help="render a built-in example, measure it, compare")
@@ -455,9 +568,15 @@ def _parser() -> argparse.ArgumentParser:
                    help="square image sizes, pixels")
     b.add_argument("--frames", type=int, default=20, help="poses per size (median)")
     b.add_argument("--passes", type=int, default=3, help="passes over the poses of each mode")
-    b.add_argument("--seed", type=int, default=1)
+    b.add_argument("--seed", type=int, default=1,
+                   help="seed of the random poses and noise (default 1)")
     b.set_defaults(func=_cmd_bench)
     return p
+
+
+def _one_line(exc) -> str:
+    """A message on one line: a newline (in a file name, say) is shown as \\n."""
+    return str(exc).replace("\r", "\\r").replace("\n", "\\n")
 
 
 def main(argv=None) -> int:
@@ -470,17 +589,24 @@ def main(argv=None) -> int:
             return 2
         return args.func(args)
     except UsageError as exc:
-        msg = str(exc)
+        msg = _one_line(exc)
         print(msg if msg.startswith("phasepose") else f"phasepose: {msg}", file=sys.stderr)
         return 2
     except ValueError as exc:
-        print(f"phasepose: {exc}", file=sys.stderr)
+        print(f"phasepose: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # an input or output error no command foresaw: still one line
+        if isinstance(exc, BrokenPipeError):
+            return 0
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"phasepose: {where}{exc.strerror or _one_line(exc)}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print("phasepose: out of memory", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("phasepose: interrupted", file=sys.stderr)
         return 130
-    except BrokenPipeError:
-        return 0
 
 
 if __name__ == "__main__":

@@ -64,12 +64,14 @@ def _kind(mode: int) -> str:
     return "not a regular file"
 
 
-def open_regular_file(path, what: str = "an image file", *, error=ImageReadError):
+def open_regular_file(path, what: str = "an image file", *, error=ImageReadError,
+                      cannot: str = "{path}: cannot be read ({why})"):
     """Open ``path`` for binary reading if it is a regular file, else raise ``error``.
 
     A FIFO would block the reader until something writes into it, and a
     device such as ``/dev/zero`` never ends: both are refused (symbolic links
-    are followed) before any byte is read.
+    are followed) before any byte is read.  ``cannot`` is the message when
+    the file cannot be opened, with ``{path}`` and ``{why}``.
 
     Returns
     -------
@@ -89,7 +91,7 @@ def open_regular_file(path, what: str = "an image file", *, error=ImageReadError
             os.close(fd)
             mode = st.st_mode
     except OSError as exc:
-        raise error(f"{path}: cannot be read ({exc.strerror or exc})") from None
+        raise error(cannot.format(path=path, why=exc.strerror or exc)) from None
     if stat.S_ISDIR(mode):
         raise error(f"{path}: is a folder, not {what}")
     raise error(f"{path}: is {_kind(mode)}, not {what}: not read")

@@ -32,15 +32,29 @@ def _figure(size):
 
 
 def save_figure(fig, path, *, dpi: int = 110) -> None:
-    """Write a figure; the format follows the extension (.png, .svg, .pdf)."""
+    """Write a figure; the format follows the extension (.png, .svg, .pdf).
+
+    The picture is drawn in memory and written atomically: a failure (a full
+    disk, a folder that cannot be written) is a one-line ValueError and leaves
+    no partial file.
+    """
+    import io
     from pathlib import Path
 
+    from .target import atomic_write
+
     path = Path(path)
-    if path.suffix.lower() not in (".png", ".svg", ".pdf"):
+    fmt = path.suffix.lower()
+    if fmt not in (".png", ".svg", ".pdf"):
         raise ValueError(f"pictures are written as .png, .svg or .pdf, not {path.name!r}")
     if not path.parent.is_dir():
         raise ValueError(f"cannot write {path}: folder {path.parent} does not exist")
-    fig.savefig(path, dpi=dpi)
+    buf = io.BytesIO()
+    fig.savefig(buf, format=fmt[1:], dpi=dpi)
+    try:
+        atomic_write(path, buf.getvalue())
+    except OSError as exc:
+        raise ValueError(f"cannot write {path}: {exc.strerror or exc}") from None
 
 
 def _display_unit(spread: float, unit: str, ladder) -> tuple[str, float]:
@@ -100,6 +114,16 @@ def _offset_series(values, unit, ladder, *, centre="first"):
     dev = values - ref
     shown, scale = _display_unit(float(np.nanmax(np.abs(dev))) or 1.0, unit, ladder)
     return dev * scale, ref, shown, scale
+
+
+def offset_label(name: str, offset: float, unit: str, shown: str, digits: int = 4) -> str:
+    """Axis label of a series drawn as ``name - offset``, ``offset`` in ``unit`` and the
+    deviations in the unit ``shown``: "x − 4999.998 (µm)", or "x − 4999.998 µm (nm)"
+    when the deviations are in another unit than the offset (never the unit twice)."""
+    if not offset:
+        return f"{name} ({shown})"
+    text = f"{offset:.{digits}f}".rstrip("0").rstrip(".")
+    return f"{name} − {text} ({shown})" if shown == unit else f"{name} − {text} {unit} ({shown})"
 
 
 def _mark_invalid(ax, s):
@@ -162,18 +186,18 @@ def campaign_figure(rows, *, static: bool | None = None, frame_interval: float |
     traj.plot(x[ok], y[ok], "-", color="0.7", lw=0.8, zorder=1)
     sc = traj.scatter(x[ok], y[ok], c=s["t"][ok], s=6, cmap="viridis", zorder=2)
     fig.colorbar(sc, ax=traj, label=s["t_label"], shrink=0.8)
-    traj.set_xlabel(f"x − {x0:.4f} {unit}  ({xu})")
-    traj.set_ylabel(f"y − {y0:.4f} {unit}  ({yu})")
+    traj.set_xlabel(offset_label("x", x0, unit, xu))
+    traj.set_ylabel(offset_label("y", y0, unit, yu))
     traj.set_aspect("equal", adjustable="datalim")
     traj.invert_yaxis()  # the target's y axis points down, as in its pictures
     traj.set_title("trajectory of the image centre on the target")
 
-    for ax, v, vu, name, fmt in ((series_axes[0], x, xu, "x", f"{x0:.4f} {unit}"),
-                                 (series_axes[1], y, yu, "y", f"{y0:.4f} {unit}"),
-                                 (series_axes[2], th, thu, "θ", f"{th0:.6f} rad")):
+    for ax, v, label, name in ((series_axes[0], x, offset_label("x", x0, unit, xu), "x"),
+                               (series_axes[1], y, offset_label("y", y0, unit, yu), "y"),
+                               (series_axes[2], th, offset_label("θ", th0, "rad", thu, 6), "θ")):
         ax.plot(s["t"], v, ".-", ms=2.5, lw=0.6)
         ax.set_xlabel(s["t_label"])
-        ax.set_ylabel(f"{name} − {fmt}  ({vu})")
+        ax.set_ylabel(label)
         ax.set_title(f"{name} against {s['t_label'].split(' ')[0]}")
         ax.grid(alpha=0.3)
         _mark_invalid(ax, s)
@@ -212,7 +236,8 @@ def _static_panels(fig, axes, s, unit):
     ax.set_ylabel(f"Allan deviation ({lu})")
     ax.set_title("Allan deviation of x, y (dotted: white noise)")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:  # too few frames give no Allan deviation to show
+        ax.legend(fontsize=8)
     ax = axes[2, 2]
     tau, adev, _ = allan_deviation(s["theta"] * ak, tau0=tau0)
     if tau.size:
@@ -317,7 +342,9 @@ def _image_panel(ax, ex):
                 ax.contour(uu, vv, t, levels=sorted(levels), colors="white", linewidths=0.7,
                            linestyles="solid")
         _target_axes(ax, ex, cu, cv)
-        ax.legend(loc="lower left", fontsize=7, framealpha=0.7, markerscale=2)
+        # Below the picture, not on it: the legend must not hide the dots it explains.
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=2, fontsize=7,
+                  markerscale=2, frameon=False)
     ax.plot([cu], [cv], "+", color="red", ms=14, mew=2)
     if _crop(ax, ex):
         ax.set_title("(a) image (central part): lattice, coding cells, centre")

@@ -402,6 +402,18 @@ def _blur(image: np.ndarray, sigma: float, radius: float) -> np.ndarray:
     return sfft.irfft2(spectrum, s=(nh, nw), workers=1)[:h, :w]
 
 
+def _check_render_size(shape) -> None:
+    """Refuse, before anything is allocated, an image larger than the readers read back
+    (:data:`phasepose.io.MAX_PIXELS`): its float64 planes alone would take 8 bytes a pixel."""
+    from . import io as image_io
+
+    h, w = check_shape(shape)
+    if h * w > image_io.MAX_PIXELS:
+        raise ValueError(f"an image of {w} x {h} = {h * w / 1e6:.1f} Mpx is above the limit of "
+                         f"{image_io.MAX_PIXELS / 1e6:.1f} Mpx (phasepose.io.MAX_PIXELS, the "
+                         "largest image read back): not rendered")
+
+
 def render(target: Target, pose: Pose, shape, degradations: Degradations | None = None, *,
            seed=None, return_masks: bool = False):
     """Image of a target at a pose, optionally degraded as in the paper's Section IV.
@@ -423,6 +435,12 @@ def render(target: Target, pose: Pose, shape, degradations: Degradations | None 
     return_masks : bool
         Also return a :class:`RenderMasks` with the occlusion mask, the dust
         and the illumination field.
+
+    Raises
+    ------
+    ValueError
+        For a bad target, pose or degradation, or an image of more than
+        :data:`phasepose.io.MAX_PIXELS` pixels (checked before any allocation).
 
     Returns
     -------
@@ -448,6 +466,7 @@ def render(target: Target, pose: Pose, shape, degradations: Degradations | None 
     clipping.  With a blur, the coverage is rendered with a margin around the
     image, so that the blur near the image edges sees the target beyond them.
     """
+    _check_render_size(shape)
     if degradations is None:
         image = coverage(target, pose, shape)
         if return_masks:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import reprlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
@@ -19,7 +20,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .sequence import check_depth, code_bits, line_sequence
+from .sequence import MAX_DEPTH, MIN_DEPTH, check_depth, code_bits, line_sequence
 
 __all__ = ["Target", "normalise_unit", "UNITS_IN_METRES", "atomic_write"]
 
@@ -64,6 +65,76 @@ def atomic_write(path, data: bytes | str) -> None:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+#: Largest descriptor file read, in bytes (a descriptor is a few hundred bytes).
+MAX_DESCRIPTOR_BYTES = 1 << 20
+#: Deepest nesting of JSON objects and lists accepted in a descriptor (one holds 3 levels;
+#: unknown keys are kept and written back, so they must stay printable and picklable).
+MAX_DESCRIPTOR_DEPTH = 32
+
+
+def _short(value, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters, for messages (one line)."""
+    short = reprlib.Repr()
+    short.maxlevel, short.maxstring, short.maxother, short.maxlong = 3, limit, limit, limit
+    try:
+        text = short.repr(value)
+    except Exception:  # a value whose repr fails must not hide the message
+        text = f"a {type(value).__name__}"
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _descriptor_number(key: str, value, *, positive: bool = True) -> float:
+    """A descriptor's number as a float; a positive finite one unless ``positive`` is False."""
+    if isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            pass
+    if not _is_number(value):
+        raise ValueError(f"{key} must be a number, got {_short(value)}")
+    try:
+        v = float(value)
+    except OverflowError:
+        v = math.inf
+    if not math.isfinite(v) or (positive and v <= 0):
+        raise ValueError(f"{key} must be a {'positive ' if positive else ''}finite number, "
+                         f"got {_short(value)}")
+    return v
+
+
+def _text(value) -> str:
+    """A free-text field: a string, or a number or boolean written as text."""
+    if isinstance(value, str):
+        return value
+    if value is None or isinstance(value, (int, float)):
+        return "" if value is None else str(value)
+    raise ValueError(f"description, author and date must be text, got {_short(value)}")
+
+
+def _nesting(value, limit: int) -> int:
+    """Depth of nested lists and mappings in ``value``, counted without recursion and up to
+    ``limit + 1`` at most."""
+    deepest = 0
+    stack = [(value, 1)]
+    while stack:
+        item, level = stack.pop()
+        if isinstance(item, Mapping):
+            children = item.values()
+        elif isinstance(item, (list, tuple)):
+            children = item
+        else:
+            continue
+        deepest = max(deepest, level)
+        if deepest > limit:
+            return deepest
+        stack.extend((child, level + 1) for child in children)
+    return deepest
 
 
 @dataclass(frozen=True)
@@ -192,9 +263,21 @@ class Target:
     # -- descriptor ----------------------------------------------------------
     @classmethod
     def from_descriptor(cls, data: Mapping[str, Any]) -> "Target":
-        """Build a target from a parsed JSON descriptor (SPEC section 1)."""
+        """Build a target from a parsed JSON descriptor (SPEC section 1).
+
+        Raises
+        ------
+        ValueError
+            With a one-line message, for anything but a descriptor: missing keys,
+            values of the wrong type, nesting deeper than
+            :data:`MAX_DESCRIPTOR_DEPTH`.
+        """
         if not isinstance(data, Mapping) or not isinstance(data.get("MegarenaPattern"), Mapping):
             raise ValueError('a target descriptor must hold a "MegarenaPattern" object')
+        depth = _nesting(data, MAX_DESCRIPTOR_DEPTH)
+        if depth > MAX_DESCRIPTOR_DEPTH:
+            raise ValueError(f"a target descriptor is nested more than {MAX_DESCRIPTOR_DEPTH} "
+                             "levels deep: it is not one")
         d = dict(data["MegarenaPattern"])
         depth_key = "codeDepth" if "codeDepth" in d else "codeSize"
         if depth_key not in d:
@@ -204,19 +287,34 @@ class Target:
             if key not in d:
                 raise ValueError(f'target descriptor lacks the required key "{key}"')
         depth = d.pop(depth_key)
+        if isinstance(depth, bool) or not isinstance(depth, int):
+            raise ValueError(f"{depth_key} must be an integer, got {_short(depth)}")
+        if not -1000 < depth < 1000:  # Target checks the range; a short number in the message
+            raise ValueError(f"code depth {_short(depth)} is not supported: use {MIN_DEPTH} to "
+                             f"{MAX_DEPTH} bits")
         d.pop("codeSize" if depth_key == "codeDepth" else "codeDepth", None)
+        period = _descriptor_number("period", d.pop("period"))
+        dot = d.pop("dotSize", None)
+        dot = None if dot is None else _descriptor_number("dotSize", dot)
+        unit = d.pop("unit")
+        if not isinstance(unit, str):
+            raise ValueError(f"unit must be a string, got {_short(unit)}")
         roi = d.pop("regionOfInterest", None)
-        if roi is not None and (not isinstance(roi, (list, tuple)) or len(roi) != 4):
-            raise ValueError("regionOfInterest must be a list of 4 numbers [x, y, width, height]")
+        if roi is not None and (not isinstance(roi, (list, tuple)) or len(roi) != 4
+                                or not all(_is_number(v) for v in roi)):
+            raise ValueError("regionOfInterest must be a list of 4 numbers [x, y, width, "
+                             f"height], got {_short(roi)}")
+        if roi is not None:
+            roi = tuple(_descriptor_number("regionOfInterest", v, positive=False) for v in roi)
         return cls(
             bits=depth,
-            period=d.pop("period"),
-            unit=d.pop("unit"),
-            dot_size=d.pop("dotSize", None),
+            period=period,
+            unit=unit,
+            dot_size=dot,
             region_of_interest=roi,
-            description=str(d.pop("description", "")),
-            author=str(d.pop("author", "")),
-            date=str(d.pop("date", "")),
+            description=_text(d.pop("description", "")),
+            author=_text(d.pop("author", "")),
+            date=_text(d.pop("date", "")),
             extra=d,
         )
 
@@ -240,13 +338,23 @@ class Target:
 
     @classmethod
     def load(cls, path) -> "Target":
-        """Read a JSON descriptor file."""
+        """Read a JSON descriptor file.
+
+        Only a regular file of at most :data:`MAX_DESCRIPTOR_BYTES` is read: a FIFO
+        would block, ``/dev/zero`` never ends.
+        """
+        from .io import open_regular_file
+
         path = Path(path)
+        fh, size = open_regular_file(path, "a target descriptor (JSON file)", error=ValueError,
+                                     cannot="cannot read target descriptor {path}: {why}")
+        with fh:
+            raw = b"" if size > MAX_DESCRIPTOR_BYTES else fh.read(MAX_DESCRIPTOR_BYTES + 1)
+        if size > MAX_DESCRIPTOR_BYTES or len(raw) > MAX_DESCRIPTOR_BYTES:
+            raise ValueError(f"target descriptor {path} is {max(size, len(raw))} bytes, more "
+                             f"than a descriptor holds (at most {MAX_DESCRIPTOR_BYTES}): not read")
         try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ValueError(f"cannot read target descriptor {path}: "
-                             f"{exc.strerror or exc}") from None
+            text = raw.decode("utf-8")
         except UnicodeDecodeError:
             raise ValueError(f"target descriptor {path} is not UTF-8 text") from None
         try:
@@ -254,6 +362,11 @@ class Target:
         except json.JSONDecodeError as exc:
             raise ValueError(f"target descriptor {path} is not valid JSON: {exc.msg} "
                              f"(line {exc.lineno})") from None
+        except RecursionError:
+            raise ValueError(f"target descriptor {path} is nested too deeply to be one") from None
+        except ValueError as exc:  # e.g. a number of more than 4300 digits
+            raise ValueError(f"target descriptor {path} is not valid JSON: "
+                             f"{_short(str(exc), 120)[1:-1]}") from None
         try:
             return cls.from_descriptor(data)
         except ValueError as exc:

@@ -315,3 +315,27 @@ def test_messages_name_the_problem_not_raw_bytes(tmp_path):
     with pytest.raises(ImageReadError) as info:
         open_sequence(path)
     assert "b'" not in str(info.value)
+
+
+def test_a_header_announcing_a_billion_frames_lists_a_bounded_number(tmp_path):
+    import tifffile
+
+    path = tmp_path / "forged.tif"
+    tifffile.imwrite(path, np.zeros((2, 64, 64), np.uint16), metadata=None,
+                     description='{"shape": [100000000, 64, 64]}', photometric="minisblack")
+    with open_sequence(path) as seq:
+        assert 2 < seq.n_frames <= 20000
+        items = list(seq.frames())
+    assert len(items) == seq.n_frames
+    assert all(isinstance(im, ImageReadError) and "100000000 frames" in str(im)
+               for _, _, im in items[2:])
+
+
+def test_tiff_pages_of_many_samples_or_no_pixels_are_refused_before_decoding(tmp_path):
+    import tifffile
+
+    path = tmp_path / "samples.tif"
+    tifffile.imwrite(path, np.zeros((8, 8, 6), np.uint8), photometric="minisblack",
+                     planarconfig="contig")
+    with pytest.raises(ImageReadError, match="6 samples per pixel"):
+        read_image(path)

@@ -276,6 +276,12 @@ def _check_page(page, size: int, path, max_pixels, what: str = "") -> None:
     """Refuse a TIFF page above the size limit, or whose pixel data run past the end of the
     file, before decoding it."""
     check_pixels(path, *_page_size(page), max_pixels, what)
+    samples = getattr(page, "samplesperpixel", None)
+    if samples is None:
+        samples = page.keyframe.samplesperpixel
+    if samples > 4:  # gray, gray and alpha, RGB, RGBA: more is no camera image
+        raise ImageReadError(f"{path}{what}: not a grey or colour image ({samples} samples "
+                             "per pixel)")
     if getattr(page, "imagedepth", 1) > 1:
         raise ImageReadError(f"{path}{what}: not a single 2-D image (a volume of "
                              f"{page.imagedepth} slices)")
@@ -408,42 +414,58 @@ class FrameSequence:
         self.close()
 
 
+#: Most frames a cut stack reports as lost beyond those its file size could hold.
+_MAX_LOST_FRAMES = 10_000
+
+
 class _TiffSequence(FrameSequence):
     def __init__(self, path: Path, max_pixels=None):
-        import tifffile
-
         self.path = path
         self._max_pixels = max_pixels
-        fh, self._size = open_regular_file(path)
-        self._fh = fh
         self._tif = None
-        head = fh.read(4)
-        if head not in _TIFF_MAGIC:
-            self.close()
-            raise ImageReadError(f"{path}: not a TIFF file (it does not begin with a TIFF header)"
-                                 if head else f"{path}: the file is empty")
-        fh.seek(0)
+        self._fh, self._size = open_regular_file(path)
         try:
             with _quiet_tifffile():
-                self._tif = tifffile.TiffFile(fh, name=path.name)
-                self._pages = len(self._tif.pages)
-                first = self._tif.pages[0] if self._pages else None
-                meta = self._tif.imagej_metadata or {}
-                shaped = self._tif.shaped_metadata if self._tif.is_shaped else None
+                self._open()
+        except ImageReadError:
+            self.close()
+            raise
         except Exception as exc:  # tifffile raises many types for bad files
             self.close()
             raise ImageReadError(f"{path}: not a readable TIFF image ({_reason(exc)})") from None
-        if first is None:
-            self.close()
+
+    def _open(self):
+        import tifffile
+
+        path, fh = self.path, self._fh
+        head = fh.read(4)
+        if head not in _TIFF_MAGIC:
+            raise ImageReadError(f"{path}: not a TIFF file (it does not begin with a TIFF header)"
+                                 if head else f"{path}: the file is empty")
+        fh.seek(0)
+        self._tif = tifffile.TiffFile(fh, name=path.name)
+        self._pages = len(self._tif.pages)
+        if not self._pages:
             raise ImageReadError(f"{path}: the TIFF file holds no image")
+        first = self._tif.pages[0]
+        meta = self._tif.imagej_metadata or {}
+        shaped = self._tif.shaped_metadata if self._tif.is_shaped else None
+        if len(first.shape) < 2 or min(first.shape[:2]) < 1:
+            raise ImageReadError(f"{path}: not a single 2-D image (its first page has shape "
+                                 f"{first.shape})")
         self.n_frames = self._pages
-        self.shape = tuple(first.shape[:2])
+        self.shape = tuple(int(v) for v in first.shape[:2])
+        check_pixels(path, *_page_size(first), self._max_pixels,
+                     " frame 0" if self._pages > 1 else "")
         self._lost = None  # why frames from self._pages on cannot be read
         self._header_cut = False  # the file ends inside the header of its last page
         said = self._frames_said(meta, shaped, first)
         if said is not None and said[0] > self._pages:
-            self.n_frames, source = said
-            self._lost = f"truncated (the file ends before this frame; {source})"
+            # A forged header may announce a billion frames: list a bounded number as lost.
+            fit = self._size // max(1, first.nbytes) + 1
+            self.n_frames = min(said[0], max(self._pages, fit) + _MAX_LOST_FRAMES)
+            self._lost = f"truncated (the file ends before this frame; {said[1]})"
+            self._said = said[1]
         elif (cut := self._chain_cut()) is not None:
             # Nothing says how many frames were lost: one row says the stack was cut here.
             self.n_frames = self._pages + 1
@@ -531,7 +553,8 @@ class _TiffSequence(FrameSequence):
             raise ImageReadError(f"{self.path} frame {i}: {self._lost}")
         if len(data) < nbytes:
             raise ImageReadError(f"{self.path} frame {i}: truncated (the file ends "
-                                 f"{nbytes - len(data)} bytes early)")
+                                 f"{nbytes - len(data)} bytes before the end of this frame; "
+                                 f"{self._said})")
         return np.frombuffer(data, dtype).reshape(shape)
 
     def close(self):
@@ -653,11 +676,4 @@ def open_sequence(path, *, max_pixels: int | None = None) -> FrameSequence:
     path = Path(path)
     if path.suffix.lower() in VIDEO_SUFFIXES:
         return _VideoSequence(path, max_pixels)
-    seq = _TiffSequence(path, max_pixels)
-    try:
-        check_pixels(path, seq.shape[1], seq.shape[0], max_pixels,
-                     " frame 0" if seq.n_frames > 1 else "")
-    except ImageReadError:
-        seq.close()
-        raise
-    return seq
+    return _TiffSequence(path, max_pixels)

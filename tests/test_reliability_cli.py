@@ -284,3 +284,17 @@ def test_inspect_legend_is_outside_the_image(tmp_path, image):
     image_box = ax.get_window_extent(canvas.get_renderer())
     assert box.y1 <= image_box.y0 + 1  # below the picture, not over it
     np.testing.assert_array_less(0, box.width)
+
+
+def test_inspect_of_an_exact_image_draws_its_thumbnail(image):
+    """An exact rendered image has a black background: the ratio is infinite, the panel
+    shows the dot intensity instead of "no dot in view"."""
+    pytest.importorskip("matplotlib")
+    from phasepose.detector import Detector
+    from phasepose.explain import explain
+    from phasepose.io import read_image
+    from phasepose.plots import inspection_figure
+
+    fig = inspection_figure(explain(Detector(TARGET), read_image(image)))
+    panel = next(ax for ax in fig.axes if ax.get_title().startswith("(e)"))
+    assert panel.images, "the thumbnail panel is empty"

@@ -441,7 +441,10 @@ def _thumbnail_panel(fig, ax, ex):
     if th is None:
         _empty(ax, "no phase planes")
         return
-    r = th.ratio
+    r, label = th.ratio, "T_f / T_b"
+    if not np.isfinite(r).any() and np.isfinite(th.mean_fg).any():
+        # A black background (an exact rendered image): every ratio is infinite.
+        r, label = th.mean_fg, "T_f (the background is 0)"
     finite = r[np.isfinite(r)]
     if finite.size == 0:
         _empty(ax, "no dot in view")
@@ -452,7 +455,7 @@ def _thumbnail_panel(fig, ax, ex):
                    interpolation="nearest")
     ax.set_xlabel("k2 (phase constant of lobe f2)")
     ax.set_ylabel("k1 (phase constant of lobe f1)")
-    fig.colorbar(im, ax=ax, shrink=0.7, label="T_f / T_b")
+    fig.colorbar(im, ax=ax, shrink=0.7, label=label)
 
 
 def _cell_panel(ax, ex):

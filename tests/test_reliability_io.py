@@ -339,3 +339,11 @@ def test_tiff_pages_of_many_samples_or_no_pixels_are_refused_before_decoding(tmp
                      planarconfig="contig")
     with pytest.raises(ImageReadError, match="6 samples per pixel"):
         read_image(path)
+
+
+def test_an_unreadable_video_is_named_in_words(tmp_path):
+    path = _video(tmp_path / "v.mp4", 3)
+    _cut(path, 0.5)  # an MP4 keeps its index at the end: cut, it cannot be opened
+    with pytest.raises(ImageReadError, match="not a readable video") as info:
+        open_sequence(path)
+    assert "Errno" not in str(info.value) and "\n" not in str(info.value)

@@ -585,7 +585,8 @@ class _VideoSequence(FrameSequence):
                 from None
         except (av.FFmpegError, OSError, ValueError) as exc:
             self.close()
-            raise ImageReadError(f"{path}: not a readable video ({_reason(exc)})") from None
+            why = getattr(exc, "strerror", None) or _reason(exc)  # not FFmpeg's error number
+            raise ImageReadError(f"{path}: not a readable video ({why})") from None
         ctx = stream.codec_context
         self.shape = (int(ctx.height), int(ctx.width))
         try:

@@ -12,6 +12,7 @@ in about 15 s.
 import io
 import json
 import pickle
+import re
 import struct
 import tempfile
 import zlib
@@ -39,13 +40,15 @@ def fuzz(examples: int):
 #: Frames above this are refused from the header, so that a mutated header cannot make a
 #: fuzzed decoder allocate much: the same check as at the default limit, only smaller.
 SMALL = 1 << 18
+#: A bytes literal in a message, as Python prints one: b'..' or b".." (not "fb'" in a word).
+RAW_BYTES = re.compile(r"""(^|[^\w\\])b['"]""")
 
 
 def assert_one_line(exc: BaseException, limit: int = 600):
     text = str(exc)
     assert text and "\n" not in text and "\r" not in text, repr(text)
     assert len(text) <= limit, len(text)
-    assert "b'" not in text and 'b"' not in text, text
+    assert not RAW_BYTES.search(text), text
 
 
 # -- the descriptor reader ---------------------------------------------------------------

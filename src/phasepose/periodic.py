@@ -26,7 +26,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .target import _positive, atomic_write, normalise_unit
+from .target import (MAX_DESCRIPTOR_DEPTH, _descriptor_number, _nesting, _positive, _short,
+                     _text, atomic_write, normalise_unit)
 
 __all__ = ["PeriodicTarget", "load_target", "MAX_DOTS_PER_SIDE"]
 
@@ -39,7 +40,7 @@ def _count(name: str, value) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
             or not 1 <= value <= MAX_DOTS_PER_SIDE:
         raise ValueError(f"{name} must be a whole number from 1 to {MAX_DOTS_PER_SIDE}, "
-                         f"got {value!r}")
+                         f"got {_short(value)}")
     return int(value)
 
 
@@ -170,16 +171,21 @@ class PeriodicTarget:
                                                            Mapping):
             raise ValueError('a periodic target descriptor must hold a "PeriodicPattern" '
                              'object')
+        if _nesting(data, MAX_DESCRIPTOR_DEPTH) > MAX_DESCRIPTOR_DEPTH:
+            raise ValueError(f"a target descriptor is nested more than {MAX_DESCRIPTOR_DEPTH} "
+                             "levels deep: it is not one")
         d = dict(data["PeriodicPattern"])
         for key in ("period", "unit", "nRows", "nCols"):
             if key not in d:
                 raise ValueError(f'periodic target descriptor lacks the required key "{key}"')
         unit = d.pop("unit")
         if not isinstance(unit, str):
-            raise ValueError(f"unit must be a string, got {unit!r}")
-        return cls(period=d.pop("period"), unit=unit, n_rows=d.pop("nRows"),
-                   n_cols=d.pop("nCols"), dot_size=d.pop("dotSize", None),
-                   description=str(d.pop("description", "")), extra=d)
+            raise ValueError(f"unit must be a string, got {_short(unit)}")
+        dot = d.pop("dotSize", None)
+        return cls(period=_descriptor_number("period", d.pop("period")), unit=unit,
+                   n_rows=d.pop("nRows"), n_cols=d.pop("nCols"),
+                   dot_size=None if dot is None else _descriptor_number("dotSize", dot),
+                   description=_text(d.pop("description", "")), extra=d)
 
     def to_descriptor(self) -> dict[str, Any]:
         """The JSON descriptor of this target, unknown keys included."""

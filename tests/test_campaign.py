@@ -27,6 +27,10 @@ from phasepose.detector import Detector
 from phasepose.io import open_sequence, write_image
 from phasepose.simulator import Degradations, render
 
+import campaign_hooks as hooks
+
+HOOKED_CLI = str(Path(hooks.__file__))
+
 TARGET = Target(bits=12, period=9.0, unit="µm")
 TARGET_ARGS = ["--bits", "12", "--period", "9"]
 N = 60
@@ -153,7 +157,7 @@ def run_and_interrupt(argv, table, sig, min_rows, env):
     whole group (as Ctrl-C does) once ``table`` holds ``min_rows`` rows."""
     # A test runner started in the background may ignore SIGINT, and its children
     # would inherit that: give the command the default disposition, as a terminal does.
-    proc = subprocess.Popen([sys.executable, "-m", "phasepose.cli", *argv],
+    proc = subprocess.Popen([sys.executable, HOOKED_CLI, *argv],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=env, start_new_session=True, preexec_fn=_default_sigint)
     deadline = time.monotonic() + 60
@@ -172,7 +176,7 @@ def test_interrupted_run_resumes_without_loss_or_duplicates(data, tmp_path, sig)
     table = tmp_path / "out.csv"
     argv = ["measure", str(data["stack"]), str(data["folder"]), *TARGET_ARGS,
             "--csv", str(table), "--jobs", "2"]
-    env = dict(os.environ, **{cp._DELAY_ENV: "0.05"})
+    env = dict(os.environ, PHASEPOSE_HOOK="slow")  # every frame 0.05 s slower
     code, out, err = run_and_interrupt(argv, table, sig, 20, env)
     rows = cp.read_table(table)
     assert len(set(keys(rows))) == len(rows) >= 20
@@ -292,12 +296,10 @@ def test_frame_of_another_size_and_truncated_stack(data, tmp_path):
     assert rows[-1]["frame"] == N - 1 and rows[-1]["reason"].startswith("unreadable:")
 
 
-def test_a_worker_that_dies_gives_its_frame_a_row_and_the_run_goes_on(data, tmp_path,
-                                                                      monkeypatch):
-    monkeypatch.setenv(cp._KILL_ENV, "stack.tif:5")
+def test_a_worker_that_dies_gives_its_frame_a_row_and_the_run_goes_on(data, tmp_path):
     table = tmp_path / "t.csv"
     summary = cp.run_campaign([data["stack"]], settings(), tables=[cp.CsvTable(table)],
-                              jobs=2)
+                              jobs=2, measure=hooks.die_on("stack.tif", 5))
     rows = cp.read_table(table)
     assert keys(rows) == [(str(data["stack"]), i) for i in range(N)]
     assert rows[5]["reason"].startswith("worker died:") and not rows[5]["valid"]
@@ -388,14 +390,10 @@ def dask_cluster():
     import dask
     from distributed import LocalCluster
 
-    # The frame "doomed.png" kills whichever worker measures it.  The variable goes
-    # through the nanny's env, not os.environ: a worker process the nanny restarts
-    # after a death is spawned from os.environ as it is then, and would measure it.
-    # Without retries, the scheduler gives up on it at once.
+    # Without retries, the scheduler gives up at once on a frame that kills its worker.
     with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
         cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", dashboard_address=None,
-                               env={cp._KILL_ENV: "doomed.png:0"})
+                               host="127.0.0.1", dashboard_address=None)
     with cluster:
         yield cluster
 
@@ -410,7 +408,10 @@ def test_dask_cluster_gives_the_same_table_as_the_local_pool(data, tmp_path, das
     check_against_truth(cp.read_table(remote)[:N], range(N))
 
 
-def test_dask_worker_death_and_resume(data, tmp_path, dask_cluster):
+def test_dask_worker_death_and_resume(data, tmp_path, dask_cluster, monkeypatch):
+    # The frame "doomed.png" kills whichever worker measures it.
+    monkeypatch.setattr(cp, "run_campaign", hooks.hooked(cp.run_campaign,
+                                                         hooks.die_on("doomed.png", 0)))
     shutil.copy(data["folder"] / "frame3.png", tmp_path / "doomed.png")
     for i in range(6):
         shutil.copy(data["folder"] / f"frame{i}.png", tmp_path / f"f{i}.png")
@@ -480,21 +481,21 @@ class _Terminal:
         pass
 
 
-def test_progress_bar_on_a_terminal_only():
+def test_progress_bar_on_a_terminal_only(data, capsys):
+    from phasepose.runners import progress_bar
+
     term = _Terminal()
-    bar = cp.Progress(term, min_interval=0.0)
-    s = cp.CampaignSummary(measured=0, skipped=10)
-    bar.update(s, 100)
-    s.measured, s.not_valid = 30, 2
-    bar._history[0] = (bar._history[0][0] - 3.0, 0)  # 30 frames in 3 s
-    bar.update(s, 100)
+    bar = progress_bar(100, desc="phasepose", unit="frame", initial=10, stream=term)
+    bar.update(30)
+    bar.set_postfix_str("2 not valid")
     line = term.text.split("\r")[-1]
-    assert "40/100" in line and "frames/s" in line and "ETA 00:06" in line
-    assert "2 not valid" in line
-    bar.close(s)
-    assert term.text.endswith("unreadable\n")
-    piped = cp.Progress(open(os.devnull, "w"))
-    assert not piped.enabled
+    assert "40/100" in line and "frame/s" in line and "2 not valid" in line
+    bar.close()
+    piped = progress_bar(100, desc="phasepose", unit="frame", stream=open(os.devnull, "w"))
+    assert piped.disable
+    # The campaign's bar, asked for while standard error is not a terminal: nothing drawn.
+    cp.run_campaign([data["folder"] / "frame0.png"], settings(), jobs=1, progress=True)
+    assert capsys.readouterr().err == ""
 
 
 # -- settings of a resumed table ---------------------------------------------------------------

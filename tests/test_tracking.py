@@ -111,10 +111,11 @@ def test_pool_says_when_a_worker_dies_and_leaves_no_shared_memory():
     _, frames = moving(1, 0.3, size=384)
     pool = MeasurementPool(det, jobs=2)
     assert next(iter(pool.map(frames))).valid
-    names = [shm.name for row in pool._slots for shm in row if shm is not None]
+    workers = pool._runner._workers
+    names = [shm.name for w in workers for shm in w.slots if shm is not None]
     assert names
-    pool._procs[0].kill()
-    pool._procs[0].join()
+    workers[0].proc.kill()
+    workers[0].proc.join()
     with pytest.raises(RuntimeError, match="worker 0 died"):
         list(pool.map(frames * 2))
     with pytest.raises(RuntimeError, match="died"):

@@ -185,14 +185,17 @@ def _jsonable(obj):
 
 
 def _cmd_measure(args) -> int:
-    """Measure files, folders, globs, TIFF stacks and videos (see campaign.py).
+    """Measure files, folders, globs, TIFF stacks and videos (see phasepose.campaign).
 
     With ``--csv`` / ``--parquet`` the table is resumable: rerunning the same
     command measures only the frames it does not hold yet.
     """
     import signal
 
+    from tqdm import tqdm
+
     from . import campaign
+    from .runners import jobs_warning
 
     target = _target(args)
     if args.json and args.parquet:
@@ -201,6 +204,8 @@ def _cmd_measure(args) -> int:
         raise UsageError(f"--jobs must be at least 1, got {args.jobs}")
     detector = _detector(args, target)
     paths = campaign.expand_inputs(args.images)  # ValueError: exit 2
+    if args.dask is None and jobs_warning(args.jobs):
+        print(f"phasepose: --jobs {args.jobs}: {jobs_warning(args.jobs)}", file=sys.stderr)
     tables = []
     try:
         for name in (args.csv, args.parquet):
@@ -210,21 +215,23 @@ def _cmd_measure(args) -> int:
         for t in tables:
             t.close()
         raise
-    progress = campaign.Progress(sys.stderr)
-    if (args.json or not tables) and sys.stdout.isatty():
-        progress.enabled = False  # rows are printed on this terminal already
+    for t in tables:
+        for line in t.dropped:
+            print(f"phasepose: {line}", file=sys.stderr)
+    # No bar when the rows are printed on this same terminal.
+    progress = sys.stderr.isatty() and not ((args.json or not tables) and sys.stdout.isatty())
+    names = _FrameNames()
 
     def on_row(row):
         reason = row["reason"] or ""
         if reason.startswith(campaign.UNREADABLE + ":"):
             # Not a measurement: say why on stderr, carry on with the other frames.
-            progress.clear()
-            print(f"phasepose: {reason[len(campaign.UNREADABLE) + 1:].strip()}",
-                  file=sys.stderr)
+            tqdm.write(f"phasepose: {reason[len(campaign.UNREADABLE) + 1:].strip()}",
+                       file=sys.stderr)
         elif args.json:
-            print(json.dumps(row, ensure_ascii=False))
+            tqdm.write(json.dumps(row, ensure_ascii=False), file=sys.stdout)
         elif not tables:
-            print(_human(row))
+            tqdm.write(_human(row, names(row)), file=sys.stdout)
 
     def on_term(signum, frame):
         raise KeyboardInterrupt
@@ -238,33 +245,65 @@ def _cmd_measure(args) -> int:
                                         dask=args.dask, track=args.track, on_row=on_row,
                                         progress=progress)
     except KeyboardInterrupt:
-        progress.clear()
         where = "; ".join(f"{t.rows_written} rows are in {t.path}" for t in tables)
         print("phasepose: interrupted" + (f"; {where}: rerun the same command to continue"
                                           if where else ""), file=sys.stderr)
         return 130
+    except campaign.WorkerStartupError as exc:
+        raise UsageError(str(exc)) from None
     finally:
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
-    progress.close(summary)
+    for t in tables:
+        for line in t.dropped[len(summary.dropped):]:  # found when merging a journal
+            print(f"phasepose: {line}", file=sys.stderr)
+    if progress:
+        rate = summary.measured / summary.seconds if summary.seconds > 0 else 0.0
+        tracked = f" ({summary.tracked} tracked)" if summary.tracked else ""
+        print(f"phasepose: {summary.measured} frames measured in {summary.seconds:.1f} s "
+              f"({rate:.1f} frames/s), {summary.skipped} already done; {summary.valid} "
+              f"valid{tracked}, {summary.not_valid} not valid, {summary.unreadable} "
+              "unreadable", file=sys.stderr)
     return summary.exit_status
 
 
-def _human(row: dict) -> str:
-    name = row["file"] if row["frame"] == 0 and not _is_stack(row["file"]) \
-        else f"{row['file']}[{row['frame']}]"
+class _FrameNames:
+    """``stack.tif[3]`` for the frames of a stack or a video (frame 0 too), ``f.png``
+    for a single image."""
+
+    def __init__(self):
+        self._multi: dict[str, bool] = {}
+
+    def __call__(self, row: dict) -> str:
+        file = row["file"]
+        if row["frame"] or self._is_sequence(file):
+            return f"{file}[{row['frame']}]"
+        return file
+
+    def _is_sequence(self, file: str) -> bool:
+        if file not in self._multi:
+            from .io import VIDEO_SUFFIXES, ImageReadError, open_sequence
+
+            suffix = Path(file).suffix.lower()
+            multi = suffix in VIDEO_SUFFIXES
+            if suffix in (".tif", ".tiff"):
+                try:
+                    with open_sequence(file) as seq:
+                        multi = seq.n_frames != 1
+                except (ImageReadError, OSError, ValueError):
+                    multi = False
+            self._multi[file] = multi
+        return self._multi[file]
+
+
+def _human(row: dict, name: str | None = None) -> str:
+    name = name or (row["file"] if row["frame"] == 0 else f"{row['file']}[{row['frame']}]")
     if row["valid"]:
         return (f"{name}: x = {row['x']:.4f} {row['unit']}, y = {row['y']:.4f} {row['unit']}, "
                 f"theta = {row['theta']:.6f} rad, pixel size = {row['pixel_size']:.6f} "
                 f"{row['unit']}/px (u(x) = {row['u_x']:.2g}, u(y) = {row['u_y']:.2g} "
                 f"{row['unit']})" + (", tracked" if row["tracked"] else ""))
     return f"{name}: not valid: {row['reason']}"
-
-
-def _is_stack(name: str) -> bool:
-    from .io import VIDEO_SUFFIXES
-
-    return Path(name).suffix.lower() in VIDEO_SUFFIXES
 
 
 def _cmd_plot(args) -> int:
@@ -372,7 +411,18 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"phasepose {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
-    m = sub.add_parser("measure", help="measure the pose in images, stacks and videos")
+    m = sub.add_parser(
+        "measure", help="measure the pose in images, stacks and videos",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Measure the pose (x, y, theta, pixel size) of the target in every frame "
+        "of the inputs:\nimage files, folders, glob patterns, TIFF stacks and videos. With "
+        "--csv or --parquet\nthe table is resumable: the same command again measures only "
+        "the frames it lacks.",
+        epilog="exit status:\n  0    every frame gave a valid measurement\n"
+        "  1    some frames did not (each row says why)\n"
+        "  2    bad usage, or some frames could not be read (each named on standard "
+        "error)\n  130  interrupted (Ctrl-C, SIGTERM): the rows measured are kept\n\n"
+        "Tables, resuming, parallelism, tracking and failure modes: docs/CAMPAIGNS.md")
     m.add_argument("images", nargs="+", metavar="IMAGE",
                    help="image files, folders, glob patterns, TIFF stacks, videos")
     _add_target_options(m)
@@ -385,7 +435,8 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--overwrite", action="store_true",
                    help="start the tables anew instead of resuming them")
     m.add_argument("--jobs", type=int, metavar="N",
-                   help="worker processes (default: all cores; 1: in this process)")
+                   help="worker processes (default: all cores; 1: in this process; more "
+                   "than the cores is allowed, with a warning)")
     m.add_argument("--dask", metavar="ADDRESS",
                    help="measure on the Dask cluster of this scheduler, e.g. "
                    "tcp://10.0.0.1:8786 (optional 'dask' extra)")

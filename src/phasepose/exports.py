@@ -25,13 +25,13 @@ import io
 import json
 import math
 import os
-import uuid
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
-from .target import UNITS_IN_METRES, Target, atomic_write
+from ._files import atomic_write, temporary_beside
+from .target import UNITS_IN_METRES, Target
 
 __all__ = [
     "EXPORT_FORMATS",
@@ -472,17 +472,12 @@ def _write_bytes(path: Path, data: bytes) -> None:
 
 @contextmanager
 def _temporary_beside(path: Path):
-    """Yield a temporary path beside ``path``; rename it to ``path`` on success, else remove it."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    """Yield a temporary path beside ``path``, renamed to it on success (:mod:`._files`)."""
     try:
-        yield tmp
-        os.replace(tmp, path)
+        with temporary_beside(path) as tmp:
+            yield tmp
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
         raise ValueError(f"cannot write {path}: {exc.strerror or exc}") from None
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def _descriptor_text(target: Target, region=None) -> str:

@@ -1,11 +1,17 @@
 """The campaign table: its columns, its rows, and resumable CSV and Parquet files.
 
 One row per frame, keyed by ``(file, frame)``.  :class:`CsvTable` appends
-rows and makes them durable in batches (written, then fsynced); reopened, it
-says which frames it holds and cuts off a last row that a crash left half
-written.  :class:`ParquetTable` journals its rows in such a CSV and merges
-them into the Parquet file when closed.  :func:`read_table` reads either back
-with typed values.
+rows and makes them durable in batches (written, then fsynced), under a file
+lock that refuses a second writer; reopened, it says which frames it holds,
+cuts off a last row that a crash left half written and drops (and names)
+damaged rows.  :class:`ParquetTable` journals its rows in such a CSV and
+merges them into the Parquet file when closed.  :func:`read_table` reads
+either back with typed values.
+
+:func:`read_csv` is the package's one validating CSV reader: every field of
+every row is parsed; a damaged row is dropped and named, and the rows after
+it are kept.  The experiments' tables (:mod:`phasepose.experiments.runner`)
+are read with it too.
 """
 
 from __future__ import annotations
@@ -15,9 +21,13 @@ import csv
 import io
 import math
 import os
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
+
+from ._files import atomic_write, fsync_dir, temporary_beside
 
 __all__ = [
     "COLUMNS",
@@ -28,6 +38,7 @@ __all__ = [
     "ParquetTable",
     "open_table",
     "read_table",
+    "read_csv",
     "TableError",
 ]
 
@@ -72,6 +83,13 @@ def _one_line(text: str) -> str:
     return " ".join(str(text).split())
 
 
+def _time(t):
+    """A frame time, to the nanosecond: ``3 * 0.05`` is written ``0.15``, not
+    ``0.15000000000000002`` (a file time since the epoch keeps its every digit)."""
+    t = _num(t)
+    return None if t is None else round(t, 9)
+
+
 def measurement_row(file: str, frame: int, time_s: float | None, m) -> dict:
     """The table row of one :class:`~phasepose.measurement.Measurement`.
 
@@ -82,7 +100,7 @@ def measurement_row(file: str, frame: int, time_s: float | None, m) -> dict:
     row = {"file": file, "found": bool(m.found), "valid": bool(m.valid), "x": _num(m.x),
            "y": _num(m.y), "theta": _num(m.theta), "pixel_size": _num(m.pixel_size),
            "unit": m.unit, "u_x": _num(m.uncertainty.x), "u_y": _num(m.uncertainty.y),
-           "u_theta": _num(m.uncertainty.theta), "frame": int(frame), "time": _num(time_s)}
+           "u_theta": _num(m.uncertainty.theta), "frame": int(frame), "time": _time(time_s)}
     for axis in ("x", "y"):
         c = codes.get(axis)
         row["bit_errors_" + axis] = None if c is None or c.disagreements is None \
@@ -96,7 +114,7 @@ def measurement_row(file: str, frame: int, time_s: float | None, m) -> dict:
 def fault_row(file: str, frame: int, time_s: float | None, reason: str, unit: str) -> dict:
     """The row of a frame that was not measured, and why."""
     row = dict.fromkeys(COLUMNS)
-    row.update(file=file, frame=int(frame), time=_num(time_s), found=False, valid=False,
+    row.update(file=file, frame=int(frame), time=_time(time_s), found=False, valid=False,
                unit=unit, tracked=False, reason=_one_line(reason))
     return row
 
@@ -125,6 +143,8 @@ def _format(value) -> str:
 
 
 def _parse(kind: str, text: str):
+    """A cell as its kind: str, bool, int, float (finite only, as written), or auto
+    (the experiments' columns: a bool, an int, a float, else the text)."""
     if text == "":
         return None
     if kind == "str":
@@ -134,10 +154,156 @@ def _parse(kind: str, text: str):
             return True
         if text in ("False", "false", "0"):
             return False
-        raise ValueError(text)
+        raise ValueError("not True or False")
     if kind == "int":
         return int(text)
-    return float(text)
+    if kind == "auto":
+        return _guess(text)
+    v = float(text)
+    if not math.isfinite(v):
+        raise ValueError("not a finite number")
+    return v
+
+
+def _guess(text: str):
+    if text in ("True", "False"):
+        return text == "True"
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+_KIND_WORDS = {"bool": "True or False", "int": "an integer", "float": "a finite number"}
+
+
+@dataclass
+class _Scan:
+    """What a validating read of a CSV found."""
+
+    rows: list = field(default_factory=list)  # (row dict, raw bytes of its record)
+    dropped: list = field(default_factory=list)  # "line N: why"
+    end: int = 0  # where the complete records end
+    unfinished: bool = False  # a last record cut short (what a crash leaves)
+
+
+def _records(data: bytes, pos: int):
+    """``(line number, start, end)`` of each record from ``pos``; ``end`` is None for
+    an unfinished last one.  A quoted field may hold line breaks (a file name
+    with a newline): a record ends at the first line break outside quotes."""
+    line = data.count(b"\n", 0, pos) + 1
+    while pos < len(data):
+        end = data.find(b"\n", pos)
+        while end >= 0 and data.count(b'"', pos, end) % 2:
+            end = data.find(b"\n", end + 1)
+        if end < 0:
+            yield line, pos, None
+            return
+        yield line, pos, end + 1
+        line += data.count(b"\n", pos, end + 1)
+        pos = end + 1
+
+
+def _parse_record(raw: bytes, columns, kinds) -> dict:
+    """One record, every field parsed and checked; ValueError says what is wrong."""
+    if b"\x00" in raw:
+        raise ValueError("a NUL byte")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ValueError("not UTF-8 text") from None
+    try:
+        records = list(csv.reader(io.StringIO(text, newline=""), strict=True))
+    except csv.Error as exc:
+        raise ValueError(f"not CSV ({exc})") from None
+    if len(records) != 1:
+        raise ValueError("not one record")
+    cells = records[0]
+    if len(cells) != len(columns):
+        raise ValueError(f"{len(cells)} fields, not {len(columns)}")
+    row = {}
+    for c, v in zip(columns, cells, strict=True):
+        kind = kinds.get(c, "auto")
+        try:
+            row[c] = _parse(kind, v)
+        except ValueError:
+            raise ValueError(f"{c} is not {_KIND_WORDS.get(kind, kind)}: {v[:30]!r}") from None
+    return row
+
+
+def _scan(data: bytes, start: int, columns, kinds, check=None) -> _Scan:
+    scan = _Scan(end=start)
+    for line, begin, end in _records(data, start):
+        if end is None:
+            scan.unfinished = True
+            break
+        scan.end = end
+        raw = data[begin:end]
+        try:
+            row = _parse_record(raw, columns, kinds)
+            if check is not None:
+                check(row)
+        except ValueError as exc:
+            scan.dropped.append(f"line {line}: {exc}")
+            continue
+        scan.rows.append((row, raw))
+    return scan
+
+
+def _check_campaign_row(row: dict) -> None:
+    for c in ("file", "frame", "found", "valid", "tracked", "unit"):
+        if row[c] is None:
+            raise ValueError(f"{c} is empty")
+    if row["frame"] < 0:
+        raise ValueError(f"frame is negative: {row['frame']}")
+
+
+def _dropped_message(path, dropped: list, what: str) -> str:
+    n = len(dropped)
+    more = f"; and {n - 1} more" if n > 1 else ""
+    return (f"{path}: {n} damaged row{'s' if n > 1 else ''} dropped ({dropped[0]}{more})"
+            f"{what}")
+
+
+def read_csv(path, columns, kinds: dict, *, check=None,
+             on_drop: Callable[[str], None] | None = None) -> list[dict]:
+    """The rows of a CSV table with these columns, every field parsed (``kinds``:
+    column -> str, bool, int, float or auto).
+
+    A damaged row (a field of the wrong kind, a wrong number of fields, bytes
+    that are not UTF-8 text, a NUL) is dropped and the rows after it are kept;
+    ``on_drop`` is then called with one line naming how many and the first.
+    An unfinished last line (a crash while it was written) is left out.
+
+    Raises
+    ------
+    TableError
+        If the header is not ``columns``.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise TableError(f"cannot read {path}: {exc.strerror or exc}") from None
+    header = (",".join(columns) + "\n").encode()
+    header_crlf = (",".join(columns) + "\r\n").encode()
+    if not data or header.startswith(data) or header_crlf.startswith(data):
+        return []
+    if data.startswith(header_crlf):
+        start = len(header_crlf)
+    elif data.startswith(header):
+        start = len(header)
+    else:
+        raise TableError(f"{path} is not a table with the columns expected "
+                         f"({', '.join(columns[:3])}, ...)")
+    scan = _scan(data, start, columns, kinds, check)
+    if scan.dropped and on_drop is not None:
+        on_drop(_dropped_message(path, scan.dropped, ""))
+    return [r for r, _ in scan.rows]
 
 
 def _encode_rows(rows: list[dict]) -> bytes:
@@ -151,12 +317,34 @@ def _encode_rows(rows: list[dict]) -> bytes:
 _HEADER = (",".join(COLUMNS) + "\n").encode()
 
 
+def _lock(path: Path):
+    """Hold ``PATH.lock`` for as long as the table is open: a second writer is refused."""
+    from filelock import FileLock, Timeout
+
+    lock = FileLock(str(path) + ".lock", timeout=0, thread_local=False)
+    try:
+        lock.acquire()
+    except Timeout:
+        raise TableError(f"{path} is being written by another phasepose run (it holds "
+                         f"{path.name}.lock): wait for it to end, or give another "
+                         "table") from None
+    except OSError as exc:
+        raise TableError(f"cannot lock {path}: {exc.strerror or exc}") from None
+    return lock
+
+
 class CsvTable:
     """A campaign table in a CSV file, appended and resumable.
 
-    Opening an existing table reads which frames it holds (:attr:`done`).
-    A last line left unfinished by a crash (or any line after the first one
-    that does not parse) is cut off the file, so that its frame is measured
+    Opening a table takes its lock (``TABLE.lock`` beside it, held until
+    :meth:`close`): a second writer, in this process or another, is refused
+    with a :class:`TableError`.  Opening an existing table reads which
+    frames it holds (:attr:`done`), every field of every row checked.  A
+    last line left unfinished by a crash is cut off the file, so that its
+    frame is measured again.  A damaged row (a field that does not parse, a
+    wrong number of fields, bytes that are not text, a frame held twice) is
+    dropped and named in :attr:`dropped`; the rows after it are kept, and the
+    file is rewritten without it (atomically), so that its frame is measured
     again.  Rows are written by :meth:`append` and made durable (written,
     then fsynced) by :meth:`sync`; a write that fails (a full disk) is undone
     to the last complete row, so the file is never left with half a row.
@@ -166,17 +354,34 @@ class CsvTable:
     path : path-like
     overwrite : bool
         Start a new table even if the file exists.
+
+    Attributes
+    ----------
+    done : dict
+        ``(file, frame)`` -> status of the rows held.
+    dropped : list of str
+        One line per kind of damage found on opening (empty when none).
     """
 
     def __init__(self, path, *, overwrite: bool = False):
         self.path = Path(path)
         self.done: dict[tuple[str, int], int] = {}
+        self.dropped: list[str] = []
         self._pending: list[dict] = []
         self._broken: OSError | None = None
+        self._fd = None
         self.rows_written = 0
         if not self.path.parent.is_dir():
             raise TableError(f"cannot write {self.path}: folder {self.path.parent} does "
                              "not exist")
+        self._lock = _lock(self.path)
+        try:
+            self._open(overwrite)
+        except BaseException:
+            self._lock.release()
+            raise
+
+    def _open(self, overwrite: bool) -> None:
         exists = self.path.exists() and self.path.stat().st_size > 0 and not overwrite
         try:
             self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT | (0 if exists else os.O_TRUNC),
@@ -193,10 +398,12 @@ class CsvTable:
                 self._size = len(_HEADER)
         except BaseException:
             os.close(self._fd)
+            self._fd = None
             raise
 
     def _recover(self) -> int:
-        """Read the keys of the rows already written; cut off a damaged tail."""
+        """Read the keys of the rows already written; cut off an unfinished tail,
+        drop damaged rows."""
         with open(self._fd, "rb", closefd=False) as fh:
             fh.seek(0)
             data = fh.read()
@@ -209,34 +416,36 @@ class CsvTable:
         if not data.startswith(_HEADER):
             raise TableError(f"{self.path} exists but is not a phasepose campaign table "
                              "with these columns; give another file, or --overwrite")
-        good = len(_HEADER)
-        intern: dict[str, str] = {}
-        i_file, i_frame = COLUMNS.index("file"), COLUMNS.index("frame")
-        i_valid, i_reason = COLUMNS.index("valid"), COLUMNS.index("reason")
-        pos = good
-        while pos < len(data):
-            end = data.find(b"\n", pos)
-            if end < 0:
-                break  # an unfinished last line
-            line = data[pos:end]
-            try:
-                if b"\x00" in line:
-                    raise ValueError("NUL")
-                cells = next(csv.reader([line.decode("utf-8")]))
-                if len(cells) != len(COLUMNS):
-                    raise ValueError("columns")
-                file = intern.setdefault(cells[i_file], cells[i_file])
-                frame = int(cells[i_frame])
-                valid = _parse("bool", cells[i_valid])
-            except (ValueError, UnicodeDecodeError, StopIteration, csv.Error):
-                break  # damage: keep what is before it, measure the rest again
-            self.done[(file, frame)] = row_status({"valid": valid, "reason": cells[i_reason]})
-            pos = good = end + 1
-        if good < len(data):
-            os.ftruncate(self._fd, good)
-            os.fsync(self._fd)
+        scan = _scan(data, len(_HEADER), COLUMNS, _KIND, _check_campaign_row)
+        kept = []
+        for row, raw in scan.rows:
+            key = (row["file"], row["frame"])
+            if key in self.done:
+                scan.dropped.append(f"frame {row['frame']} of {row['file']!r} held twice")
+                continue
+            self.done[key] = row_status(row)
+            kept.append(raw)
         self.rows_written = len(self.done)
-        return good
+        if scan.dropped:
+            self.dropped.append(_dropped_message(self.path, scan.dropped,
+                                                 "; their frames are measured again"))
+            return self._rewrite(kept)
+        if scan.end < len(data):
+            os.ftruncate(self._fd, scan.end)
+            os.fsync(self._fd)
+        return scan.end
+
+    def _rewrite(self, records: list) -> int:
+        """The table again, with only ``records`` (atomically: a crash leaves the old one)."""
+        data = _HEADER + b"".join(records)
+        try:
+            atomic_write(self.path, data)
+            fd = os.open(self.path, os.O_RDWR)
+        except OSError as exc:
+            raise TableError(f"cannot write {self.path}: {exc.strerror or exc}") from None
+        os.close(self._fd)
+        self._fd = fd
+        return len(data)
 
     def append(self, row: dict) -> None:
         """Queue a row (not durable until :meth:`sync`); skip a frame already held."""
@@ -304,7 +513,7 @@ class CsvTable:
                 "rows written are kept: make room and rerun the same command to continue")
 
     def close(self) -> None:
-        """Sync (unless a write already failed) and close."""
+        """Sync (unless a write already failed), close and release the lock."""
         if self._fd is None:
             return
         try:
@@ -313,6 +522,7 @@ class CsvTable:
         finally:
             os.close(self._fd)
             self._fd = None
+            self._lock.release()
 
 
 _ARROW_TYPES = {"str": "string", "bool": "bool_", "int": "int64", "float": "float64"}
@@ -339,20 +549,30 @@ class ParquetTable:
     A Parquet file cannot be appended to, so rows go first to a CSV journal
     beside it (``TABLE.parquet.partial.csv``, a :class:`CsvTable`); closing
     the table merges the journal into the Parquet file (written to a
-    temporary file, fsynced, then renamed over it) and removes the journal.
-    After a crash the journal is still there and the next run carries on
-    from both; a frame found in both is kept once.
+    temporary file, fsynced, then renamed over it) and removes the journal,
+    unless some of its rows could not be read: it is then kept, and the next
+    run resumes from it.  After a crash the journal is still there and the
+    next run carries on from both; a frame found in both is kept once.  The
+    table is locked as a :class:`CsvTable` is.
     """
 
     def __init__(self, path, *, overwrite: bool = False):
         _require_pyarrow()
-        import pyarrow.parquet as pq
-
         self.path = Path(path)
         self.journal_path = self.path.with_name(self.path.name + ".partial.csv")
         if not self.path.parent.is_dir():
             raise TableError(f"cannot write {self.path}: folder {self.path.parent} does "
                              "not exist")
+        self._lock = _lock(self.path)
+        try:
+            self._open(overwrite)
+        except BaseException:
+            self._lock.release()
+            raise
+
+    def _open(self, overwrite: bool) -> None:
+        import pyarrow.parquet as pq
+
         if overwrite:
             self.path.unlink(missing_ok=True)
             self.journal_path.unlink(missing_ok=True)
@@ -368,6 +588,7 @@ class ParquetTable:
                                   strict=True):
                 self._stored[(f, i)] = row_status({"valid": v, "reason": r})
         self.journal = CsvTable(self.journal_path)
+        self.dropped = self.journal.dropped
         # What the table holds: the Parquet file's rows, then the journal's,
         # read through (the journal keeps its own keys as it appends or
         # undoes a failed write).
@@ -375,7 +596,8 @@ class ParquetTable:
 
     @property
     def rows_written(self) -> int:
-        return len(self._stored) + self.journal.rows_written
+        """Frames the table holds (each counted once, merged or still in the journal)."""
+        return len(self.done)
 
     @property
     def pending(self) -> int:
@@ -393,50 +615,43 @@ class ParquetTable:
         """Sync the journal, merge it into the Parquet file, remove it."""
         if self.journal._fd is None:
             return
-        self.journal.close()
-        if self.journal._broken is not None:
-            return
+        try:
+            self.journal.close()
+            if self.journal._broken is None:
+                self._merge()
+        finally:
+            self._lock.release()
+
+    def _merge(self) -> None:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        new = [r for r in _read_csv_rows(self.journal_path) if (r["file"], r["frame"])
-               not in self._stored]
-        if not new and self.path.exists():
-            self.journal_path.unlink(missing_ok=True)
+        lost: list[str] = []
+        new = [r for r in read_csv(self.journal_path, COLUMNS, _KIND, check=_check_campaign_row,
+                                   on_drop=lost.append)
+               if (r["file"], r["frame"]) not in self._stored]
+        if new or not self.path.exists():
+            schema = _arrow_schema()
+            parts = []
+            if self.path.exists():
+                parts.append(pq.read_table(self.path).cast(schema))
+            parts.append(pa.Table.from_pylist(new, schema=schema))
+            table = pa.concat_tables(parts)
+            try:
+                with temporary_beside(self.path) as tmp:
+                    pq.write_table(table, tmp)
+            except OSError as exc:
+                raise TableError(f"cannot write {self.path}: {exc.strerror or exc}; the rows "
+                                 f"are kept in {self.journal_path}: make room and rerun the "
+                                 "same command to finish") from None
+            self._stored.update((k, self.done[k]) for k in ((r["file"], r["frame"])
+                                                            for r in new))
+        if lost:  # rows the merge could not read stay in the journal, for the next run
+            self.dropped.append(lost[0] + f"; {self.journal_path.name} is kept: rerun the "
+                                "same command to measure their frames again")
             return
-        schema = _arrow_schema()
-        parts = []
-        if self.path.exists():
-            parts.append(pq.read_table(self.path).cast(schema))
-        parts.append(pa.Table.from_pylist(new, schema=schema))
-        table = pa.concat_tables(parts)
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        try:
-            pq.write_table(table, tmp)
-            with open(tmp, "rb") as fh:
-                os.fsync(fh.fileno())
-            os.replace(tmp, self.path)
-        except OSError as exc:
-            tmp.unlink(missing_ok=True)
-            raise TableError(f"cannot write {self.path}: {exc.strerror or exc}; the rows "
-                             f"are kept in {self.journal_path}: make room and rerun the same "
-                             "command to finish") from None
-        _fsync_dir(self.path.parent)
         self.journal_path.unlink(missing_ok=True)
-        self._stored.update((k, self.done[k]) for k in ((r["file"], r["frame"]) for r in new))
-
-
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
+        fsync_dir(self.path.parent)
 
 
 def open_table(path, *, overwrite: bool = False):
@@ -446,35 +661,33 @@ def open_table(path, *, overwrite: bool = False):
     return CsvTable(path, overwrite=overwrite)
 
 
-def _read_csv_rows(path) -> list[dict]:
-    rows = []
-    with open(path, encoding="utf-8", newline="") as fh:
-        reader = csv.reader(fh)
-        header = next(reader, None)
-        if header is None:
-            return rows
-        if tuple(header) != COLUMNS:
-            raise TableError(f"{path} is not a phasepose campaign table (its columns differ)")
-        for cells in reader:
-            if len(cells) != len(COLUMNS):
-                break  # a last line cut short by a crash
-            try:
-                rows.append({c: _parse(_KIND[c], v) for c, v in zip(COLUMNS, cells, strict=True)})
-            except ValueError:
-                break
-    return rows
-
-
-def read_table(path) -> list[dict]:
+def read_table(path, *, on_drop: Callable[[str], None] | None = None) -> list[dict]:
     """The rows of a campaign table (CSV or Parquet, with its journal), typed.
 
     Floats are ``float`` (None where empty), ``found``/``valid``/``tracked``
-    ``bool``, ``frame`` and ``bit_errors_*`` ``int``.
+    ``bool``, ``frame`` and ``bit_errors_*`` ``int``.  Every field is
+    checked: a damaged row is left out (``on_drop`` is called with one line
+    saying so) and the rows after it are kept.  A Parquet table whose run
+    crashed before its first merge is read from its journal alone.
     """
     path = Path(path)
-    if not path.exists():
+    parquet = path.suffix.lower() in (".parquet", ".pq")
+    journal = path.with_name(path.name + ".partial.csv")
+    if not path.exists() and not (parquet and journal.exists()):
         raise TableError(f"{path}: no such table")
-    if path.suffix.lower() in (".parquet", ".pq"):
+    if path.is_dir():
+        raise TableError(f"{path} is a folder, not a table")
+
+    def csv_rows(p):
+        try:
+            return read_csv(p, COLUMNS, _KIND, check=_check_campaign_row, on_drop=on_drop)
+        except TableError as exc:
+            raise TableError(f"{exc}: not a phasepose campaign table") from None
+
+    if not parquet:
+        return csv_rows(path)
+    rows = []
+    if path.exists():
         _require_pyarrow()
         import pyarrow.parquet as pq
 
@@ -482,12 +695,7 @@ def read_table(path) -> list[dict]:
             rows = pq.read_table(path).to_pylist()
         except Exception as exc:
             raise TableError(f"{path}: not a readable Parquet table ({exc})") from None
-        journal = path.with_name(path.name + ".partial.csv")
-        if journal.exists():
-            keys = {(r["file"], r["frame"]) for r in rows}
-            rows += [r for r in _read_csv_rows(journal) if (r["file"], r["frame"]) not in keys]
-        return rows
-    try:
-        return _read_csv_rows(path)
-    except UnicodeDecodeError:
-        raise TableError(f"{path} is not a phasepose campaign table (not UTF-8 text)") from None
+    if journal.exists():
+        keys = {(r["file"], r["frame"]) for r in rows}
+        rows += [r for r in csv_rows(journal) if (r["file"], r["frame"]) not in keys]
+    return rows

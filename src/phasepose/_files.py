@@ -1,0 +1,83 @@
+"""Durable file writes: the one atomic write of the package.
+
+Every file phasepose writes whole (a descriptor, an image, an export, a
+summary, a settings record, a rewritten table) goes through
+:func:`atomic_write` or :func:`temporary_beside`: the bytes go to a temporary
+file in the same folder, are fsynced, and the file is renamed over its
+destination, whose folder is then fsynced.  A crash or a full disk leaves
+either the old file or the new one, never half of one, and no temporary
+behind.  Tables that grow row by row (:mod:`phasepose.tables`) append and
+fsync on their own.
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+from contextlib import contextmanager
+from pathlib import Path
+
+__all__ = ["atomic_write", "temporary_beside", "fsync_dir"]
+
+
+def fsync_dir(folder) -> None:
+    """Make a rename or a new file in ``folder`` durable (where the system allows)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _temporary_name(path: Path) -> Path:
+    return path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+
+
+@contextmanager
+def temporary_beside(path):
+    """Yield a temporary path beside ``path`` for a writer that needs a file name.
+
+    On success the file written there is fsynced and renamed to ``path``;
+    on any error it is removed and the error passed on.
+    """
+    path = Path(path)
+    tmp = _temporary_name(path)
+    try:
+        yield tmp
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    fsync_dir(path.parent)
+
+
+def atomic_write(path, data: bytes | str) -> None:
+    """Write ``data`` (text is UTF-8) to ``path`` atomically and durably.
+
+    Raises
+    ------
+    OSError
+        When the folder cannot be written or the disk is full; ``path`` is
+        then as it was, and no temporary file is left.
+    """
+    if isinstance(data, str):
+        data = data.encode("utf-8")
+    path = Path(path)
+    tmp = _temporary_name(path)
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    fsync_dir(path.parent)

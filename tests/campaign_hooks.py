@@ -1,0 +1,54 @@
+"""Measure functions injected into campaigns by the tests (``run_campaign(..., measure=)``).
+
+They live in a module of their own, importable by name, because worker
+processes (local or Dask) import them.  Run as a script, this module is the
+``phasepose`` command with a measure function given by ``PHASEPOSE_HOOK``
+(``slow`` or ``die:NAME:FRAME``), so that a test can interrupt or kill a real
+command in the middle of a run however fast the detector is.
+"""
+
+import functools
+import os
+import sys
+import time
+from pathlib import Path
+
+DELAY = 0.05  # seconds before each frame, for slow_measure
+
+
+def slow_measure(detector, task, image):
+    """Wait a little before each frame."""
+    time.sleep(DELAY)
+    return detector.measure(image)
+
+
+def die_on(name: str, frame: int):
+    """A measure function that ends its process abruptly on frame FRAME of file NAME."""
+    return functools.partial(_die_on, name, frame)
+
+
+def _die_on(name, frame, detector, task, image):
+    if Path(task.file).name == name and task.frame == frame:
+        os._exit(70)
+    return detector.measure(image)
+
+
+def hooked(run, measure):
+    """``run_campaign`` with ``measure`` given (to monkeypatch the CLI's)."""
+    return functools.partial(run, measure=measure)
+
+
+def _from_env():
+    spec = os.environ.get("PHASEPOSE_HOOK", "slow")
+    if spec.startswith("die:"):
+        _, name, frame = spec.split(":")
+        return die_on(name, int(frame))
+    return slow_measure
+
+
+if __name__ == "__main__":
+    from phasepose import campaign
+    from phasepose.cli import main
+
+    campaign.run_campaign = hooked(campaign.run_campaign, _from_env())
+    sys.exit(main(sys.argv[1:]))

@@ -188,20 +188,6 @@ class LatticePeaks:
 TAPER = 0.05
 
 
-def taper_at(u, v, shape, fraction: float = TAPER):
-    """The taper of :func:`prepare` at (fractional) pixels ``(u, v)``."""
-    h, w = shape
-    return _taper_value(np.asarray(u, float), w, fraction) * \
-        _taper_value(np.asarray(v, float), h, fraction)
-
-
-def _taper_value(x, n, fraction):
-    m = max(1, int(round(fraction * n)))
-    # The ramp of _taper, continued to fractional positions.
-    t = np.clip(np.minimum(x + 0.5, n - 0.5 - x) / m, 0.0, 1.0)
-    return 0.5 - 0.5 * np.cos(np.pi * t)
-
-
 def prepare(image: np.ndarray, taper: float = TAPER) -> tuple[np.ndarray, float]:
     """Centre the image on its mean and taper its borders.
 

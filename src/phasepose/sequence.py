@@ -267,18 +267,12 @@ class CodeMatch:
         Weighted agreement at ``start``: ``sum w_i (2 c_i - 1)(2 b_i - 1)``.
     margin : float
         ``score`` minus the score of the second-best place (inf if there is none).
-    second_start : int or None
-        The second-best place.
-    second_disagreements : int or None
-        Disagreements at the second-best place.
     """
 
     start: int
     disagreements: int
     score: float
     margin: float
-    second_start: int | None
-    second_disagreements: int | None
 
 
 @lru_cache(maxsize=256)
@@ -343,6 +337,5 @@ def locate_run(run, bits: int, weights=None) -> CodeMatch:
         rest[best] = -np.inf
         second = int(np.argmax(rest))
         margin = float(scores[best] - scores[second])
-        return CodeMatch(best, disagreements(best), float(scores[best]), margin,
-                         second, disagreements(second))
-    return CodeMatch(best, disagreements(best), float(scores[best]), float("inf"), None, None)
+        return CodeMatch(best, disagreements(best), float(scores[best]), margin)
+    return CodeMatch(best, disagreements(best), float(scores[best]), float("inf"))

@@ -106,3 +106,14 @@ def rate(values) -> float:
     """Mean of booleans, NaN for none."""
     values = list(values)
     return float(np.mean(values)) if values else math.nan
+
+
+# -- shared by the summaries ------------------------------------------------------------
+def reason_kind(reason: str) -> str:
+    """A reason without its numbers, to count failures by kind."""
+    import re
+
+    number = r"(?<![\w-])[-+]?\d+(\.\d+)?"
+    parts = [re.sub(number, "N", p.strip()) for p in (reason or "").split(";")]
+    parts = [re.sub(r"^[xy]: ", "", p) for p in parts]
+    return "; ".join(sorted(set(parts)))

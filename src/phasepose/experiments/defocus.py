@@ -158,6 +158,32 @@ def summarise(rows, config, trials) -> Summary:
     return Summary(fig, "\n".join(lines), critical)
 
 
+# -- the experiment's figure, registered with it below -----------------------------
+def plot(rows, config):
+    """The figure of this experiment (matplotlib is imported only here)."""
+    from .plotting import pyplot
+
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for psf, label, style in (("gauss", "Gaussian PSF, sigma", "o-"),
+                              ("disc", "disc PSF (defocus), radius", "s-")):
+        t = curve(rows, psf)
+        ax.plot([lv["blur"] for lv in t], [lv["success"] * 100 for lv in t], style, ms=3,
+                label=f"{label}")
+        w = [lv["blur"] for lv in t if lv["wrong_valid"]]
+        if w:
+            ax.plot(w, [0] * len(w), "rx", ms=9, label=f"wrong valid ({psf})")
+    for r0 in (0.610, 1.117):
+        ax.axvline(r0, color="grey", lw=0.8, ls=":")
+    ax.axvline(0.4, color="g", lw=1, ls="--", label="target: Gaussian 0.4 period")
+    ax.set(xlabel="blur (periods; dotted: zeros of the disc's transfer at the lattice "
+           "frequency)", ylabel="success (%)", ylim=(-3, 103),
+           title=f"Defocus: {len({r['trial'] for r in rows})} trials, 1 % noise")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig
+
+
 EXPERIMENT = Experiment(
     name="defocus", title="Defocus (paper Section IV-C)", fields=FIELDS,
-    run_trial=run_trial, summarise=summarise, default_trials=20)
+    run_trial=run_trial, summarise=summarise, default_trials=20, plot=plot)

@@ -33,7 +33,7 @@ import numpy as np
 from ..detector import Detector
 from ..simulator import render
 from .common import NOMINAL, TARGET, camera, is_right, random_pose, trial_rng
-from .occlusion import _reason_kind
+from .common import reason_kind as _reason_kind
 from .runner import Experiment, Summary
 
 __all__ = ["EXPERIMENT", "CASES", "STEPS", "run_trial", "summarise"]
@@ -224,6 +224,35 @@ def _describe(d) -> str:
             f"white noise {d.read_noise:.0f}")
 
 
+# -- the experiment's figure, registered with it below -----------------------------
+def plot(rows, config):
+    """The figure of this experiment (matplotlib is imported only here)."""
+    from matplotlib.colors import LogNorm
+
+    from .plotting import pyplot
+
+    plt = pyplot()
+    comp = [r for r in compared(rows) if math.isfinite(r["contrast"])
+            and math.isfinite(r["ratio"])]
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    c = np.array([r["contrast"] for r in comp])
+    q = np.array([r["ratio"] for r in comp])
+    wrong = np.array([r["bit"] != r["ref_bit"] for r in comp], bool)
+    if c.size:
+        h = ax.hist2d(c, np.clip(q, -0.5, 1.5), bins=(60, 80),
+                      range=((0, max(0.95, c.max())), (-0.5, 1.5)), cmin=1, cmap="viridis",
+                      norm=LogNorm())
+        fig.colorbar(h[3], ax=ax, label="coding lines")
+        ax.plot(c[wrong], np.clip(q[wrong], -0.5, 1.5), "m.", ms=4,
+                label=f"wrongly binarised ({wrong.sum()} of {c.size})")
+    ax.axhline(0.5, color="k", lw=0.8, ls="--")
+    ax.set(xlabel="line lighting dynamics (fg - bg) / 4096", ylabel="coding ratio",
+           title="Noise and uneven light: coding ratio against dynamics")
+    ax.legend(fontsize=8, loc="upper right")
+    return fig
+
+
 EXPERIMENT = Experiment(
     name="noise-light", title="Noise and non-uniform illumination (paper Section IV-D)",
-    fields=FIELDS, run_trial=run_trial, summarise=summarise, default_trials=3, protocol=2)
+    fields=FIELDS, run_trial=run_trial, summarise=summarise, default_trials=3, protocol=2,
+    plot=plot)

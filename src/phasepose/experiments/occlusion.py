@@ -19,6 +19,7 @@ from ..detector import Detector
 from ..simulator import render
 from .common import (TARGET, camera, measurement_fields, measurement_row, pose_fields,
                      random_pose, rate, trial_rng)
+from .common import reason_kind as _reason_kind
 from .runner import Experiment, Summary
 
 __all__ = ["EXPERIMENT", "FRACTIONS", "run_trial", "summarise"]
@@ -121,16 +122,34 @@ def summarise(rows, config, trials) -> Summary:
     return Summary(fig, "\n".join(lines), critical)
 
 
-def _reason_kind(reason: str) -> str:
-    """A reason without its numbers, to count failures by kind."""
-    import re
+# -- the experiment's figure, registered with it below -----------------------------
+def plot(rows, config):
+    """The figure of this experiment (matplotlib is imported only here)."""
+    from .plotting import pyplot
 
-    number = r"(?<![\w-])[-+]?\d+(\.\d+)?"
-    parts = [re.sub(number, "N", p.strip()) for p in (reason or "").split(";")]
-    parts = [re.sub(r"^[xy]: ", "", p) for p in parts]
-    return "; ".join(sorted(set(parts)))
+    plt = pyplot()
+    table = levels(rows)
+    trials = len({r["trial"] for r in rows})
+    f = [lv["achieved"] * 100 for lv in table]
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    ax.plot(f, [lv["success"] * 100 for lv in table], "o-", label="success (valid and right)")
+    ax.plot(f, [lv["valid"] * 100 for lv in table], "s--", ms=3, label="valid")
+    wrong = [x for x, lv in zip(f, table, strict=True) if lv["wrong_valid"]]
+    if wrong:
+        ax.plot(wrong, [0] * len(wrong), "rx", ms=10, label="wrong valid (critical)")
+    for lim, style, label in ((PAPER["all_right_up_to"], ":", "paper: 100 % up to"),
+                              (PAPER["ninety_up_to"], "-.", "paper: 90 % up to")):
+        ax.axvline(lim * 100, color="grey", ls=style, lw=1, label=f"{label} {lim:.0%}")
+    ax.plot([TARGETS["all_right_up_to"] * 100], [100], "g^", label="targets")
+    ax.plot([TARGETS["ninety_up_to"] * 100], [90], "g^")
+    ax.set(xlabel="occluded fraction of the image (%)", ylabel="rate (%)", ylim=(-3, 103),
+           xlim=(0, 100),
+           title=f"Occlusion: {trials} trials, {config.size} px, default Detector")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower left")
+    return fig
 
 
 EXPERIMENT = Experiment(
     name="occlusion", title="Occlusion (paper Section IV-E)", fields=FIELDS,
-    run_trial=run_trial, summarise=summarise, default_trials=300)
+    run_trial=run_trial, summarise=summarise, default_trials=300, plot=plot)

@@ -240,6 +240,41 @@ def summarise(rows, config, trials) -> Summary:
     return Summary(fig, "\n".join(text), critical)
 
 
+# -- the experiment's figure, registered with it below -----------------------------
+def plot(rows, config):
+    """The figure of this experiment (matplotlib is imported only here)."""
+    from .plotting import pyplot
+
+    plt = pyplot()
+    crb = bounds(config)
+    fig, axes = plt.subplots(1, 2, figsize=(9.6, 4.2))
+    for ax, c in zip(axes, CONDITIONS, strict=True):
+        sel = [r for r in rows if r["condition"] == c]
+        ex = np.array([r["error_x_px"] for r in sel], float)
+        ey = np.array([r["error_y_px"] for r in sel], float)
+        px = np.array([r["pcc_x_px"] for r in sel if r["frame"] > 0], float)
+        py = np.array([r["pcc_y_px"] for r in sel if r["frame"] > 0], float)
+        ax.plot(ex - np.nanmean(ex), ey - np.nanmean(ey), ".", ms=3, label="Detector")
+        if all("profile_error_x_px" in r for r in sel):
+            qx = np.array([r["profile_error_x_px"] for r in sel], float)
+            qy = np.array([r["profile_error_y_px"] for r in sel], float)
+            ax.plot(qx - np.nanmean(qx), qy - np.nanmean(qy), ".", ms=3,
+                    label="Detector(profile=True)")
+        if np.isfinite(px).any():
+            ax.plot(px - np.nanmean(px), py - np.nanmean(py), "x", ms=3, alpha=0.5,
+                    label="phase cross-correlation (1/1000 px)")
+        b = crb[c]
+        t = np.linspace(0, 2 * np.pi, 200)
+        ax.plot(2 * b.x_px * np.cos(t), 2 * b.y_px * np.sin(t), "k-", lw=1,
+                label="2 x Cramér-Rao bound")
+        ax.set(title=f"{c}: {len(sel)} frames", xlabel="x - mean (px)", ylabel="y - mean (px)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
 EXPERIMENT = Experiment(
     name="resolution", title="Static resolution (paper Section IV-A/B, Table I)", fields=FIELDS,
-    run_trial=run_trial, summarise=summarise, default_trials=400)
+    run_trial=run_trial, summarise=summarise, default_trials=400, plot=plot)

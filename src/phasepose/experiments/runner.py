@@ -1,4 +1,4 @@
-"""The common runner of the experiments: resumable CSV, process pool, progress, summary.
+"""The common runner of the experiments: resumable CSV, worker processes, progress, summary.
 
 An experiment is a list of independent *trials*, each a pure function of
 ``(seed, size, trial index)`` that returns its rows.  The runner writes every
@@ -6,24 +6,29 @@ trial's rows to ``OUT/NAME.csv`` as soon as the trial is done, so a rerun
 with the same settings skips the trials already written (a trial cut off
 half-way is dropped and run again), and a rerun with more ``--trials``
 extends the run.  When all trials are in, the summary is computed from the
-CSV alone, written as ``OUT/NAME.md``, and plotted to ``OUT/NAME.png`` when
-matplotlib is installed.
+CSV alone, written as ``OUT/NAME.md``, and plotted to ``OUT/NAME.png`` (by the
+experiment's own ``plot``) when matplotlib is installed.
+
+The trials run through the package's one execution layer
+(:mod:`phasepose.runners`), the CSV is read back by its one validating reader
+(:func:`phasepose.tables.read_csv`), and whole files are written by its one
+atomic write (:mod:`phasepose._files`).
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
-import math
 import os
 import sys
-import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from ..target import atomic_write
+from .._files import atomic_write
+from ..runners import InlineRunner, ProcessRunner, check_jobs, progress_bar
+from ..tables import TableError, read_csv
 
 __all__ = ["Experiment", "RunConfig", "TrialSpec", "Summary", "run", "read_rows"]
 
@@ -83,6 +88,9 @@ class Experiment:
         Trials run when ``--trials`` is not given.
     protocol : int
         Version of the protocol (see :class:`RunConfig`).
+    plot : callable, optional
+        ``plot(rows, config) -> matplotlib Figure``: the experiment's own
+        figure (its module imports matplotlib only when drawing).
     """
 
     name: str
@@ -92,6 +100,7 @@ class Experiment:
     summarise: Callable
     default_trials: int
     protocol: int = 1
+    plot: Callable | None = None
 
 
 def run(experiment: Experiment, *, trials: int | None = None, seed: int = 0, size: int = 1024,
@@ -110,7 +119,8 @@ def run(experiment: Experiment, *, trials: int | None = None, seed: int = 0, siz
     out : path
         Folder of the outputs (created if needed).
     workers : int, optional
-        Worker processes; default the number of CPUs.  1 runs in this process.
+        Worker processes; default the cores this process may use.  1 runs
+        in this process.
     progress : bool
         Show a progress bar on standard error.
 
@@ -128,9 +138,7 @@ def run(experiment: Experiment, *, trials: int | None = None, seed: int = 0, siz
     for name, value, least in (("trials", trials, 1), ("seed", seed, 0), ("size", size, 64)):
         if isinstance(value, bool) or not isinstance(value, int) or value < least:
             raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
-    workers = (os.cpu_count() or 1) if workers is None else workers
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    workers = check_jobs(workers, "workers")
     config = RunConfig(experiment.name, seed, size, experiment.protocol)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -144,30 +152,16 @@ def run(experiment: Experiment, *, trials: int | None = None, seed: int = 0, siz
     done = _complete_trials(csv_path, columns)
     _rewrite(csv_path, columns, [r for i in sorted(done) for r in done[i]])
     todo = [i for i in range(trials) if i not in done]
-    bar = _Progress(experiment.name, trials, trials - len(todo), enabled=progress)
-    specs = [TrialSpec(config, i) for i in todo]
-    with open(csv_path, "a", newline="", encoding="utf-8") as fh:
-        writer = csv.DictWriter(fh, fieldnames=columns, extrasaction="raise")
-
-        def write(index, rows):
-            for r in rows:
-                writer.writerow({"trial": index, "rows_in_trial": len(rows), **r})
-            fh.flush()
-            bar.update()
-
-        if workers == 1 or len(specs) <= 1:
-            for spec in specs:
-                write(spec.index, experiment.run_trial(spec))
-        else:
-            with ProcessPoolExecutor(max_workers=min(workers, len(specs))) as pool:
-                futures = {pool.submit(experiment.run_trial, s): s.index for s in specs}
-                for fut in as_completed(futures):
-                    write(futures[fut], fut.result())
-    bar.close()
+    if progress and done and todo:
+        print(f"{experiment.name}: {trials - len(todo)} of {trials} trials already in the "
+              "CSV, resuming", file=sys.stderr)
+    _run_trials(experiment, [TrialSpec(config, i) for i in todo], csv_path, columns, workers,
+                progress_bar(trials, desc=experiment.name, unit="trial",
+                             initial=trials - len(todo), enabled=progress))
 
     rows = [r for r in read_rows(csv_path) if r["trial"] < trials]
     summary = experiment.summarise(rows, config, trials)
-    plot_note = _plot(experiment.name, rows, stem.with_suffix(".png"), config)
+    plot_note = _plot(experiment, rows, stem.with_suffix(".png"), config)
     command = (f"phasepose experiment {experiment.name} --trials {trials} --seed {seed} "
                f"--size {size}")
     text = (f"# {experiment.title}\n\n`{command}` (protocol {config.protocol}; "
@@ -178,9 +172,40 @@ def run(experiment: Experiment, *, trials: int | None = None, seed: int = 0, siz
 
 
 def read_rows(path) -> list[dict]:
-    """Rows of an experiment's CSV, numbers and booleans parsed back."""
-    with open(path, newline="", encoding="utf-8") as fh:
-        return [{k: _parse(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+    """Rows of an experiment's CSV, numbers and booleans parsed back (a damaged row
+    is left out, and named on standard error)."""
+    with open(path, "rb") as fh:
+        columns = tuple(next(csv.reader([fh.readline().decode("utf-8", "replace")]), ()))
+    return read_csv(path, columns, _KINDS, on_drop=_warn)
+
+
+def _warn(message: str) -> None:
+    print(f"phasepose: {message}", file=sys.stderr)
+
+
+def _call_trial(run_trial, spec, _array=None):
+    """The work of a runner: one trial's rows."""
+    return run_trial(spec)
+
+
+def _run_trials(experiment, specs, csv_path: Path, columns, workers: int, bar) -> None:
+    """Run ``specs`` and append each trial's rows to the CSV (flushed and fsynced) as
+    soon as it is done, in trial order."""
+    if workers == 1 or len(specs) <= 1:
+        runner = InlineRunner(_call_trial, experiment.run_trial)
+    else:
+        runner = ProcessRunner(_call_trial, experiment.run_trial, min(workers, len(specs)))
+    with runner, open(csv_path, "a", newline="", encoding="utf-8") as fh:
+        writer = csv.DictWriter(fh, fieldnames=columns, extrasaction="raise")
+        for o in runner.map((spec, None) for spec in specs):
+            if o.error is not None:
+                raise o.error
+            for r in o.value:
+                writer.writerow({"trial": o.item.index, "rows_in_trial": len(o.value), **r})
+            fh.flush()
+            os.fsync(fh.fileno())
+            bar.update()
+    bar.close()
 
 
 # -- resumable CSV ---------------------------------------------------------------
@@ -199,55 +224,38 @@ def _check_meta(path: Path, config: RunConfig, columns) -> None:
     atomic_write(path, json.dumps(meta, indent=2) + "\n")
 
 
+_KINDS = {"trial": "int", "rows_in_trial": "int"}  # the experiments' fields: "auto"
+
+
 def _complete_trials(path: Path, columns) -> dict[int, list[dict]]:
-    """Rows of the trials written whole; a trial cut off by an interruption is left out."""
+    """Rows of the trials written whole (as text, to be written back as they are); a
+    trial cut off by an interruption, or with a damaged row, is left out."""
     if not path.exists():
         return {}
-    with open(path, newline="", encoding="utf-8") as fh:
-        reader = csv.DictReader(fh)
-        if reader.fieldnames is not None and tuple(reader.fieldnames) != tuple(columns):
-            raise ValueError(f"{path} has other columns than this experiment writes: "
-                             "use another --out")
-        by_trial: dict[int, list[dict]] = {}
-        for row in reader:
-            if None in row or any(v is None for v in row.values()):
-                continue  # a line cut short
-            try:
-                index, count = int(row["trial"]), int(row["rows_in_trial"])
-            except ValueError:
-                continue
-            by_trial.setdefault(index, []).append((count, row))
+    text_kinds = dict.fromkeys(columns, "str") | _KINDS
+    try:
+        rows = read_csv(path, tuple(columns), text_kinds)
+    except TableError:
+        raise ValueError(f"{path} has other columns than this experiment writes: "
+                         "use another --out") from None
+    by_trial: dict[int, list[dict]] = {}
+    for row in rows:
+        if row["trial"] is not None and row["rows_in_trial"] is not None:
+            by_trial.setdefault(row["trial"], []).append(row)
     done = {}
     for index, items in by_trial.items():
-        count = items[0][0]
-        if len(items) == count and all(c == count for c, _ in items):
-            done[index] = [r for _, r in items]
+        count = items[0]["rows_in_trial"]
+        if len(items) == count and all(r["rows_in_trial"] == count for r in items):
+            done[index] = [{k: ("" if v is None else v) for k, v in r.items()} for r in items]
     return done
 
 
 def _rewrite(path: Path, columns, rows) -> None:
-    import io
-
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\r\n")
     writer.writeheader()
     writer.writerows(rows)
     atomic_write(path, buf.getvalue())
-
-
-def _parse(text):
-    if text is None or text == "":
-        return None
-    if text in ("True", "False"):
-        return text == "True"
-    try:
-        return int(text)
-    except ValueError:
-        pass
-    try:
-        return float(text)
-    except ValueError:
-        return text
 
 
 def _code_version() -> str:
@@ -268,74 +276,12 @@ def _code_version() -> str:
 
 
 # -- plot ---------------------------------------------------------------------------
-def _plot(name: str, rows, path: Path, config: RunConfig) -> str:
+def _plot(experiment: Experiment, rows, path: Path, config: RunConfig) -> str:
+    if experiment.plot is None:
+        return "no plot"
     try:
-        from . import plotting
+        from .plotting import save
     except ImportError:
         return "no plot: matplotlib is not installed (pip install 'phasepose[experiments]')"
-    if not plotting.has_plot(name):
-        return "no plot"
-    plotting.plot(name, rows, path, config)
+    save(experiment.plot(rows, config), path)
     return f"plot `{path.name}`"
-
-
-# -- progress -----------------------------------------------------------------------
-class _Progress:
-    """A one-line progress bar on a terminal; a line every 5 % (or minute) in a log."""
-
-    def __init__(self, label: str, total: int, done: int, *, enabled: bool = True,
-                 stream=None):
-        self.label, self.total, self.done = label, total, done
-        self.first = done
-        self.stream = stream or sys.stderr
-        self.enabled = enabled
-        self.tty = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
-        self.start = self.last = time.monotonic()
-        self.last_done = done
-        if enabled and done:
-            self._print(f"{label}: {done} of {total} trials already in the CSV, resuming")
-        self._show(force=True)
-
-    def update(self, n: int = 1) -> None:
-        self.done += n
-        self._show()
-
-    def close(self) -> None:
-        if self.tty or self.done != self.last_done:
-            self._show(force=True)
-        if self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
-
-    def _show(self, force: bool = False) -> None:
-        if not self.enabled:
-            return
-        now = time.monotonic()
-        step = max(1, self.total // 20)
-        if not (force or self.tty or self.done - self.last_done >= step or now - self.last > 60):
-            return
-        self.last, self.last_done = now, self.done
-        frac = self.done / self.total if self.total else 1.0
-        elapsed = now - self.start
-        ran = self.done - self.first
-        eta = elapsed / ran * (self.total - self.done) if ran else math.nan
-        bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
-        text = (f"{self.label} [{bar}] {self.done}/{self.total} trials, "
-                f"{_clock(elapsed)} elapsed, {_clock(eta)} left")
-        if self.tty:
-            self.stream.write("\r" + text)
-            self.stream.flush()
-        else:
-            self._print(text)
-
-    def _print(self, text: str) -> None:
-        self.stream.write(text + "\n")
-        self.stream.flush()
-
-
-def _clock(seconds: float) -> str:
-    if not math.isfinite(seconds):
-        return "?"
-    m, s = divmod(int(round(seconds)), 60)
-    h, m = divmod(m, 60)
-    return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"

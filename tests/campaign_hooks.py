@@ -3,7 +3,7 @@
 They live in a module of their own, importable by name, because worker
 processes (local or Dask) import them.  Run as a script, this module is the
 ``phasepose`` command with a measure function given by ``PHASEPOSE_HOOK``
-(``slow`` or ``die:NAME:FRAME``), so that a test can interrupt or kill a real
+(``slow``, ``slow:SECONDS`` or ``die:NAME:FRAME``), so that a test can interrupt or kill a real
 command in the middle of a run however fast the detector is.
 """
 
@@ -16,9 +16,9 @@ from pathlib import Path
 DELAY = 0.05  # seconds before each frame, for slow_measure
 
 
-def slow_measure(detector, task, image):
+def slow_measure(detector, task, image, delay=DELAY):
     """Wait a little before each frame."""
-    time.sleep(DELAY)
+    time.sleep(delay)
     return detector.measure(image)
 
 
@@ -43,6 +43,8 @@ def _from_env():
     if spec.startswith("die:"):
         _, name, frame = spec.split(":")
         return die_on(name, int(frame))
+    if spec.startswith("slow:"):
+        return functools.partial(slow_measure, delay=float(spec.split(":")[1]))
     return slow_measure
 
 

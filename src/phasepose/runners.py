@@ -46,8 +46,9 @@ from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 
-__all__ = ["Outcome", "WorkerDied", "WorkerStartupError", "InlineRunner", "ProcessRunner",
-           "DaskRunner", "default_jobs", "jobs_warning", "progress_bar"]
+__all__ = ["Outcome", "WorkerDied", "WorkerStartupError", "refuse_in_bootstrap",
+           "InlineRunner", "ProcessRunner", "DaskRunner", "default_jobs", "jobs_warning",
+           "progress_bar"]
 
 #: Items in flight per worker process: the one worked on and the next.
 SLOTS = 2
@@ -123,6 +124,15 @@ class WorkerDied(Exception):
 
 class WorkerStartupError(RuntimeError):
     """The worker processes could not start: nothing was run."""
+
+
+def refuse_in_bootstrap(what: str) -> None:
+    """Refuse to start ``what`` in a worker process that is importing the main script
+    again (a script without ``if __name__ == "__main__":``, run with spawned workers):
+    the parent then reports a start-up failure, and nothing is touched twice."""
+    if getattr(multiprocessing.current_process(), "_inheriting", False):
+        raise RuntimeError(f"a worker process, importing the main script again, reached "
+                           f"{what}: the script lacks 'if __name__ == \"__main__\":'")
 
 
 # -- this process --------------------------------------------------------------------
@@ -330,6 +340,7 @@ class ProcessRunner:
 
     def __init__(self, work: Callable, state=None, jobs: int | None = None, *,
                  restart: bool = True, narrow_floats: bool = False):
+        refuse_in_bootstrap("a campaign's worker processes")
         self.work, self.state = work, state
         self.jobs = check_jobs(jobs)
         self.restart, self.narrow = restart, narrow_floats

@@ -321,6 +321,10 @@ def _lock(path: Path):
     """Hold ``PATH.lock`` for as long as the table is open: a second writer is refused."""
     from filelock import FileLock, Timeout
 
+    from .runners import refuse_in_bootstrap
+
+    refuse_in_bootstrap(f"the table {path}")
+
     lock = FileLock(str(path) + ".lock", timeout=0, thread_local=False)
     try:
         lock.acquire()

@@ -9,7 +9,10 @@ cluster), the optional tracking (:mod:`phasepose.tracking`) and the tables
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
+import threading
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -110,6 +113,24 @@ class CampaignSummary:
             self.unreadable += 1
         else:
             self.not_valid += 1
+
+
+@contextlib.contextmanager
+def _interrupts_deferred():
+    """Let the tables be closed (their last rows written, a journal merged) whole: a
+    Ctrl-C or SIGTERM meanwhile is held back, and raised as KeyboardInterrupt after."""
+    hit: list = []
+    if threading.current_thread() is not threading.main_thread():
+        yield hit
+        return
+    old = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    for sig in old:
+        signal.signal(sig, lambda signum, frame: hit.append(signum))
+    try:
+        yield hit
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
 
 
 class _Done:
@@ -244,11 +265,14 @@ def run_campaign(inputs, detector, *, tables=(), jobs: int | None = None,
         if bar is not None:
             bar.close()
         errors = []
-        for t in tables:
-            try:
-                t.close()
-            except TableError as exc:
-                errors.append(exc)
+        with _interrupts_deferred() as interrupted:
+            for t in tables:
+                try:
+                    t.close()
+                except TableError as exc:
+                    errors.append(exc)
+        if interrupted:
+            raise KeyboardInterrupt
     if errors:
         raise errors[0]
     summary.seconds = time.monotonic() - start

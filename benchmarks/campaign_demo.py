@@ -32,14 +32,12 @@ import signal
 import subprocess
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 
 from phasepose import Pose, Target
-from phasepose.campaign import default_jobs
+from phasepose.runners import ProcessRunner, default_jobs
 from phasepose.tables import read_table
 
 TARGET = Target(bits=12, period=9.0, unit="µm")
@@ -87,6 +85,10 @@ def _render_chunk(args):
     return indices, out
 
 
+def _render_work(_state, args, _array):
+    return _render_chunk(args)
+
+
 def render_campaign(n, size, out: Path, jobs, *, static=False, folder=True):
     """Render the frames (in parallel) into a folder of PNG and a TIFF stack."""
     import tifffile
@@ -96,9 +98,12 @@ def render_campaign(n, size, out: Path, jobs, *, static=False, folder=True):
         frames_dir.mkdir(parents=True, exist_ok=True)
     chunks = [list(range(k, min(n, k + 50))) for k in range(0, n, 50)]
     stack = np.zeros((n, size, size), np.uint16)
-    with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
-        for indices, images in pool.map(_render_chunk, [(c, n, size, frames_dir and str(
-                frames_dir), static) for c in chunks]):
+    items = [((c, n, size, frames_dir and str(frames_dir), static), None) for c in chunks]
+    with ProcessRunner(_render_work, None, jobs) as runner:  # the package's one runner
+        for o in runner.map(items):
+            if o.error is not None:
+                raise o.error
+            indices, images = o.value
             stack[indices] = images
     path = out / ("static.tif" if static else "stack.tif")
     tifffile.imwrite(path, stack, imagej=True, metadata={"finterval": 1 / FPS, "axes": "TYX"})

@@ -313,7 +313,7 @@ def _cmd_plot(args) -> int:
     from .plots import campaign_figure, save_figure
     from .tables import read_table
 
-    rows = read_table(args.table)
+    rows = read_table(args.table, on_drop=lambda m: print(f"phasepose: {m}", file=sys.stderr))
     if args.file:
         rows = [r for r in rows if fnmatch.fnmatchcase(r["file"], args.file)
                 or fnmatch.fnmatchcase(Path(r["file"]).name, args.file)]

@@ -191,21 +191,14 @@ class _Scan:
     unfinished: bool = False  # a last record cut short (what a crash leaves)
 
 
-def _records(data: bytes, pos: int):
-    """``(line number, start, end)`` of each record from ``pos``; ``end`` is None for
-    an unfinished last one.  A quoted field may hold line breaks (a file name
-    with a newline): a record ends at the first line break outside quotes."""
-    line = data.count(b"\n", 0, pos) + 1
-    while pos < len(data):
-        end = data.find(b"\n", pos)
-        while end >= 0 and data.count(b'"', pos, end) % 2:
-            end = data.find(b"\n", end + 1)
-        if end < 0:
-            yield line, pos, None
-            return
-        yield line, pos, end + 1
-        line += data.count(b"\n", pos, end + 1)
-        pos = end + 1
+def _record_end(data: bytes, pos: int) -> int | None:
+    """Where the record at ``pos`` ends (after its line break), or None if it is not
+    finished.  A quoted field may hold line breaks (a file name with a newline): a
+    record ends at the first line break outside quotes."""
+    end = data.find(b"\n", pos)
+    while end >= 0 and data.count(b'"', pos, end) % 2:
+        end = data.find(b"\n", end + 1)
+    return None if end < 0 else end + 1
 
 
 def _parse_record(raw: bytes, columns, kinds) -> dict:
@@ -237,20 +230,27 @@ def _parse_record(raw: bytes, columns, kinds) -> dict:
 
 def _scan(data: bytes, start: int, columns, kinds, check=None) -> _Scan:
     scan = _Scan(end=start)
-    for line, begin, end in _records(data, start):
-        if end is None:
-            scan.unfinished = True
-            break
-        scan.end = end
-        raw = data[begin:end]
+    pos, line = start, data.count(b"\n", 0, start) + 1
+    while pos < len(data):
+        end = _record_end(data, pos)
+        first = data.find(b"\n", pos) + 1 or None  # the end of the record's first line
         try:
-            row = _parse_record(raw, columns, kinds)
+            if end is None:
+                raise ValueError("unfinished")
+            row = _parse_record(data[pos:end], columns, kinds)
             if check is not None:
                 check(row)
         except ValueError as exc:
-            scan.dropped.append(f"line {line}: {exc}")
+            if first is None:  # a last line cut short: what a crash leaves
+                scan.unfinished = True
+                break
+            # Damage: that line only (a stray quote must not swallow the lines after it).
+            scan.dropped.append(f"line {line}: {exc if end == first else 'not CSV'}")
+            pos, line, scan.end = first, line + 1, first
             continue
-        scan.rows.append((row, raw))
+        scan.rows.append((row, data[pos:end]))
+        line += data.count(b"\n", pos, end)
+        pos = scan.end = end
     return scan
 
 

@@ -102,8 +102,9 @@ def test_a_script_without_main_guard_fails_once_and_poisons_nothing(data, tmp_pa
     assert r.returncode == 1
     err = lines(r.stderr)
     # One error (the script's own traceback ends on it), not one per worker or frame.
-    assert sum("could not start" in ln for ln in err) == 1, r.stderr
-    assert "__main__" in err[-1] and "WorkerStartupError" in err[-1]
+    assert sum("WorkerStartupError: " in ln for ln in err) == 1, r.stderr
+    assert "__main__" in err[-1] and "WorkerStartupError: " in err[-1]
+    assert "could not start" in err[-1]
     assert "worker died" not in r.stderr and "bootstrapping phase" not in r.stderr
     assert cp.read_table(tmp_path / "run.csv") == []  # no frame marked as measured
     # The same example with the guard (as docs/CAMPAIGNS.md now gives it) measures all.

@@ -59,13 +59,29 @@ def temporary_beside(path):
 
 
 def atomic_write(path, data: bytes | str) -> None:
-    """Write ``data`` (text is UTF-8) to ``path`` atomically and durably.
+    """Write ``data`` to ``path`` atomically and durably.
+
+    The bytes go to a temporary file beside ``path``, are fsynced, and the
+    file is renamed over ``path``; the folder is then fsynced.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file to write; its folder must exist.
+    data : bytes or str
+        The whole content (a str is written as UTF-8).
 
     Raises
     ------
     OSError
         When the folder cannot be written or the disk is full; ``path`` is
         then as it was, and no temporary file is left.
+
+    Examples
+    --------
+    >>> atomic_write("note.txt", "written whole or not at all")
+    >>> open("note.txt").read()
+    'written whole or not at all'
     """
     if isinstance(data, str):
         data = data.encode("utf-8")

@@ -17,6 +17,7 @@ import numpy as np
 from . import phase, stages
 from .config import DetectorConfig, IntegrityPolicy
 from .measurement import Measurement
+from .periodic import PeriodicTarget
 from .target import Target
 
 __all__ = ["Detector"]
@@ -59,13 +60,31 @@ class Detector:
     -----
     A detector holds only settings; nothing of one image is kept for the
     next, so one detector may serve many threads, and it pickles to worker
-    processes.
+    processes.  :meth:`measure` implements Section III of [1]_, with the
+    departures of ``docs/DECODER.md``.
+
+    References
+    ----------
+    .. [1] A. N. André, P. Sandoz, B. Mauzé, M. Jacquot, G. J. Laurent, "Robust
+       phase-based decoding for absolute (X, Y, Θ) positioning by vision", IEEE
+       Trans. Instrum. Meas. 70 (2021), doi:10.1109/TIM.2020.3009353.
+
+    Examples
+    --------
+    >>> import phasepose
+    >>> target = phasepose.Target(bits=12, period=9.0)
+    >>> pose = phasepose.Pose(x=20013.7, y=30007.2, theta=0.41, pixel_size=9.0 / 11.0)
+    >>> image = phasepose.render(target, pose, (512, 512))
+    >>> m = phasepose.Detector(target).measure(image)
+    >>> m.valid, round(m.x, 4), round(m.y, 4), round(m.theta, 6)
+    (True, 20013.7, 30007.2, 0.41)
     """
 
     def __init__(self, target: Target, config: DetectorConfig | None = None, *,
                  workers: int | None = None, **options):
-        if not isinstance(target, Target):
-            raise ValueError(f"target must be a phasepose.Target, got {type(target).__name__}")
+        if not isinstance(target, (Target, PeriodicTarget)):
+            raise ValueError(f"target must be a phasepose.Target or a PeriodicTarget, got "
+                             f"{type(target).__name__}")
         if config is None:
             config = DetectorConfig()
         elif not isinstance(config, DetectorConfig):
@@ -77,6 +96,9 @@ class Detector:
                 names = {f for f in DetectorConfig.__dataclass_fields__}
                 unknown = sorted(set(options) - names)
                 raise ValueError(f"unknown detector option(s): {', '.join(unknown)}") from None
+        if isinstance(target, PeriodicTarget) and config.polarity == "auto":
+            raise ValueError("a periodic target has no global cell to tell its polarity: "
+                             "give polarity 'bright' or 'dark'")
         self.target = target
         self.config = config
         self.workers = workers
@@ -117,6 +139,14 @@ class Detector:
         ------
         ValueError
             If ``image`` is not a non-empty 2-D array of finite numbers.
+
+        Examples
+        --------
+        >>> import numpy as np, phasepose
+        >>> detector = phasepose.Detector(phasepose.Target(bits=12, period=9.0))
+        >>> m = detector.measure(np.zeros((256, 256)))
+        >>> m.valid, m.reason
+        (False, 'no lattice found in the image')
         """
         img = _as_image(image)
         cfg, policy, target = self.config, self.config.policy, self.target
@@ -127,13 +157,18 @@ class Detector:
 
         if min(img.shape) < 3 * cfg.period_range[0]:
             return result(f"image {img.shape[1]}x{img.shape[0]} is too small to hold a lattice")
+        coded = not isinstance(target, PeriodicTarget)
         done["lattice"] = lattice = stages.find_lattice(img, cfg.period_range,
-                                                        workers=self.workers)
+                                                        workers=self.workers, coded=coded)
         if lattice.peaks is None:
             return result("no lattice found in the image")
         done["phase"] = fit = stages.fit_phase(lattice, self._filters, cfg.phase_model)
         if why := stages.lattice_check(fit, policy):
             return result(why)
+        if not coded:
+            done["pose"], done["correction"] = stages.periodic_pose(
+                fit, lattice, target, cfg, self._filters, workers=self.workers)
+            return result(None)
         done["sync"] = sync = stages.synchronise(img, fit, cfg.polarity)
         if why := stages.cell_check(sync, policy):
             return result(why)
@@ -161,8 +196,10 @@ class Detector:
     def _result(self, shape, done: dict, reason: str | None, keep_steps: bool) -> Measurement:
         """The measurement of the stages ``done`` reached; valid when ``reason`` is None."""
         fit, sync, codes, pose = (done.get(k) for k in ("phase", "sync", "codes", "pose"))
+        periodic = isinstance(self.target, PeriodicTarget)
         out = dict(unit=self.target.unit, mirrored=self.config.mirrored, image_shape=shape,
-                   reason=reason, found=sync is not None, valid=reason is None)
+                   reason=reason, found=sync is not None or (periodic and pose is not None),
+                   valid=reason is None, absolute=not periodic)
         diag: dict = {}
         if fit is not None and fit.planes is not None:
             p1, p2 = fit.planes
@@ -178,7 +215,8 @@ class Detector:
             diag["noise_sigma"] = codes.references["sigma"]
         if pose is not None:
             out.update(theta=pose.theta, pixel_size=pose.pixel_size, fine=pose.fine,
-                       uncertainty=pose.uncertainty, bits=(codes.x, codes.y))
+                       uncertainty=pose.uncertainty,
+                       bits=() if codes is None else (codes.x, codes.y))
             if reason is None:
                 out.update(x=pose.x, y=pose.y)
         if "profile_fit" in done:
@@ -208,11 +246,40 @@ class Detector:
         (:attr:`IntegrityPolicy.max_fit_rms`) falls back to a full
         :meth:`measure`.
 
+        Parameters
+        ----------
+        image : array_like (H, W)
+            The next frame.
+        previous : Measurement or None
+            The measurement of the frame before (None: measure cold).
+
+        Returns
+        -------
+        Measurement
+            ``tracked = True`` when carried over, else that of :meth:`measure`.
+
+        Raises
+        ------
+        ValueError
+            If ``image`` is not a non-empty 2-D array of finite numbers.
+
         Notes
         -----
         Continuity cannot tell a step of ``d`` from ``d + 1`` period: the
         caller vouches that frames are close enough in time, and every frame
         measured cold re-anchors the absolute position to the code.
+
+        Examples
+        --------
+        >>> import phasepose
+        >>> target = phasepose.Target(bits=12, period=9.0)
+        >>> detector = phasepose.Detector(target)
+        >>> pose = phasepose.Pose(x=20013.7, y=30007.2, theta=0.41, pixel_size=9.0 / 11.0)
+        >>> first = detector.measure(phasepose.render(target, pose, (512, 512)))
+        >>> moved = phasepose.Pose(x=20014.2, y=30007.0, theta=0.41, pixel_size=9.0 / 11.0)
+        >>> m = detector.track(phasepose.render(target, moved, (512, 512)), first)
+        >>> m.tracked, round(m.x, 4), round(m.y, 4)
+        (True, 20014.2, 30007.0)
         """
         state = previous.track_state if previous is not None and previous.valid else None
         img = _as_image(image)

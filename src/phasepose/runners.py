@@ -310,7 +310,11 @@ class _Worker:
             tail = os.pread(self.log.fileno(), 4096, max(0, size - 4096))
         except (OSError, ValueError):
             return ""
-        lines = [ln.strip() for ln in tail.decode("utf-8", "replace").splitlines() if ln.strip()]
+        text = tail.decode("utf-8", "replace")
+        if "bootstrapping phase" in text:  # multiprocessing's own words, over many lines
+            return ("RuntimeError: the worker, importing the main script again, started "
+                    "processes of its own: the script lacks 'if __name__ == \"__main__\":'")
+        lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
         return lines[-1][:300] if lines else ""
 
 
@@ -389,10 +393,14 @@ class ProcessRunner:
         code = w.proc.exitcode
         status = f"exit status {code}" if kind == "died" and code is not None else kind
         said = f": {detail}" if detail else ""
-        raise WorkerStartupError(
-            f"the worker processes could not start ({status}{said}); nothing was measured. "
-            "A script that runs them must do so under 'if __name__ == \"__main__\":' (each "
-            "worker imports the script again; see docs/CAMPAIGNS.md), or use jobs=1")
+        if "__main__" in detail or not detail:
+            hint = ("a script that starts them must do so under 'if __name__ == "
+                    "\"__main__\":' (each worker imports the script again; see "
+                    "docs/CAMPAIGNS.md), or use jobs=1")
+        else:
+            hint = "the same work with jobs=1 shows the error where it happens"
+        raise WorkerStartupError(f"the worker processes could not start ({status}{said}); "
+                                 f"nothing was measured: {hint}")
 
     def _replace(self, w: _Worker) -> None:
         new = self._spawn(w.index)

@@ -310,9 +310,13 @@ def test_a_file_name_with_a_newline_resumes(data, tmp_path, capsys):
     argv = ["measure", str(odd), str(other), *TARGET_ARGS, "--csv", str(table), "--jobs", "1"]
     assert main(argv) == 0
     size = table.stat().st_size
-    assert main(argv) == 0 and table.stat().st_size == size  # nothing measured again
+    assert main(argv) == 0 and table.stat().st_size == size
     assert capsys.readouterr().err == ""
     assert keys(cp.read_table(table)) == [(str(odd), 0), (str(other), 0)]
+    # Resumed, the table holds both frames: nothing is cut and measured again.
+    summary = cp.run_campaign([odd, other], Detector(TARGET), tables=[cp.CsvTable(table)],
+                              jobs=1)
+    assert (summary.skipped, summary.measured) == (2, 0)
 
 
 def test_dask_address_that_is_not_one(data):

@@ -308,7 +308,7 @@ class _Worker:
         try:
             size = os.fstat(self.log.fileno()).st_size
             tail = os.pread(self.log.fileno(), 4096, max(0, size - 4096))
-        except (OSError, ValueError):
+        except (OSError, ValueError, AttributeError):  # no pread on Windows
             return ""
         text = tail.decode("utf-8", "replace")
         if "bootstrapping phase" in text:  # multiprocessing's own words, over many lines

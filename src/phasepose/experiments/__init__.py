@@ -2,7 +2,8 @@
 
 Each experiment is a module with an :class:`~phasepose.experiments.runner.Experiment`
 named ``EXPERIMENT``; :func:`run` runs one by name through the common runner
-(resumable CSV, process pool, progress bar, markdown summary, plot).
+(resumable CSV, worker processes of :mod:`phasepose.runners`, progress bar, markdown
+summary, the experiment's own plot).
 
 ======================  ================================================
 ``occlusion``           :mod:`phasepose.experiments.occlusion` (IV-E, Fig. 10)

@@ -118,6 +118,16 @@ def test_a_script_without_main_guard_fails_once_and_poisons_nothing(data, tmp_pa
     assert len(cp.read_table(tmp_path / "run.csv")) == N
 
 
+def test_the_docs_example_through_standard_input_says_why_it_cannot_run(data, tmp_path):
+    shutil.copytree(data["folder"], tmp_path / "frames")
+    r = subprocess.run([sys.executable, "-"], input=DOCS_EXAMPLE, cwd=tmp_path,
+                       capture_output=True, text=True, timeout=120)
+    last = lines(r.stderr)[-1]
+    assert r.returncode == 1 and "WorkerStartupError" in last and "<stdin> is not a file" in last
+    assert "worker died" not in r.stderr
+    assert cp.read_table(tmp_path / "run.csv") == []
+
+
 def test_the_docs_example_has_the_guard():
     docs = (Path(__file__).resolve().parents[1] / "docs" / "CAMPAIGNS.md").read_text()
     python = docs[docs.index("## Python"):]

@@ -393,7 +393,12 @@ class ProcessRunner:
         code = w.proc.exitcode
         status = f"exit status {code}" if kind == "died" and code is not None else kind
         said = f": {detail}" if detail else ""
-        if "__main__" in detail or not detail:
+        main_file = getattr(sys.modules.get("__main__"), "__file__", None)
+        if main_file and not os.path.exists(main_file):  # python - <<EOF, a notebook's kernel
+            hint = (f"each worker imports the main script again, and {main_file} is not a "
+                    "file: save the script in a file, its code under 'if __name__ == "
+                    "\"__main__\":' (see docs/CAMPAIGNS.md), or use jobs=1")
+        elif "__main__" in detail or not detail:
             hint = ("a script that starts them must do so under 'if __name__ == "
                     "\"__main__\":' (each worker imports the script again; see "
                     "docs/CAMPAIGNS.md), or use jobs=1")

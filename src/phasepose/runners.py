@@ -354,14 +354,13 @@ class ProcessRunner:
         self._closed = False
         self._seq = 0
         try:
-            started = [self._spawn(i) for i in range(self.jobs)]
-            for w in started:
+            for i in range(self.jobs):
+                self._workers.append(self._spawn(i))
+            for w in self._workers:
                 self._hand_over(w)
-            for w in started:
+            for w in self._workers:
                 self._wait_ready(w)
-            self._workers = started
         except BaseException:
-            self._workers = locals().get("started", [])
             self.terminate()
             raise
 
@@ -405,7 +404,7 @@ class ProcessRunner:
         else:
             hint = "the same work with jobs=1 shows the error where it happens"
         raise WorkerStartupError(f"the worker processes could not start ({status}{said}); "
-                                 f"nothing was measured: {hint}")
+                                 f"nothing was run: {hint}")
 
     def _replace(self, w: _Worker) -> None:
         new = self._spawn(w.index)

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import matplotlib
 
+from .._files import temporary_beside
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
@@ -22,6 +24,9 @@ def pyplot():
 
 
 def save(fig, path) -> None:
-    """Write ``fig`` to ``path`` (PNG) and free it."""
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    """Write ``fig`` to ``path`` (PNG, atomically: :mod:`phasepose._files`) and free it."""
+    try:
+        with temporary_beside(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
+    finally:
+        plt.close(fig)

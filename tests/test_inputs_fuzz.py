@@ -41,7 +41,7 @@ def fuzz(examples: int):
 #: fuzzed decoder allocate much: the same check as at the default limit, only smaller.
 SMALL = 1 << 18
 #: A bytes literal in a message, as Python prints one: b'..' or b".." (not "fb'" in a word).
-RAW_BYTES = re.compile(r"""(^|[^\w\\])b['"]""")
+RAW_BYTES = re.compile(r"""(^|[^\w\\'"])b['"]""")
 
 
 def assert_one_line(exc: BaseException, limit: int = 600):

@@ -21,14 +21,14 @@ import io
 import logging
 import os
 import re
-import stat
 import struct
 import warnings
 from pathlib import Path
 
 import numpy as np
 
-from .target import atomic_write
+from . import _files
+from ._files import atomic_write
 
 __all__ = ["read_image", "write_image", "ImageReadError", "FrameSequence", "open_sequence",
            "IMAGE_SUFFIXES", "VIDEO_SUFFIXES", "MAX_PIXELS", "check_pixels", "open_regular_file"]
@@ -55,46 +55,10 @@ class ImageReadError(ValueError):
     """An image file could not be read; the message names the file and why."""
 
 
-def _kind(mode: int) -> str:
-    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
-                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
-                       (stat.S_ISSOCK, "a socket")):
-        if test(mode):
-            return name
-    return "not a regular file"
-
-
 def open_regular_file(path, what: str = "an image file", *, error=ImageReadError,
                       cannot: str = "{path}: cannot be read ({why})"):
-    """Open ``path`` for binary reading if it is a regular file, else raise ``error``.
-
-    A FIFO would block the reader until something writes into it, and a
-    device such as ``/dev/zero`` never ends: both are refused (symbolic links
-    are followed) before any byte is read.  ``cannot`` is the message when
-    the file cannot be opened, with ``{path}`` and ``{why}``.
-
-    Returns
-    -------
-    (file, int)
-        The open file and its size in bytes.
-    """
-    path = Path(path)
-    try:
-        mode = os.stat(path).st_mode
-        if stat.S_ISREG(mode):
-            # O_NONBLOCK: a file swapped for a FIFO after the stat must not block the open.
-            fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0)
-                         | getattr(os, "O_BINARY", 0))
-            st = os.fstat(fd)
-            if stat.S_ISREG(st.st_mode):
-                return os.fdopen(fd, "rb"), st.st_size
-            os.close(fd)
-            mode = st.st_mode
-    except OSError as exc:
-        raise error(cannot.format(path=path, why=exc.strerror or exc)) from None
-    if stat.S_ISDIR(mode):
-        raise error(f"{path}: is a folder, not {what}")
-    raise error(f"{path}: is {_kind(mode)}, not {what}: not read")
+    """:func:`phasepose._files.open_regular_file`, raising :class:`ImageReadError`."""
+    return _files.open_regular_file(path, what, error=error, cannot=cannot)
 
 
 def check_pixels(path, width: int, height: int, max_pixels: int | None = None,

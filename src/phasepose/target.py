@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import reprlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -33,6 +32,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ._files import atomic_write, open_regular_file  # atomic_write re-exported here
 from .sequence import MAX_DEPTH, MIN_DEPTH, check_depth, code_bits, line_sequence
 
 __all__ = ["Target", "normalise_unit", "UNITS_IN_METRES", "atomic_write"]
@@ -85,41 +85,6 @@ def _positive(name: str, value) -> float:
     if not math.isfinite(v) or v <= 0:
         raise ValueError(f"{name} must be a positive finite number, got {value!r}")
     return v
-
-
-def atomic_write(path, data: bytes | str) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename.
-
-    Parameters
-    ----------
-    path : str or path-like
-        The file to write; its folder must exist.
-    data : bytes or str
-        The whole content (a str is written as UTF-8).
-
-    Raises
-    ------
-    OSError
-        If the file cannot be written; neither a partial file nor the
-        temporary one is left behind.
-
-    Examples
-    --------
-    >>> atomic_write("note.txt", "written whole or not at all")
-    >>> open("note.txt").read()
-    'written whole or not at all'
-    """
-    path = Path(path)
-    if isinstance(data, str):
-        data = data.encode("utf-8")
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 #: Largest descriptor file read, in bytes (a descriptor is a few hundred bytes).
@@ -589,8 +554,6 @@ class Target:
         >>> sorted(Target.read_descriptor("t.json"))
         ['MegarenaPattern']
         """
-        from .io import open_regular_file
-
         path = Path(path)
         fh, size = open_regular_file(path, "a target descriptor (JSON file)", error=ValueError,
                                      cannot="cannot read target descriptor {path}: {why}")

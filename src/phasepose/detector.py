@@ -150,7 +150,7 @@ class Detector:
         if cfg.refine:
             done["correction"] = corr = stages.bias_correction(
                 target, cfg, self._filters, pose, planes, lattice, codes.frame, codes.offsets,
-                done.get("profile_fit"), workers=self.workers)
+                done.get("profile_fit"), workers=self.workers, centres=fit.centres)
             if corr is not None:
                 done["pose"] = pose.corrected(corr, target.period)
         done["track"] = stages.TrackState.of(img.shape, planes, codes.frame, codes.offsets,

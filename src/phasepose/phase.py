@@ -36,6 +36,9 @@ __all__ = [
     "spectrum",
     "find_lattice_peaks",
     "lobe",
+    "LobeBox",
+    "lobe_box",
+    "lobe_from_values",
     "start_gradient",
     "fit_phase_planes",
     "PHASE_MODELS",
@@ -561,40 +564,83 @@ def lobe(spec: np.ndarray, shape, f: np.ndarray, sigma_f: float, *,
     within the unknown blur's tilt of the band; without it the code biases
     the fitted phase by up to about 1e-3 pixel.
     """
+    box = lobe_box(shape, f, sigma_f, cut)
+    return lobe_from_values(box, _box_values(spec, box), dot_fraction)
+
+
+@dataclass(frozen=True)
+class LobeBox:
+    """The spectral bins a lobe filter reads: columns ``us``, rows ``vs``.
+
+    ``us`` and ``vs`` are frequencies in bins, not wrapped (``vs`` may be
+    negative, and ``us`` too when the box crosses ``fu = 0``); ``f`` is the
+    filter centre taken with ``fu >= 0``, ``(ku0, kv0)`` its nearest bin.
+    """
+
+    shape: tuple[int, int]
+    f: np.ndarray
+    sigma_f: float
+    ku0: int
+    kv0: int
+    us: np.ndarray
+    vs: np.ndarray
+
+
+def lobe_box(shape, f: np.ndarray, sigma_f: float, cut: float = 3.5) -> LobeBox:
+    """The box of bins of the lobe filter at ``f``, cut at ``cut`` sigma (:func:`lobe`)."""
     h, w = shape
+    f = np.asarray(f, dtype=float)
     if f[0] < 0:  # the half-spectrum holds fu >= 0; the lobe at -f is the same
-        f = -np.asarray(f)
+        f = -f
     ku0, kv0 = int(round(f[0] * w)), int(round(f[1] * h))
     hu = int(math.ceil(cut * sigma_f * w))
     hv = int(math.ceil(cut * sigma_f * h))
-    mu = sfft.next_fast_len(2 * hu + 1)
-    mv = sfft.next_fast_len(2 * hv + 1)
-    du = np.arange(-hu, hu + 1)
-    dv = np.arange(-hv, hv + 1)
-    us = ku0 + du
-    vs = kv0 + dv
+    return LobeBox((h, w), f, sigma_f, ku0, kv0, ku0 + np.arange(-hu, hu + 1),
+                   kv0 + np.arange(-hv, hv + 1))
+
+
+def _box_values(spec: np.ndarray, box: LobeBox) -> np.ndarray:
+    """The spectrum at the box's bins (complex128), from the half-spectrum ``spec``."""
+    h = box.shape[0]
+    us, vs = box.us, box.vs
     rows = vs % h
     if us[0] >= 0 and us[-1] < spec.shape[1]:
-        vals = spec[rows, us[0]:us[-1] + 1].astype(np.complex128)
-    else:  # the box crosses fu = 0 (or Nyquist): take the conjugate half
-        uu, vv = np.meshgrid(us, vs)
-        neg = uu < 0
-        cu = np.where(neg, -uu, uu)
-        cv = np.where(neg, -vv, vv)
-        ok = cu < spec.shape[1]
-        vals = np.zeros(uu.shape, dtype=np.complex128)
-        src = spec[cv[ok] % h, cu[ok]]
-        vals[ok] = np.where(neg[ok], np.conj(src), src)
+        return spec[rows, us[0]:us[-1] + 1].astype(np.complex128)
+    # The box crosses fu = 0 (or Nyquist): take the conjugate half.
+    uu, vv = np.meshgrid(us, vs)
+    neg = uu < 0
+    cu = np.where(neg, -uu, uu)
+    cv = np.where(neg, -vv, vv)
+    ok = cu < spec.shape[1]
+    vals = np.zeros(uu.shape, dtype=np.complex128)
+    src = spec[cv[ok] % h, cu[ok]]
+    vals[ok] = np.where(neg[ok], np.conj(src), src)
+    return vals
+
+
+def lobe_from_values(box: LobeBox, vals: np.ndarray,
+                     dot_fraction: float | None = 0.5) -> Lobe:
+    """The lobe of :func:`lobe` from the spectrum's values ``vals`` at the box's bins.
+
+    ``vals`` (rows ``box.vs``, columns ``box.us``) is not modified.  The
+    bias refinement (:mod:`phasepose.bias`) gives here the exact model's
+    spectrum, computed at these bins only.
+    """
+    h, w = box.shape
+    f, sigma_f, us, vs = box.f, box.sigma_f, box.us, box.vs
+    du, dv = us - box.ku0, vs - box.kv0
+    mu = sfft.next_fast_len(us.size)
+    mv = sfft.next_fast_len(vs.size)
     gv = np.exp(-((vs / h - f[1]) ** 2) / (2 * sigma_f**2))
     gu = np.exp(-((us / w - f[0]) ** 2) / (2 * sigma_f**2))
-    vals *= gv[:, None] * gu[None, :]
+    vals = vals * (gv[:, None] * gu[None, :])
     if dot_fraction is not None:
         vals /= _transfer(us[None, :] / w, vs[:, None] / h, f, dot_fraction)
-    box = np.zeros((mv, mu), dtype=np.complex128)
-    box[np.ix_(dv % mv, du % mu)] = vals
-    field = sfft.ifft2(box) * (mu * mv / (w * h))
-    return Lobe(field, np.arange(mu) * (w / mu), np.arange(mv) * (h / mv), ku0, kv0, (h, w),
-                sigma_f)
+    grid = np.zeros((mv, mu), dtype=np.complex128)
+    grid[np.ix_(dv % mv, du % mu)] = vals
+    field = sfft.ifft2(grid) * (mu * mv / (w * h))
+    return Lobe(field, np.arange(mu) * (w / mu), np.arange(mv) * (h / mv), box.ku0, box.kv0,
+                (h, w), sigma_f)
 
 
 def _transfer(fu, fv, f, dot_fraction):

@@ -96,10 +96,14 @@ class LobeFilters:
 
 @dataclass(frozen=True)
 class PhaseFit:
-    """The two lobes and the phase model fitted to them (planes None: the fit failed)."""
+    """The two lobes and the phase model fitted to them (planes None: the fit failed).
+
+    ``centres``: the frequencies (cycles/pixel) the two lobes were filtered at.
+    """
 
     lobes: tuple
     planes: tuple | None
+    centres: tuple = ()
 
     @property
     def period_px(self) -> float:
@@ -131,12 +135,13 @@ def fit_phase(lattice: Lattice, filters: LobeFilters, model: str) -> PhaseFit:
     :func:`phasepose.phase.start_gradient`), and the lobe that is fitted is
     filtered there.
     """
-    lobes = []
+    lobes, centres = [], []
     for f in (lattice.peaks.f1, lattice.peaks.f2):
         first = filters.lobe(lattice.spectrum, lattice.shape, f, dot_fraction=None, cut=2.0)
         f = np.array(phase.start_gradient(first)) / (2 * np.pi)
         lobes.append(filters.lobe(lattice.spectrum, lattice.shape, f))
-    return PhaseFit(tuple(lobes), phase.fit_phase_planes(lobes, model=model))
+        centres.append(f)
+    return PhaseFit(tuple(lobes), phase.fit_phase_planes(lobes, model=model), tuple(centres))
 
 
 def lattice_check(fit: PhaseFit, policy: IntegrityPolicy) -> str | None:
@@ -455,7 +460,8 @@ def _usable_dots(samples: decoding.SiteSamples, polarity: int, shift: float, dra
 
 def bias_correction(target: Target, config: DetectorConfig, filters: LobeFilters,
                     pose: PoseEstimate, planes, lattice: Lattice, frame: AxisFrame,
-                    offsets: dict, profile_fit=None, *, workers: int | None = None) -> dict | None:
+                    offsets: dict, profile_fit=None, *, workers: int | None = None,
+                    centres: tuple = ()) -> dict | None:
     """The estimator's own bias at this pose: ``{"x", "y", "pixel_size", "theta"}`` or None.
 
     The phase step is biased by what the Fourier model leaves out: the
@@ -467,10 +473,37 @@ def bias_correction(target: Target, config: DetectorConfig, filters: LobeFilters
     error.  The model knows neither blur nor illumination, so on real images
     the correction is partial.  None when the model's measurement failed or
     its correction exceeds :data:`MAX_BIAS_CORRECTION` of a pixel.
+
+    With ``centres``, the frequencies the image's lobes were filtered at
+    (:attr:`PhaseFit.centres`), and no profile fit, the model's lobes are
+    filtered there from its spectrum computed at the lobes' own bins only
+    (:func:`phasepose.bias.model_lobes`), not from a rendered image: a
+    fraction of the cost.  The profile step needs the model's pixels, and
+    renders it.
     """
+    model_pose = Pose(pose.x, pose.y, pose.theta, pose.pixel_size, config.mirrored)
+    if centres and profile_fit is None:
+        from .bias import model_lobes
+
+        sigmas = [filters.bandwidth * math.hypot(*f) / 3.0 for f in centres]
+        corr = None
+        for _ in range(2):
+            lobes = model_lobes(target, model_pose, lattice.shape, centres, sigmas,
+                                filters.dot_fraction, polarity=frame.polarity)
+            m_planes = phase.fit_phase_planes(lobes, model=config.phase_model)
+            if m_planes is None:
+                return None
+            corr = _pose_bias(target, pose, model_pose, m_planes, planes, frame, offsets)
+            if corr is None or _shift_px(corr, pose, lattice.shape) < _SECOND_PASS_PX:
+                return corr
+            # A large bias, measured at a pose off by that bias: measured again
+            # at the pose less it, the error of second order is gone.
+            model_pose = Pose(pose.x - corr["x"], pose.y - corr["y"],
+                              pose.theta - corr["theta"], pose.pixel_size - corr["pixel_size"],
+                              config.mirrored)
+        return corr
     from .model import coverage
 
-    model_pose = Pose(pose.x, pose.y, pose.theta, pose.pixel_size, config.mirrored)
     model = coverage(target, model_pose, lattice.shape).astype(np.float32)
     if frame.polarity < 0:
         model = 1.0 - model
@@ -490,6 +523,26 @@ def bias_correction(target: Target, config: DetectorConfig, filters: LobeFilters
                                          noise=profile_fit.noise)
         if m_fit is None:
             return None
+    return _pose_bias(target, pose, model_pose, m_planes, planes, frame, offsets)
+
+
+#: A bias correction that moves some pixel of the image by more than this
+#: (pixels) is measured a second time, at the corrected pose.  The bias
+#: changes by about a twentieth of a pixel per pixel of pose error, so a
+#: correction of 2e-3 pixel measured at the uncorrected pose (6 pixels per
+#: period on 256 pixels) was 1e-4 pixel wrong.
+_SECOND_PASS_PX = 4e-4
+
+
+def _shift_px(corr: dict, pose: PoseEstimate, shape) -> float:
+    """Largest move (pixels) over the image of a correction of ``corr``."""
+    radius = 0.5 * math.hypot(*shape)
+    return (max(abs(corr["x"]), abs(corr["y"])) / pose.pixel_size
+            + radius * (abs(corr["theta"]) + abs(corr["pixel_size"]) / pose.pixel_size))
+
+
+def _pose_bias(target, pose, model_pose, m_planes, planes, frame, offsets) -> dict | None:
+    """The model's measured pose less the pose it was made at (None: too large)."""
     # The model's phases are only known modulo 2 pi: take each the turn
     # nearest the measured one, which the model was rendered from.
     m_planes = tuple(replace(m, c=pl.c + math.remainder(m.c - pl.c, 2 * math.pi))

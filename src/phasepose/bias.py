@@ -1,0 +1,271 @@
+"""The exact model's spectrum at a lobe's own bins, for the bias refinement.
+
+:func:`phasepose.stages.bias_correction` measures the estimator's own bias
+by running the phase step on the exact model of the target at the measured
+pose.  Rendering that model (:func:`phasepose.model.coverage`) and taking its
+full spectrum costs several times a fast measurement; the phase step only
+reads the few thousand bins of each lobe's filter box
+(:func:`phasepose.phase.lobe_box`).  :func:`model_box` computes the model's
+spectrum there directly, from the closed-form transform of the dots.
+
+Notes
+-----
+The prepared model is ``(g(n) - mean) T(n)``, ``g`` the coverage of pixel
+``n`` (SPEC section 1) and ``T`` the taper of :func:`phasepose.phase.prepare`.
+A dot ``d`` centred at ``x_d`` covers pixel ``n`` by ``c(n - x_d)``, with
+``c = S * Pi`` the dot's square convolved with the pixel's, whose transform
+``C(f)`` is the product of four sincs (two along the dot's sides, two along
+the pixel's).  By Poisson's formula a dot's pixel samples have the
+transform ``sum_m C(f + m) exp(-2 pi i (f + m) x_d)`` (``m`` integer pairs:
+the aliases of its harmonics, which set the bias at small periods), and the
+taper, smooth across a dot, is taken to first order about the dot's centre:
+``T(n) ~ T_d + grad T_d (n - x_d)``, whose second term brings
+``(i / 2 pi) grad C``.  So
+
+    X(f) = sum_d exp(-2 pi i f x_d) [T_d A_d(f) + (i / 2 pi) grad T_d . B_d(f)]
+           - mean T^(f),
+
+``A_d(f) = sum_m C(f + m) exp(-2 pi i m x_d)``, ``B_d`` the same with
+``grad C``.  Over a box (``f = f_c + phi``, ``|phi|`` a few hundredths of a
+cycle) ``A_d`` is taken to first order in ``phi``, so ``X`` is three sums of
+the form ``sum_d s_d exp(-2 pi i f x_d)`` over the dots in view, each a
+type-1 non-uniform FFT (FINUFFT) to the box, and the taper's own transform
+``T^`` (separable: two 1-D DFTs).  Measured against the rendered model's
+spectrum, the bias so computed agrees to about 1e-5 pixel
+(``tests/test_bias.py``).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+
+from . import phase
+from .pose import Pose
+from .target import Target
+
+__all__ = ["model_box", "model_lobes", "ALIAS_ORDER", "NUFFT_TOLERANCE", "CORRECTION_TOLERANCE"]
+
+#: Aliases ``m`` with ``|m_u|, |m_v| <= ALIAS_ORDER`` are summed.  With none,
+#: the bias was wrong by up to 2e-3 pixel at 6 pixels per period; with 2,
+#: by 1e-5 against the rendered model, and 3 changed it by less than 1e-6.
+ALIAS_ORDER = 2
+#: Relative tolerance of the non-uniform FFT of the dots' own transforms: the
+#: lobe's phase to about 1e-7 rad.
+NUFFT_TOLERANCE = 1e-7
+#: ... and of the corrections (aliases, the taper across a dot), a few
+#: hundredths of the whole.
+CORRECTION_TOLERANCE = 1e-4
+
+
+def _dots(target: Target, pose: Pose, shape):
+    """Image positions ``(u, v)`` of the present dots that reach into the image."""
+    h, w = shape
+    reach = 0.5 * math.sqrt(2) * target.dot_size / pose.pixel_size + 1.0
+    cu = np.array([-reach, w - 1 + reach, w - 1 + reach, -reach])
+    cv = np.array([-reach, -reach, h - 1 + reach, h - 1 + reach])
+    X, Y = pose.to_target(cu, cv, shape)
+    c0, c1 = target.line_range(float(X.min()), float(X.max()))
+    r0, r1 = target.line_range(float(Y.min()), float(Y.max()))
+    if c0 > c1 or r0 > r1:
+        return np.empty(0), np.empty(0)
+    rr, cc = np.meshgrid(np.arange(r0, r1 + 1), np.arange(c0, c1 + 1), indexing="ij")
+    present = target.dot_present(rr, cc)
+    u, v = pose.to_image(cc[present] * target.period, rr[present] * target.period, shape)
+    seen = (u > -0.5 - reach) & (u < w - 0.5 + reach) & (v > -0.5 - reach) \
+        & (v < h - 0.5 + reach)
+    return u[seen], v[seen]
+
+
+def _taper(x: np.ndarray, n: int):
+    """The taper of :func:`phasepose.phase.prepare` along a side of ``n`` pixels, as a
+    smooth function of the position ``x`` (pixels), and its derivative; 0 outside."""
+    m = max(1, int(round(phase.TAPER * n)))
+    # phase._taper's samples are 0.5 - 0.5 cos(pi (i + 1/2) / m) on the first m
+    # pixels, mirrored on the last m: the same raised cosine, continued.
+    t = np.ones_like(x)
+    dt = np.zeros_like(x)
+    d2t = np.zeros_like(x)
+    for dist, sign in ((x + 0.5, 1.0), (n - 0.5 - x, -1.0)):
+        ramp = dist < m
+        a = np.pi * np.clip(dist[ramp], 0.0, None) / m
+        t[ramp] *= 0.5 - 0.5 * np.cos(a)
+        dt[ramp] = sign * 0.5 * np.pi / m * np.sin(a)
+        d2t[ramp] = 0.5 * (np.pi / m) ** 2 * np.cos(a)
+    out = (x < -0.5) | (x > n - 0.5)
+    t[out] = 0.0
+    dt[out] = 0.0
+    d2t[out] = 0.0
+    return t, dt, d2t
+
+
+@functools.lru_cache(maxsize=8)
+def _taper_spectrum(n: int) -> np.ndarray:
+    """DFT of the sampled taper of a side of ``n`` pixels."""
+    spec = np.fft.fft(phase._taper(n, phase.TAPER).astype(np.float64))
+    spec.flags.writeable = False
+    return spec
+
+
+def _dot_transform(matrix: np.ndarray, side: float, fu, fv):
+    """``C(f)``: transform of one dot (side ``side`` in target units, seen through
+    ``matrix``) convolved with one pixel, at frequencies ``(fu, fv)`` (cycles/pixel)."""
+    g1 = matrix[0, 0] * fu + matrix[1, 0] * fv
+    g2 = matrix[0, 1] * fu + matrix[1, 1] * fv
+    area = abs(np.linalg.det(matrix)) * side * side
+    return area * np.sinc(side * g1) * np.sinc(side * g2) * np.sinc(fu) * np.sinc(fv)
+
+
+def model_box(target: Target, pose: Pose, box: phase.LobeBox, *,
+              polarity: int = 1) -> np.ndarray:
+    """Spectrum of the prepared exact model (:func:`phasepose.phase.prepare` of
+    :func:`phasepose.model.coverage`) at the bins of ``box``.
+
+    ``polarity`` -1: the model of dark dots on a bright ground (``1 -
+    coverage``).  See the module's Notes.
+    """
+    return _model_boxes(target, pose, [box], polarity)[0]
+
+
+def model_lobes(target: Target, pose: Pose, shape, centres, sigmas, dot_fraction: float, *,
+                polarity: int = 1, cut: float = 3.5) -> tuple:
+    """The lobes that :func:`phasepose.phase.lobe` would filter at ``centres``
+    (cycles/pixel, widths ``sigmas``) from the exact model's spectrum."""
+    boxes = [phase.lobe_box(shape, f, sigma, cut) for f, sigma in zip(centres, sigmas,
+                                                                       strict=True)]
+    values = _model_boxes(target, pose, boxes, polarity)
+    return tuple(phase.lobe_from_values(b, v, dot_fraction) for b, v in zip(boxes, values,
+                                                                          strict=True))
+
+
+def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
+    """:func:`model_box` for several boxes of one image: one transform for all."""
+    h, w = boxes[0].shape
+    u, v = _dots(target, pose, (h, w))
+    tu, dtu, d2tu = _taper(u, w)
+    tv, dtv, d2tv = _taper(v, h)
+    t = tu * tv
+    keep = t > 0
+    u, v, tu, tv, dtu, dtv, d2tu, d2tv, t = (
+        a[keep] for a in (u, v, tu, tv, dtu, dtv, d2tu, d2tv, t))
+    tx, ty = dtu * tv, tu * dtv
+    txx, txy, tyy = d2tu * tv, dtu * dtv, tu * d2tv
+    side, mat = target.dot_size, pose.matrix
+    orders = np.arange(-ALIAS_ORDER, ALIAS_ORDER + 1)
+    mu, mv = np.meshgrid(orders, orders, indexing="ij")  # [m_u, m_v]
+    aliased = (mu != 0) | (mv != 0)
+    # exp(-2 pi i m x_d) = (exp(-2 pi i u_d))^m_u (exp(-2 pi i v_d))^m_v.
+    pu = np.exp(-2j * np.pi * np.outer(u, orders))  # (D, orders)
+    pv = np.exp(-2j * np.pi * np.outer(v, orders))
+    border = (tx != 0) | (ty != 0)
+    first, second = 0.5j / np.pi, -0.125 / np.pi**2
+    mains, corrections, edges = [], [], []
+    for box in boxes:
+        fc = box.f
+        # Each dot's transform less its own C(f): the aliases m != 0 (a few
+        # hundredths of it), and the taper across the dot, whose transform
+        # brings derivatives of C; all to first order in f about the box
+        # centre.  C(f) itself is applied exactly at every bin.
+        d = _derivatives(mat, side, fc[0] + mu, fc[1] + mv, order=3)
+        a = _alias_sums(pu, pv, [c * aliased for c in d[:3]])  # aliases: C, C_u, C_v
+        q = t * a
+        if np.any(border):
+            # Every m: C_u .. C_vvv, on the dots the taper reaches.
+            g = _alias_sums(pu[border], pv[border], d[1:])
+            c_u, c_v, c_uu, c_uv, c_vv, c_uuu, c_uuv, c_uvv, c_vvv = g
+            bx, by, bxx, bxy, byy = (x[border] for x in (tx, ty, txx, txy, tyy))
+            # The m = 0 part of the first order is applied at every bin below.
+            c_u, c_v, c_uu, c_uv, c_vv = (c - c0 for c, c0 in zip(
+                (c_u, c_v, c_uu, c_uv, c_vv), (x[ALIAS_ORDER, ALIAS_ORDER] for x in d[1:6]),
+                strict=True))
+            q[0, border] += first * (bx * c_u + by * c_v) \
+                + second * (bxx * (c_uu + d[3][ALIAS_ORDER, ALIAS_ORDER])
+                            + 2 * bxy * (c_uv + d[4][ALIAS_ORDER, ALIAS_ORDER])
+                            + byy * (c_vv + d[5][ALIAS_ORDER, ALIAS_ORDER]))
+            q[1, border] += first * (bx * c_uu + by * c_uv) \
+                + second * (bxx * c_uuu + 2 * bxy * c_uuv + byy * c_uvv)
+            q[2, border] += first * (bx * c_uv + by * c_vv) \
+                + second * (bxx * c_uuv + 2 * bxy * c_uvv + byy * c_vvv)
+        carrier = np.exp(-2j * np.pi * (box.ku0 * u / w + box.kv0 * v / h))
+        mains.append(t * carrier)
+        corrections.append(q * carrier)
+        edges.append(np.stack([tx, ty])[:, border] * carrier[border])
+    size = (max(b.vs.size for b in boxes), max(b.us.size for b in boxes))
+    main = _nufft(u, v, (h, w), size, np.stack(mains), NUFFT_TOLERANCE)
+    # The corrections are a few hundredths of the whole: a looser tolerance.
+    corr = _nufft(u, v, (h, w), size, np.concatenate(corrections), CORRECTION_TOLERANCE)
+    edge = _nufft(u[border], v[border], (h, w), size, np.concatenate(edges),
+                  CORRECTION_TOLERANCE)
+    area = abs(np.linalg.det(mat)) * side * side
+    inside = np.count_nonzero((u >= -0.5) & (u < w - 0.5) & (v >= -0.5) & (v < h - 0.5))
+    mean = area * inside / (h * w)
+    out = []
+    for i, box in enumerate(boxes):
+        r0 = (size[0] - box.vs.size) // 2
+        c0 = (size[1] - box.us.size) // 2
+        crop = (slice(None), slice(r0, r0 + box.vs.size), slice(c0, c0 + box.us.size))
+        fs = corr[3 * i:3 * i + 3][crop]
+        own = _derivatives(mat, side, box.us[None, :] / w, box.vs[:, None] / h, order=1)
+        phi_u = (box.us / w - box.f[0])[None, :]
+        phi_v = (box.vs / h - box.f[1])[:, None]
+        es = edge[2 * i:2 * i + 2][crop]
+        vals = own[0] * main[i][crop[1:]] + fs[0] + phi_u * fs[1] + phi_v * fs[2] \
+            + first * (own[1] * es[0] + own[2] * es[1])
+        # The mean's part: the DC level times the taper's transform.
+        vals -= mean * np.outer(_taper_spectrum(h)[box.vs % h], _taper_spectrum(w)[box.us % w])
+        out.append(-vals if polarity < 0 else vals)
+    return out
+
+
+def _derivatives(matrix, side, fu, fv, order: int = 2, step: float = 1e-3):
+    """``C`` and its partial derivatives in ``(fu, fv)`` up to ``order`` (1 to 3), at
+    ``(fu, fv)``: ``C, C_u, C_v[, C_uu, C_uv, C_vv[, C_uuu, C_uuv, C_uvv, C_vvv]]``.
+
+    By central differences on a 4 x 4 stencil: ``C`` is a product of sincs,
+    smooth on the scale of the step.
+    """
+    k = np.array([-1.5, -0.5, 0.5, 1.5]) * step
+    # Weights of the value, first, second and third derivative at 0 from
+    # samples at k (exact for cubics).
+    vand = np.vander(k, 4, increasing=True).T
+    weights = np.linalg.solve(vand, np.diag([1.0, 1.0, 2.0, 6.0]))  # columns: d^n
+    grid = np.array([[_dot_transform(matrix, side, fu + a, fv + b) for b in k] for a in k])
+
+    def d(i, j):
+        return np.tensordot(weights[:, i], np.tensordot(weights[:, j], grid, axes=(0, 1)),
+                            axes=(0, 0))
+
+    out = [d(0, 0), d(1, 0), d(0, 1)]
+    if order >= 2:
+        out += [d(2, 0), d(1, 1), d(0, 2)]
+    if order >= 3:
+        out += [d(3, 0), d(2, 1), d(1, 2), d(0, 3)]
+    return out
+
+
+def _alias_sums(pu, pv, coefficients) -> np.ndarray:
+    """``sum_m c[m] exp(-2 pi i m x_d)`` for each coefficient array ``c`` (indexed
+    ``[m_u, m_v]``) and dot ``d``, from the powers ``pu``, ``pv``: shape (len, D)."""
+    n = pu.shape[1]
+    stack = np.concatenate([np.asarray(c, dtype=complex) for c in coefficients], axis=1)
+    part = (pu @ stack).reshape(pu.shape[0], len(coefficients), n)
+    return np.einsum("dkj,dj->kd", part, pv)
+
+
+def _nufft(u, v, shape, size, strengths: np.ndarray, tolerance: float) -> np.ndarray:
+    """``sum_d s_d exp(-2 pi i (kv v_d / H + ku u_d / W))`` at the bin offsets
+    ``|kv| <= size[0] // 2``, ``|ku| <= size[1] // 2``, for each row ``s`` of
+    ``strengths`` (the boxes' carriers already in them), in an image of
+    ``shape``: shape (rows, *size)."""
+    import finufft
+
+    out = np.zeros((strengths.shape[0],) + size, dtype=np.complex128)
+    if u.size == 0:
+        return out
+    xs = np.mod(2 * np.pi * v / shape[0], 2 * np.pi)
+    ys = np.mod(2 * np.pi * u / shape[1], 2 * np.pi)
+    res = finufft.nufft2d1(xs, ys, np.ascontiguousarray(strengths, dtype=np.complex128),
+                           size, eps=tolerance, isign=-1, nthreads=1)
+    return res.reshape(out.shape)

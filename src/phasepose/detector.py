@@ -118,7 +118,11 @@ class Detector:
         ValueError
             If ``image`` is not a non-empty 2-D array of finite numbers.
         """
-        img = _as_image(image)
+        return self._measure(_as_image(image), keep_steps=keep_steps)
+
+    def _measure(self, img: np.ndarray, *, keep_steps: bool = False,
+                 spectrum: np.ndarray | None = None) -> Measurement:
+        """:meth:`measure` of a validated image; ``spectrum``: its prepared spectrum."""
         cfg, policy, target = self.config, self.config.policy, self.target
         done: dict = {}
 
@@ -128,7 +132,7 @@ class Detector:
         if min(img.shape) < 3 * cfg.period_range[0]:
             return result(f"image {img.shape[1]}x{img.shape[0]} is too small to hold a lattice")
         done["lattice"] = lattice = stages.find_lattice(img, cfg.period_range,
-                                                        workers=self.workers)
+                                                        workers=self.workers, spectrum=spectrum)
         if lattice.peaks is None:
             return result("no lattice found in the image")
         done["phase"] = fit = stages.fit_phase(lattice, self._filters, cfg.phase_model)
@@ -214,17 +218,23 @@ class Detector:
         caller vouches that frames are close enough in time, and every frame
         measured cold re-anchors the absolute position to the code.
         """
+        return self._track(_as_image(image), previous)
+
+    def _track(self, img: np.ndarray, previous: Measurement | None, *,
+               spectrum: np.ndarray | None = None) -> Measurement:
+        """:meth:`track` of a validated image; ``spectrum``: its prepared spectrum."""
         state = previous.track_state if previous is not None and previous.valid else None
-        img = _as_image(image)
         if state is None or state.shape != img.shape:
-            return self.measure(img)
+            return self._measure(img, spectrum=spectrum)
         cfg, target = self.config, self.target
-        prepared, _ = phase.prepare(img)
-        spec = phase.spectrum(prepared, workers=self.workers)
+        if spectrum is None:
+            prepared, _ = phase.prepare(img)
+            spectrum = phase.spectrum(prepared, workers=self.workers)
+        spec = spectrum
         lobes = [self._filters.lobe(spec, img.shape, f) for f in state.freqs]
         planes = phase.fit_phase_planes(lobes, model=cfg.phase_model)
         if planes is None:
-            return self.measure(img)
+            return self._measure(img, spectrum=spec)
         moved = []
         for pl, f_prev, c_prev, amp_prev in zip(planes, state.freqs, state.c,
                                                     state.amplitude, strict=True):
@@ -233,7 +243,7 @@ class Detector:
             if (abs(step) > 2 * math.pi * cfg.max_step or drift > TRACK_MAX_DRIFT
                     or pl.amplitude < TRACK_MIN_AMPLITUDE * amp_prev
                     or not pl.rms <= cfg.policy.max_fit_rms):
-                return self.measure(img)
+                return self._measure(img, spectrum=spec)
             moved.append(replace(pl, c=c_prev + step))
         planes = tuple(moved)
         if cfg.profile:

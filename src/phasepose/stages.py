@@ -71,10 +71,16 @@ class Lattice:
 
 
 def find_lattice(image: np.ndarray, period_range: tuple[float, float], *,
-                 workers: int | None = None) -> Lattice:
-    """Prepare the image, take its spectrum and find the two lattice peaks."""
-    prepared, _ = phase.prepare(image)
-    spec = phase.spectrum(prepared, workers=workers)
+                 workers: int | None = None, spectrum: np.ndarray | None = None) -> Lattice:
+    """Prepare the image, take its spectrum and find the two lattice peaks.
+
+    ``spectrum``: the spectrum of the prepared image, when already taken
+    (:mod:`phasepose.stack` takes a batch of frames' at once).
+    """
+    if spectrum is None:
+        prepared, _ = phase.prepare(image)
+        spectrum = phase.spectrum(prepared, workers=workers)
+    spec = spectrum
     lo, hi = period_range
     return Lattice(image.shape, spec,
                    phase.find_lattice_peaks(spec, image.shape, min_period=lo, max_period=hi))

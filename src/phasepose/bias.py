@@ -55,7 +55,7 @@ ALIAS_ORDER = 2
 #: Relative tolerance of the non-uniform FFT of the dots' own transforms: the
 #: lobe's phase to about 1e-7 rad.
 NUFFT_TOLERANCE = 1e-7
-#: ... and of the corrections (aliases, the taper across a dot), a few
+#: ... and of the taper's first order across the border dots, a few
 #: hundredths of the whole.
 CORRECTION_TOLERANCE = 1e-4
 
@@ -193,9 +193,11 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
         corrections.append(q * carrier)
         edges.append(np.stack([tx, ty])[:, border] * carrier[border])
     size = (max(b.vs.size for b in boxes), max(b.us.size for b in boxes))
-    main = _nufft(u, v, (h, w), size, np.stack(mains), NUFFT_TOLERANCE)
-    # The corrections are a few hundredths of the whole: a looser tolerance.
-    corr = _nufft(u, v, (h, w), size, np.concatenate(corrections), CORRECTION_TOLERANCE)
+    # One transform for the dots' own terms and the corrections: a looser
+    # tolerance for the corrections alone saved less than a second call cost.
+    sums = _nufft(u, v, (h, w), size, np.concatenate([np.stack(mains), *corrections]),
+                  NUFFT_TOLERANCE)
+    main, corr = sums[:len(boxes)], sums[len(boxes):]
     edge = _nufft(u[border], v[border], (h, w), size, np.concatenate(edges),
                   CORRECTION_TOLERANCE)
     area = abs(np.linalg.det(mat)) * side * side
@@ -207,7 +209,7 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
         c0 = (size[1] - box.us.size) // 2
         crop = (slice(None), slice(r0, r0 + box.vs.size), slice(c0, c0 + box.us.size))
         fs = corr[3 * i:3 * i + 3][crop]
-        own = _derivatives(mat, side, box.us[None, :] / w, box.vs[:, None] / h, order=1)
+        own = _dot_transform_slopes(mat, side, box.us[None, :] / w, box.vs[:, None] / h)
         phi_u = (box.us / w - box.f[0])[None, :]
         phi_v = (box.vs / h - box.f[1])[:, None]
         es = edge[2 * i:2 * i + 2][crop]
@@ -223,15 +225,18 @@ def _derivatives(matrix, side, fu, fv, order: int = 2, step: float = 1e-3):
     """``C`` and its partial derivatives in ``(fu, fv)`` up to ``order`` (1 to 3), at
     ``(fu, fv)``: ``C, C_u, C_v[, C_uu, C_uv, C_vv[, C_uuu, C_uuv, C_uvv, C_vvv]]``.
 
-    By central differences on a 4 x 4 stencil: ``C`` is a product of sincs,
-    smooth on the scale of the step.
+    By central differences on a 4 x 4 stencil, all sixteen points in one
+    evaluation: ``C`` is a product of sincs, smooth on the scale of the step.
     """
     k = np.array([-1.5, -0.5, 0.5, 1.5]) * step
     # Weights of the value, first, second and third derivative at 0 from
     # samples at k (exact for cubics).
     vand = np.vander(k, 4, increasing=True).T
     weights = np.linalg.solve(vand, np.diag([1.0, 1.0, 2.0, 6.0]))  # columns: d^n
-    grid = np.array([[_dot_transform(matrix, side, fu + a, fv + b) for b in k] for a in k])
+    fu, fv = np.broadcast_arrays(np.asarray(fu, dtype=float), np.asarray(fv, dtype=float))
+    extra = (1,) * fu.ndim
+    grid = _dot_transform(matrix, side, fu[None, None] + k.reshape((4, 1) + extra),
+                          fv[None, None] + k.reshape((1, 4) + extra))
 
     def d(i, j):
         return np.tensordot(weights[:, i], np.tensordot(weights[:, j], grid, axes=(0, 1)),
@@ -243,6 +248,30 @@ def _derivatives(matrix, side, fu, fv, order: int = 2, step: float = 1e-3):
     if order >= 3:
         out += [d(3, 0), d(2, 1), d(1, 2), d(0, 3)]
     return out
+
+
+def _sinc_slope(x):
+    """Derivative of ``np.sinc`` (``sin(pi x) / (pi x)``)."""
+    x = np.asarray(x, dtype=float)
+    small = np.abs(x) < 1e-4
+    safe = np.where(small, 1.0, x)
+    return np.where(small, -(np.pi**2) * x / 3, (np.cos(np.pi * x) - np.sinc(x)) / safe)
+
+
+def _dot_transform_slopes(matrix, side, fu, fv):
+    """``C, dC/dfu, dC/dfv`` at ``(fu, fv)``, in closed form (product rule)."""
+    a1 = side * (matrix[0, 0] * fu + matrix[1, 0] * fv)
+    a2 = side * (matrix[0, 1] * fu + matrix[1, 1] * fv)
+    area = abs(np.linalg.det(matrix)) * side * side
+    s1, s2, su, sv = np.sinc(a1), np.sinc(a2), np.sinc(fu), np.sinc(fv)
+    d1, d2, du, dv = _sinc_slope(a1), _sinc_slope(a2), _sinc_slope(fu), _sinc_slope(fv)
+    dots, pixel = s1 * s2, su * sv
+    c = area * dots * pixel
+    c_u = area * ((side * matrix[0, 0] * d1 * s2 + side * matrix[0, 1] * s1 * d2) * pixel
+                  + dots * du * sv)
+    c_v = area * ((side * matrix[1, 0] * d1 * s2 + side * matrix[1, 1] * s1 * d2) * pixel
+                  + dots * su * dv)
+    return c, c_u, c_v
 
 
 def _alias_sums(pu, pv, coefficients) -> np.ndarray:

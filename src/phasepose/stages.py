@@ -533,18 +533,19 @@ def bias_correction(target: Target, config: DetectorConfig, filters: LobeFilters
 
 
 #: A bias correction that moves some pixel of the image by more than this
-#: (pixels) is measured a second time, at the corrected pose.  The bias
-#: changes by about a twentieth of a pixel per pixel of pose error, so a
-#: correction of 2e-3 pixel measured at the uncorrected pose (6 pixels per
-#: period on 256 pixels) was 1e-4 pixel wrong.
-_SECOND_PASS_PX = 4e-4
+#: (pixels) is measured a second time, at the corrected pose.  Measured at a
+#: pose off by the bias itself, the correction errs by about 1 % of that
+#: move: 8e-5 pixel for a correction moving the corners of a 256-pixel image
+#: by 1e-2 pixel (6 pixels per period), where the rule's 1e-4 was missed.
+_SECOND_PASS_PX = 2e-3
 
 
 def _shift_px(corr: dict, pose: PoseEstimate, shape) -> float:
-    """Largest move (pixels) over the image of a correction of ``corr``."""
+    """Largest move (pixels) over the image of the translation and rotation of
+    ``corr``.  Its change of scale, about 1e-6, is left out: measured at a
+    scale off by 3e-6, the correction changed by less than 6e-7 pixel."""
     radius = 0.5 * math.hypot(*shape)
-    return (max(abs(corr["x"]), abs(corr["y"])) / pose.pixel_size
-            + radius * (abs(corr["theta"]) + abs(corr["pixel_size"]) / pose.pixel_size))
+    return max(abs(corr["x"]), abs(corr["y"])) / pose.pixel_size + radius * abs(corr["theta"])
 
 
 def _pose_bias(target, pose, model_pose, m_planes, planes, frame, offsets) -> dict | None:

@@ -1,0 +1,116 @@
+"""Stacks end to end: frames per second and rfft2 per frame, one core.
+
+    python benchmarks/bench_stack.py [--sizes 256 1024] [--frames 200 40] [--seed 3]
+
+A slow-motion stack (a few pixels of motion per hundred frames, 12-bit
+camera noise) of a 12-bit target is rendered in memory, then measured in one
+process pinned to one thread: by ``phasepose.stack.measure_stack`` with
+continuity (the default), without it, and frame by frame with
+``Detector.measure``.  For each: frames per second, the time per frame in
+units of one float32 ``scipy.fft.rfft2`` of a frame measured in the same
+run, the fraction of frames valid and of valid frames right (within a
+hundredth of a period of the truth), and for continuity the fraction of
+frames tracked.  Then the peak memory of ``measure_stack`` over one batch
+(tracemalloc) against the batch's own bytes.  CPU time (process time), so
+that the load of a shared machine weighs less; nothing here is asserted.
+"""
+
+import os
+
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(var, "1")
+
+import argparse  # noqa: E402
+import math  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+import tracemalloc  # noqa: E402
+
+import numpy as np  # noqa: E402
+import scipy.fft as sfft  # noqa: E402
+
+from phasepose import Detector, Pose, Target  # noqa: E402
+from phasepose.bench import machine_description  # noqa: E402
+from phasepose.simulator import Degradations, render  # noqa: E402
+from phasepose.stack import measure_stack  # noqa: E402
+
+TARGET = Target(bits=12, period=9.0)
+CAMERA = Degradations(black=150, white=3600, bit_depth=12, shot_noise=20000, read_noise=2.0)
+
+
+def slow_stack(size: int, frames: int, seed: int):
+    """Poses drifting by about 3 pixels per hundred frames, and their uint16 frames."""
+    rng = np.random.default_rng(seed)
+    ppp = 6.5 if size <= 256 else 10.0
+    s = TARGET.period / ppp
+    margin = 0.75 * size * math.sqrt(2) * s + 2 * TARGET.period + 0.1 * frames * s
+    x0, y0 = rng.uniform(margin, TARGET.size - margin, 2)
+    theta = rng.uniform(-math.pi, math.pi)
+    step = 0.03 * s  # pixels per frame, in target units
+    poses = [Pose(x0 + step * i, y0 - 0.5 * step * i, theta + 2e-5 * i, s)
+             for i in range(frames)]
+    stack = np.stack([render(TARGET, p, (size, size), CAMERA, seed=seed + i).astype(np.uint16)
+                      for i, p in enumerate(poses)])
+    return poses, stack
+
+
+def _timed(fn):
+    t0 = time.process_time()
+    out = fn()
+    return time.process_time() - t0, out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[256, 1024])
+    ap.add_argument("--frames", type=int, nargs="+", default=[200, 40],
+                    help="frames per size (one number for all, or one per size)")
+    ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--seed", type=int, default=3)
+    args = ap.parse_args(argv)
+    counts = args.frames * len(args.sizes) if len(args.frames) == 1 else args.frames
+    if len(counts) != len(args.sizes) or min(args.sizes) < 64 or min(counts) < 2:
+        ap.error("give one frame count, or one per size; sizes of 64 pixels and more, "
+                 "2 frames and more")
+    print(f"machine: {machine_description()}; load average {os.getloadavg()[0]:.1f}")
+    print(f"slow-motion stacks, 12-bit target, period 9, 12-bit camera; batch {args.batch}; "
+          f"one thread, CPU time\n")
+    print("| size | frames | mode | frames/s | rfft2 per frame | valid | right | tracked |")
+    print("|---|---|---|---|---|---|---|---|")
+    det = Detector(TARGET)
+    for size, n in zip(args.sizes, counts, strict=True):
+        poses, stack = slow_stack(size, n, args.seed)
+        f32 = stack[0].astype(np.float32)
+        sfft.rfft2(f32)
+        t_fft = statistics.median(_timed(lambda f32=f32: sfft.rfft2(f32))[0]
+                                  for _ in range(31))
+        det.measure(stack[0])  # warm-up
+        modes = {
+            "stack, continuity": lambda stack=stack: list(
+                measure_stack(det, stack, batch=args.batch)),
+            "stack, no continuity": lambda stack=stack: list(
+                measure_stack(det, stack, track=False, batch=args.batch)),
+            "frame by frame": lambda stack=stack: [det.measure(f) for f in stack],
+        }
+        for name, fn in modes.items():
+            t, ms = _timed(fn)
+            valid = [m for m in ms if m.valid]
+            good = sum(max(abs(m.x - p.x), abs(m.y - p.y)) < 0.01 * TARGET.period
+                       for m, p in zip(ms, poses, strict=True) if m.valid)
+            tracked = sum(m.tracked for m in ms)
+            print(f"| {size} | {n} | {name} | {n / t:.0f} | {t / n / t_fft:.1f} | "
+                  f"{len(valid) / n:.1%} | {good}/{len(valid)} | {tracked / n:.0%} |",
+                  flush=True)
+        batch = stack[:args.batch]
+        list(measure_stack(det, batch, batch=args.batch))
+        tracemalloc.start()
+        list(measure_stack(det, batch, batch=args.batch))
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        print(f"| {size} | memory | peak of one batch of {len(batch)} uint16 frames: "
+              f"{peak / batch.nbytes:.1f} x the batch | | | | | |", flush=True)
+        print(f"| {size} | rfft2 | {t_fft * 1e3:.3f} ms | | | | | |")
+
+
+if __name__ == "__main__":
+    main()

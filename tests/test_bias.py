@@ -51,8 +51,8 @@ def _corrections(image, mirrored=False):
     st = det.measure(image, keep_steps=True).stages
     args = (TARGET, det.config, det._filters, st.pose, st.phase.planes, st.lattice,
             st.codes.frame, st.codes.offsets)
-    rendered = stages.bias_correction(*args)
-    analytic = stages.bias_correction(*args, centres=st.phase.centres)
+    rendered = stages.bias_correction(*args, analytic=False)
+    analytic = stages.bias_correction(*args, centres=st.phase.centres, analytic=True)
     return rendered, analytic
 
 
@@ -74,7 +74,7 @@ def test_analytic_correction_agrees_with_the_rendered_one(size, ppp, seed):
 def test_default_mode_is_as_accurate_as_before_on_noise_free_images():
     rng = np.random.default_rng(7)
     errors, fast_errors = [], []
-    for size, ppp in ((256, 6.1), (512, 7.0), (768, 12.0), (1024, 9.0)):
+    for size, ppp in ((512, 6.1), (512, 7.0), (768, 12.0), (1024, 9.0)):
         s = TARGET.period / ppp
         margin = 0.75 * size * math.sqrt(2) * s + 2 * TARGET.period
         pose = Pose(*rng.uniform(margin, TARGET.size - margin, 2),

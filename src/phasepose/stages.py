@@ -43,7 +43,16 @@ from .target import Target
 __all__ = ["Lattice", "LobeFilters", "PhaseFit", "Synchronisation", "AxisFrame", "Codes",
            "PoseEstimate", "TrackState", "Stages", "find_lattice", "fit_phase", "lattice_check",
            "synchronise", "cell_check", "read_codes", "estimate_pose", "profile_planes",
-           "bias_correction", "MAX_BIAS_CORRECTION"]
+           "bias_correction", "MAX_BIAS_CORRECTION", "ANALYTIC_MIN_PIXELS"]
+
+#: Least number of pixels of an image whose bias refinement computes the
+#: model's spectrum at the lobes' bins (:mod:`phasepose.bias`) rather than
+#: rendering the model: that one costs about the same for every image (the
+#: dots in view, and the fixed cost of its transforms), rendering grows
+#: with the pixels.  Measured, CPU time per correction, rendered against
+#: analytic: 8.6 against 10.3 ms at 256 x 256 pixels, 14.4 against 15.8 at
+#: 384, 15.3 against 13.3 at 512, 66 against 32 at 1024.
+ANALYTIC_MIN_PIXELS = 512 * 512
 
 #: Largest bias correction, as a fraction of a pixel, that :func:`bias_correction`
 #: applies.  The bias is a few thousandths of a pixel; a correction of more than
@@ -467,7 +476,7 @@ def _usable_dots(samples: decoding.SiteSamples, polarity: int, shift: float, dra
 def bias_correction(target: Target, config: DetectorConfig, filters: LobeFilters,
                     pose: PoseEstimate, planes, lattice: Lattice, frame: AxisFrame,
                     offsets: dict, profile_fit=None, *, workers: int | None = None,
-                    centres: tuple = ()) -> dict | None:
+                    centres: tuple = (), analytic: bool | None = None) -> dict | None:
     """The estimator's own bias at this pose: ``{"x", "y", "pixel_size", "theta"}`` or None.
 
     The phase step is biased by what the Fourier model leaves out: the
@@ -485,10 +494,14 @@ def bias_correction(target: Target, config: DetectorConfig, filters: LobeFilters
     filtered there from its spectrum computed at the lobes' own bins only
     (:func:`phasepose.bias.model_lobes`), not from a rendered image: a
     fraction of the cost.  The profile step needs the model's pixels, and
-    renders it.
+    renders it, and so do images of fewer than :data:`ANALYTIC_MIN_PIXELS`
+    pixels, where rendering costs less; ``analytic`` True or False forces
+    one way or the other (``centres`` needed for the analytic one).
     """
     model_pose = Pose(pose.x, pose.y, pose.theta, pose.pixel_size, config.mirrored)
-    if centres and profile_fit is None:
+    if analytic is None:
+        analytic = lattice.shape[0] * lattice.shape[1] >= ANALYTIC_MIN_PIXELS
+    if analytic and centres and profile_fit is None:
         from .bias import model_lobes
 
         sigmas = [filters.bandwidth * math.hypot(*f) / 3.0 for f in centres]

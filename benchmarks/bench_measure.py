@@ -1,9 +1,19 @@
 """Speed and memory of a measurement: run from the repository root with
 
     python benchmarks/bench_measure.py            (or: phasepose bench)
+    python benchmarks/bench_measure.py --rates [--sizes 256 1024 2048] [--frames 8]
 
-It prints a markdown table (see phasepose/bench.py for what each column is).
-Threads are pinned to one per process so that the numbers are single-core.
+The first prints the markdown table of ``phasepose bench`` (see
+phasepose/bench.py for what each column is).  ``--rates`` prints the table
+of issue 14 instead, in one run: per size, one float32 ``scipy.fft.rfft2`` of
+a frame (the unit), the default mode with the bias refinement from the
+model's spectrum at the lobes' bins (now) and with the rendered model (as
+before, ``bias_correction(analytic=False)``), the fast mode
+(``refine=False``), ``Detector.track`` on a slowly moving sequence, and a
+stream with continuity (``phasepose.stack.measure_stack``, per frame).
+Medians of CPU time (process time: the load of a shared machine weighs
+less) over ``--passes`` passes of ``--frames`` poses; the modes in turn
+within each pass.  Threads are pinned to one per process.
 """
 
 import os
@@ -11,7 +21,112 @@ import os
 for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(var, "1")
 
-from phasepose.bench import run_benchmark  # noqa: E402
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+import scipy.fft as sfft  # noqa: E402
+
+
+def rates(sizes, frames: int, passes: int, seed: int) -> None:
+    """Print the table of issue 14 (module docstring)."""
+    from phasepose import Detector, stages
+    from phasepose.bench import machine_description
+
+    class Rendered(Detector):
+        """The default detector with the bias refinement of the rendered model."""
+
+        def _measure(self, img, **kw):
+            real = stages.bias_correction
+            stages.bias_correction = lambda *a, **k: real(*a, **{**k, "analytic": False})
+            try:
+                return super()._measure(img, **kw)
+            finally:
+                stages.bias_correction = real
+
+    rng = np.random.default_rng(seed)
+    print(f"machine: {machine_description()}; load average {os.getloadavg()[0]:.1f}")
+    print(f"{frames} poses per size, {passes} passes, one thread, CPU time; ratios to one "
+          f"rfft2 of the same run\n")
+    print("| size | rfft2 | default | default, rendered model (before) | fast "
+          "(`refine=False`) | `track` | stream with continuity |")
+    print("|---|---|---|---|---|---|---|")
+    for size in sizes:
+        _row(size, frames, passes, rng, Rendered)
+
+
+def _row(size, frames, passes, rng, Rendered):
+    """Measure and print one size's row of :func:`rates`."""
+    from phasepose import Detector, Pose
+    from phasepose.bench import CAMERA, TARGET, _poses
+    from phasepose.simulator import render
+    from phasepose.stack import measure_stack
+
+    ppp = 6.5 if size <= 256 else 10.0
+    poses = _poses(rng, size, ppp, frames)
+    images = [render(TARGET, p, (size, size), CAMERA, seed=int(rng.integers(1 << 31)))
+              for p in poses]
+    p0 = poses[0]
+    step = 0.02 * TARGET.period
+    seq_poses = [Pose(p0.x + step * i, p0.y - 0.5 * step * i, p0.theta + 1e-5 * i,
+                      p0.pixel_size) for i in range(frames + 1)]
+    sequence = [render(TARGET, p, (size, size), CAMERA, seed=i)
+                for i, p in enumerate(seq_poses)]
+    f32 = images[0].astype(np.float32)
+    dets = {"default": Detector(TARGET), "before": Rendered(TARGET),
+            "fast": Detector(TARGET, refine=False)}
+    for d in dets.values():
+        d.measure(images[0])
+    first = dets["default"].measure(sequence[0])
+    times = {k: [] for k in ("rfft2", "default", "before", "fast", "track", "stream")}
+
+    def track():
+        prev = first
+        for img in sequence[1:]:
+            prev = dets["default"].track(img, prev)
+
+    work = {
+        "rfft2": lambda: [sfft.rfft2(f32) for _ in range(frames)],
+        "default": lambda: [dets["default"].measure(im) for im in images],
+        "before": lambda: [dets["before"].measure(im) for im in images],
+        "fast": lambda: [dets["fast"].measure(im) for im in images],
+        "track": track,
+        "stream": lambda: list(measure_stack(dets["default"], sequence[1:])),
+    }
+    for _ in range(passes):
+        for name, fn in work.items():
+            t0 = time.process_time()
+            fn()
+            times[name].append((time.process_time() - t0) / frames)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    unit = med["rfft2"]
+
+    def cell(k):
+        return f"{med[k] * 1e3:.2f} ms ({med[k] / unit:.1f}x)"
+
+    print(f"| {size} | {unit * 1e3:.3f} ms | {cell('default')} | {cell('before')} | "
+          f"{cell('fast')} | {cell('track')} | {cell('stream')} |", flush=True)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description="Speed of a measurement.")
+    ap.add_argument("--rates", action="store_true", help="the table of issue 14")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[256, 1024, 2048])
+    ap.add_argument("--frames", type=int, default=8)
+    ap.add_argument("--passes", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args(argv)
+    if not args.rates:
+        from phasepose.bench import run_benchmark
+
+        run_benchmark()
+        return
+    if min(args.sizes) < 256 or args.frames < 1 or args.passes < 1:
+        ap.error("sizes of 256 pixels and more, at least one frame and one pass")
+    rates(args.sizes, args.frames, args.passes, args.seed)
+
 
 if __name__ == "__main__":
-    run_benchmark()
+    sys.exit(main())

@@ -55,7 +55,7 @@ def test_a_stack_without_continuity_is_measured_as_frame_by_frame():
 def test_a_slow_stack_is_tracked_and_right():
     poses, frames = slow(20)
     det = Detector(TARGET)
-    got = list(measure_stack(det, frames, rule=ContinuityRule(reread_every=8)))
+    got = list(det.measure_stack(frames, rule=ContinuityRule(reread_every=8)))
     assert all(right(m, p) for m, p in zip(got, poses, strict=True))
     # Decoded at frames 0, 8 and 16, tracked in between.
     assert [i for i, m in enumerate(got) if not m.tracked] == [0, 8, 16]

@@ -162,6 +162,18 @@ class Detector:
                                              tuple(pl.amplitude for pl in fit.planes))
         return result(None)
 
+    def measure_stack(self, frames, *, track: bool = True, batch: int | None = None,
+                      rule=None):
+        """Measure every frame of a stack or stream: :func:`phasepose.stack.measure_stack`.
+
+        Yields one :class:`~phasepose.Measurement` per frame, in order; with
+        ``track`` (default) consecutive frames use continuity, the code read
+        again every ``rule.reread_every`` frames and at any doubt.
+        """
+        from .stack import measure_stack
+
+        return measure_stack(self, frames, track=track, batch=batch, rule=rule)
+
     def _result(self, shape, done: dict, reason: str | None, keep_steps: bool) -> Measurement:
         """The measurement of the stages ``done`` reached; valid when ``reason`` is None."""
         fit, sync, codes, pose = (done.get(k) for k in ("phase", "sync", "codes", "pose"))

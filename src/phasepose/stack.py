@@ -41,8 +41,8 @@ from . import phase
 from .detector import Detector, _as_image
 from .measurement import Measurement
 
-__all__ = ["ContinuityRule", "MIN_SEPARATION", "measure_stack", "prepare_batch",
-           "code_agreement"]
+__all__ = ["ContinuityRule", "MIN_SEPARATION", "BATCH_BYTES", "measure_stack",
+           "prepare_batch", "code_agreement"]
 
 
 #: Least separation (:func:`code_agreement`) of a tracked frame's coding lines.
@@ -173,10 +173,16 @@ def code_agreement(image: np.ndarray, m: Measurement, target, *,
     for name, other in (("x", "y"), ("y", "x")):
         sites = (index[name] % 3 == 1) & (index[other] % 3 != 1) \
             & (index[other] >= 0) & (index[other] < seq.size)
-        lines, which = np.unique(index[name][sites], return_inverse=True)
+        idx = index[name][sites]
+        if idx.size == 0:
+            return math.nan
+        first = int(idx.min())
+        counts = np.bincount(idx - first)
+        seen = counts > 0
+        lines = np.flatnonzero(seen) + first
         if lines.size < max(min_lines, 2):
             return math.nan
-        means = np.bincount(which, weights=values[sites]) / np.bincount(which)
+        means = np.bincount(idx - first, weights=values[sites])[seen] / counts[seen]
         inside_code = (lines >= 0) & (lines < seq.size)
         drawn = np.zeros(lines.size, dtype=bool)
         drawn[inside_code] = seq[lines[inside_code]] == 1
@@ -189,11 +195,24 @@ def code_agreement(image: np.ndarray, m: Measurement, target, *,
     return worst
 
 
-def _batches(frames, batch: int) -> Iterator[np.ndarray]:
+#: Bytes of float32 frames that a batch holds when its size is not given:
+#: small frames are transformed many at once (the per-call costs paid once),
+#: large ones a few at a time (one 1024 x 1024 frame is 4 MiB).
+BATCH_BYTES = 16 << 20
+
+
+def _batch_size(batch: int | None, shape) -> int:
+    if batch is not None:
+        return batch
+    return max(1, min(64, BATCH_BYTES // (4 * shape[0] * shape[1])))
+
+
+def _batches(frames, batch: int | None) -> Iterator[np.ndarray]:
     """Validated frames in 3-D batches of at most ``batch`` of one shape."""
     if isinstance(frames, np.ndarray) and frames.ndim == 3:
         if frames.shape[0] == 0:
             return
+        batch = _batch_size(batch, frames.shape[1:])
         for i in range(0, frames.shape[0], batch):
             chunk = frames[i:i + batch]
             # One frame at a time through the image checks (dtype, finite values).
@@ -206,20 +225,23 @@ def _batches(frames, batch: int) -> Iterator[np.ndarray]:
         raise ValueError(f"a stack must be a 3-D array or an iterable of 2-D frames, "
                          f"got {type(frames).__name__}")
     pending: list = []
+    size = None
     for f in frames:
         img = _as_image(f)
         if pending and (img.shape != pending[0].shape or img.dtype != pending[0].dtype):
             yield np.stack(pending)
             pending = []
+        if not pending:
+            size = _batch_size(batch, img.shape)
         pending.append(img)
-        if len(pending) == batch:
+        if len(pending) == size:
             yield np.stack(pending)
             pending = []
     if pending:
         yield np.stack(pending)
 
 
-def measure_stack(detector: Detector, frames, *, track: bool = True, batch: int = 16,
+def measure_stack(detector: Detector, frames, *, track: bool = True, batch: int | None = None,
                   rule: ContinuityRule | None = None) -> Iterator[Measurement]:
     """Measure every frame of a stack or stream, in order.
 
@@ -232,9 +254,11 @@ def measure_stack(detector: Detector, frames, *, track: bool = True, batch: int 
     track : bool
         Use continuity between frames (module docstring); False: every frame
         is measured on its own, as :meth:`Detector.measure` would.
-    batch : int
-        Frames prepared and transformed together.  The batch's memory is
-        about twice its frames in float32 (prepared frames and spectra).
+    batch : int, optional
+        Frames prepared and transformed together; default: as many as hold
+        :data:`BATCH_BYTES` in float32 (64 frames of 256 x 256, 4 of 1024 x
+        1024).  The batch's memory is about twice its frames in float32
+        (prepared frames and spectra).
     rule : ContinuityRule, optional
         When to track and when to read the code again.
 
@@ -251,7 +275,8 @@ def measure_stack(detector: Detector, frames, *, track: bool = True, batch: int 
     """
     if not isinstance(detector, Detector):
         raise ValueError(f"detector must be a phasepose.Detector, got {type(detector).__name__}")
-    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+    if batch is not None and (isinstance(batch, bool) or not isinstance(batch, int)
+                              or batch < 1):
         raise ValueError(f"batch must be a positive integer, got {batch!r}")
     rule = ContinuityRule() if rule is None else rule
     if not isinstance(rule, ContinuityRule):

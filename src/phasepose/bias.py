@@ -157,8 +157,7 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
     mu, mv = np.meshgrid(orders, orders, indexing="ij")  # [m_u, m_v]
     aliased = (mu != 0) | (mv != 0)
     # exp(-2 pi i m x_d) = (exp(-2 pi i u_d))^m_u (exp(-2 pi i v_d))^m_v.
-    pu = np.exp(-2j * np.pi * np.outer(u, orders))  # (D, orders)
-    pv = np.exp(-2j * np.pi * np.outer(v, orders))
+    pu, pv = _powers(u, orders), _powers(v, orders)  # (D, orders)
     border = (tx != 0) | (ty != 0)
     first, second = 0.5j / np.pi, -0.125 / np.pi**2
     mains, corrections, edges = [], [], []
@@ -193,8 +192,8 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
         corrections.append(q * carrier)
         edges.append(np.stack([tx, ty])[:, border] * carrier[border])
     size = (max(b.vs.size for b in boxes), max(b.us.size for b in boxes))
-    # One transform for the dots' own terms and the corrections: a looser
-    # tolerance for the corrections alone saved less than a second call cost.
+    # One transform for the dots' own terms and the corrections: one call's
+    # fixed cost.
     sums = _nufft(u, v, (h, w), size, np.concatenate([np.stack(mains), *corrections]),
                   NUFFT_TOLERANCE)
     main, corr = sums[:len(boxes)], sums[len(boxes):]
@@ -272,6 +271,19 @@ def _dot_transform_slopes(matrix, side, fu, fv):
     c_v = area * ((side * matrix[1, 0] * d1 * s2 + side * matrix[1, 1] * s1 * d2) * pixel
                   + dots * su * dv)
     return c, c_u, c_v
+
+
+def _powers(x: np.ndarray, orders: np.ndarray) -> np.ndarray:
+    """``exp(-2 pi i m x)`` for each ``x`` and each integer ``m`` of the symmetric
+    range ``orders``: shape (len(x), len(orders)); one exponential, then products."""
+    base = np.exp(-2j * np.pi * x)
+    top = int(orders[-1])
+    out = np.empty((x.size, orders.size), dtype=complex)
+    out[:, top] = 1.0
+    for m in range(1, top + 1):
+        out[:, top + m] = out[:, top + m - 1] * base
+        out[:, top - m] = np.conj(out[:, top + m])
+    return out
 
 
 def _alias_sums(pu, pv, coefficients) -> np.ndarray:

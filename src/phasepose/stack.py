@@ -46,8 +46,9 @@ __all__ = ["ContinuityRule", "MIN_SEPARATION", "BATCH_BYTES", "measure_stack",
 
 
 #: Least separation (:func:`code_agreement`) of a tracked frame's coding lines.
-#: Measured: 0.6 to 0.95 at the right position on rendered frames with camera
-#: noise; negative one or more lines off.
+#: Measured: 0.99 to 1.0 at the right position on the slow stacks of
+#: ``benchmarks/bench_stack.py`` (12-bit camera noise, 256 and 1024 pixels);
+#: negative one or more lines off (``tests/test_stack.py``).
 MIN_SEPARATION = 0.2
 
 
@@ -133,8 +134,8 @@ def code_agreement(image: np.ndarray, m: Measurement, target, *,
 
     Returns the smaller over the two axes of the separation ``(min drawn -
     max missing) / (mean drawn - mean missing)`` of the line means: at most
-    1, near 1 on a clean image at the right position, negative when a
-    single line contradicts the code.  NaN when ``m`` carries no tracking
+    1 (0.99 to 1.0 measured at the right position with camera noise),
+    negative when a single line contradicts the code.  NaN when ``m`` carries no tracking
     state, or an axis has fewer than ``min_lines`` coding lines in view or
     its predicted lines are all drawn or all missing.
     """

@@ -48,9 +48,10 @@ from .target import Target
 
 __all__ = ["model_box", "model_lobes", "ALIAS_ORDER", "NUFFT_TOLERANCE", "CORRECTION_TOLERANCE"]
 
-#: Aliases ``m`` with ``|m_u|, |m_v| <= ALIAS_ORDER`` are summed.  With none,
-#: the bias was wrong by up to 2e-3 pixel at 6 pixels per period; with 2,
-#: by 1e-5 against the rendered model, and 3 changed it by less than 1e-6.
+#: Aliases ``m`` with ``|m_u|, |m_v| <= ALIAS_ORDER`` are summed.  With none
+#: (the taper's terms kept), the bias was up to 1e-4 pixel off the rendered
+#: model's at 6 pixels per period; with 2, about 1e-5; 3 changed it by less
+#: than 1e-6 pixel, and 5 left the spectrum's error as it was.
 ALIAS_ORDER = 2
 #: Relative tolerance of the non-uniform FFT of the dots' own transforms: the
 #: lobe's phase to about 1e-7 rad.

@@ -159,6 +159,7 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
     aliased = (mu != 0) | (mv != 0)
     # exp(-2 pi i m x_d) = (exp(-2 pi i u_d))^m_u (exp(-2 pi i v_d))^m_v.
     pu, pv = _powers(u, orders), _powers(v, orders)  # (D, orders)
+    phases = (pu[:, :, None] * pv[:, None, :]).reshape(u.size, -1)  # [d, (m_u, m_v)]
     border = (tx != 0) | (ty != 0)
     first, second = 0.5j / np.pi, -0.125 / np.pi**2
     mains, corrections, edges = [], [], []
@@ -169,11 +170,11 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
         # brings derivatives of C; all to first order in f about the box
         # centre.  C(f) itself is applied exactly at every bin.
         d = _derivatives(mat, side, fc[0] + mu, fc[1] + mv, order=3)
-        a = _alias_sums(pu, pv, [c * aliased for c in d[:3]])  # aliases: C, C_u, C_v
+        a = _alias_sums(phases, [c * aliased for c in d[:3]])  # aliases: C, C_u, C_v
         q = t * a
         if np.any(border):
             # Every m: C_u .. C_vvv, on the dots the taper reaches.
-            g = _alias_sums(pu[border], pv[border], d[1:])
+            g = _alias_sums(phases[border], d[1:])
             c_u, c_v, c_uu, c_uv, c_vv, c_uuu, c_uuv, c_uvv, c_vvv = g
             bx, by, bxx, bxy, byy = (x[border] for x in (tx, ty, txx, txy, tyy))
             # The m = 0 part of the first order is applied at every bin below.
@@ -287,13 +288,12 @@ def _powers(x: np.ndarray, orders: np.ndarray) -> np.ndarray:
     return out
 
 
-def _alias_sums(pu, pv, coefficients) -> np.ndarray:
+def _alias_sums(phases: np.ndarray, coefficients) -> np.ndarray:
     """``sum_m c[m] exp(-2 pi i m x_d)`` for each coefficient array ``c`` (indexed
-    ``[m_u, m_v]``) and dot ``d``, from the powers ``pu``, ``pv``: shape (len, D)."""
-    n = pu.shape[1]
-    stack = np.concatenate([np.asarray(c, dtype=complex) for c in coefficients], axis=1)
-    part = (pu @ stack).reshape(pu.shape[0], len(coefficients), n)
-    return np.einsum("dkj,dj->kd", part, pv)
+    ``[m_u, m_v]``) and dot ``d``, from ``phases`` (D, orders**2), the products
+    ``exp(-2 pi i m_u u_d) exp(-2 pi i m_v v_d)``: shape (len, D)."""
+    stack = np.stack([np.asarray(c, dtype=complex).ravel() for c in coefficients], axis=1)
+    return (phases @ stack).T
 
 
 def _nufft(u, v, shape, size, strengths: np.ndarray, tolerance: float) -> np.ndarray:

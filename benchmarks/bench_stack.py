@@ -32,7 +32,7 @@ import scipy.fft as sfft  # noqa: E402
 from phasepose import Detector, Pose, Target  # noqa: E402
 from phasepose.bench import machine_description  # noqa: E402
 from phasepose.simulator import Degradations, render  # noqa: E402
-from phasepose.stack import measure_stack  # noqa: E402
+from phasepose.stack import BATCH_BYTES, measure_stack  # noqa: E402
 
 TARGET = Target(bits=12, period=9.0)
 CAMERA = Degradations(black=150, white=3600, bit_depth=12, shot_noise=20000, read_noise=2.0)
@@ -65,7 +65,8 @@ def main(argv=None):
     ap.add_argument("--sizes", type=int, nargs="+", default=[256, 1024])
     ap.add_argument("--frames", type=int, nargs="+", default=[200, 40],
                     help="frames per size (one number for all, or one per size)")
-    ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--batch", type=int, default=None,
+                    help="frames per batch (default: the library's, 16 MiB of float32)")
     ap.add_argument("--seed", type=int, default=3)
     args = ap.parse_args(argv)
     counts = args.frames * len(args.sizes) if len(args.frames) == 1 else args.frames
@@ -73,8 +74,8 @@ def main(argv=None):
         ap.error("give one frame count, or one per size; sizes of 64 pixels and more, "
                  "2 frames and more")
     print(f"machine: {machine_description()}; load average {os.getloadavg()[0]:.1f}")
-    print(f"slow-motion stacks, 12-bit target, period 9, 12-bit camera; batch {args.batch}; "
-          f"one thread, CPU time\n")
+    print(f"slow-motion stacks, 12-bit target, period 9, 12-bit camera; batch "
+          f"{args.batch or 'default'}; one thread, CPU time\n")
     print("| size | frames | mode | frames/s | rfft2 per frame | valid | right | tracked |")
     print("|---|---|---|---|---|---|---|---|")
     det = Detector(TARGET)
@@ -101,10 +102,10 @@ def main(argv=None):
             print(f"| {size} | {n} | {name} | {n / t:.0f} | {t / n / t_fft:.1f} | "
                   f"{len(valid) / n:.1%} | {good}/{len(valid)} | {tracked / n:.0%} |",
                   flush=True)
-        batch = stack[:args.batch]
-        list(measure_stack(det, batch, batch=args.batch))
+        batch = stack[:args.batch or max(1, BATCH_BYTES // (4 * size * size))]
+        list(measure_stack(det, batch, batch=len(batch)))
         tracemalloc.start()
-        list(measure_stack(det, batch, batch=args.batch))
+        list(measure_stack(det, batch, batch=len(batch)))
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
         print(f"| {size} | memory | peak of one batch of {len(batch)} uint16 frames: "

@@ -2,7 +2,8 @@
 
 Every module of ``src/phasepose`` is parsed with :mod:`ast` (not imported),
 and every ``import`` statement counts, at module level or inside a function:
-a function-level import is still a dependency, only a later one.
+a function-level import is still a dependency, only a later one.  Only the
+imports under ``if TYPE_CHECKING:``, which never run, are left out.
 """
 
 import ast
@@ -15,7 +16,7 @@ PACKAGE = "phasepose"
 
 #: The measurement itself: it must stand on its own.
 CORE = ("target", "sequence", "pose", "model", "phase", "decoding", "stages", "config",
-        "measurement", "detector", "dotprofile")
+        "measurement", "detector", "dotprofile", "bias", "periodic", "stack")
 #: What is built on the core: commands, campaigns, experiments, pictures, the simulator.
 APPLICATION = ("cli", "campaign", "experiments", "plots", "simulator", "tables", "parallel",
                "bench", "runners")
@@ -57,8 +58,15 @@ def _owner(name: str) -> str | None:
 def imports(module: str) -> set[str]:
     """The phasepose modules that ``module`` imports, anywhere in its text."""
     tree = ast.parse(MODULES[module].read_text(encoding="utf-8"), str(MODULES[module]))
+    typing_only = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and isinstance(node.test, ast.Name) \
+                and node.test.id == "TYPE_CHECKING":
+            typing_only.update(id(n) for stmt in node.body for n in ast.walk(stmt))
     found = set()
     for node in ast.walk(tree):
+        if id(node) in typing_only:
+            continue
         if isinstance(node, ast.Import):
             names = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom):

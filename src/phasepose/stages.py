@@ -47,6 +47,7 @@ The stages one by one, as :meth:`~phasepose.Detector.measure` composes them:
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 
@@ -64,7 +65,16 @@ __all__ = ["Lattice", "LobeFilters", "PhaseFit", "Synchronisation", "AxisFrame",
            "PoseEstimate", "TrackState", "Stages", "find_lattice", "fit_phase", "lattice_check",
            "synchronise", "cell_check", "read_codes", "estimate_pose", "periodic_frame",
            "periodic_pose", "profile_planes",
-           "bias_correction", "MAX_BIAS_CORRECTION"]
+           "bias_correction", "MAX_BIAS_CORRECTION", "ANALYTIC_MIN_PIXELS"]
+
+#: Least number of pixels of an image whose bias refinement computes the
+#: model's spectrum at the lobes' bins (:mod:`phasepose.bias`) rather than
+#: rendering the model: that one costs about the same for every image (the
+#: dots in view, and the fixed cost of its transforms), rendering grows
+#: with the pixels.  Measured, CPU time per correction, rendered against
+#: analytic: 8.6 against 10.3 ms at 256 x 256 pixels, 14.4 against 15.8 at
+#: 384, 15.3 against 13.3 at 512, 66 against 32 at 1024.
+ANALYTIC_MIN_PIXELS = 512 * 512
 
 #: Largest bias correction, as a fraction of a pixel, that :func:`bias_correction`
 #: applies.  The bias is a few thousandths of a pixel; a correction of more than
@@ -81,6 +91,32 @@ _HIDDEN_CONTRAST = 0.25
 _HIDDEN_MARGIN_CELLS = 2
 
 
+# -- 0. the image -------------------------------------------------------------
+def as_image(image) -> np.ndarray:
+    """Validate an image array: integer grey levels are returned as they are
+    (every step reads them in float32 itself, without a converted copy),
+    floating ones as float32."""
+    if image is None:
+        raise ValueError("image is None")
+    arr = np.asarray(image)
+    if arr.dtype == bool or not (np.issubdtype(arr.dtype, np.integer)
+                                 or np.issubdtype(arr.dtype, np.floating)):
+        raise ValueError(f"image must hold integer or float grey levels, not {arr.dtype}")
+    if arr.ndim != 2:
+        raise ValueError(f"image must be a 2-D array, got {arr.ndim} dimension(s) "
+                         f"of shape {arr.shape}")
+    if arr.size == 0:
+        raise ValueError("image is empty")
+    if arr.dtype.kind != "f":
+        return arr  # integers are always finite
+    img = arr.astype(np.float32, copy=False)
+    # A float image is checked on its sum (one pass: NaN or inf anywhere
+    # makes it non-finite, overflow cannot in float64).
+    if not np.isfinite(img.sum(dtype=np.float64)):
+        raise ValueError("image contains NaN or infinite values")
+    return img
+
+
 # -- 1. the lattice -----------------------------------------------------------
 @dataclass(frozen=True)
 class Lattice:
@@ -92,7 +128,8 @@ class Lattice:
 
 
 def find_lattice(image: np.ndarray, period_range: tuple[float, float], *,
-                 workers: int | None = None, coded: bool = True) -> Lattice:
+                 workers: int | None = None, coded: bool = True,
+                 spectrum: np.ndarray | None = None) -> Lattice:
     """Prepare the image, take its spectrum and find the two lattice peaks (paper eq. 2).
 
     Parameters
@@ -106,6 +143,9 @@ def find_lattice(image: np.ndarray, period_range: tuple[float, float], *,
     coded : bool
         The lattice of an encoded target (with the code's comb of
         sub-harmonics), or a plain one (:func:`phasepose.phase.find_lattice_peaks`).
+    spectrum : ndarray, optional
+        The spectrum of the prepared image, when already taken
+        (:mod:`phasepose.stack` takes a batch of frames' at once).
 
     Returns
     -------
@@ -114,8 +154,10 @@ def find_lattice(image: np.ndarray, period_range: tuple[float, float], *,
 
     See the module's Examples.
     """
-    prepared, _ = phase.prepare(image)
-    spec = phase.spectrum(prepared, workers=workers)
+    if spectrum is None:
+        prepared, _ = phase.prepare(image)
+        spectrum = phase.spectrum(prepared, workers=workers)
+    spec = spectrum
     lo, hi = period_range
     return Lattice(image.shape, spec,
                    phase.find_lattice_peaks(spec, image.shape, min_period=lo, max_period=hi,
@@ -138,10 +180,14 @@ class LobeFilters:
 
 @dataclass(frozen=True)
 class PhaseFit:
-    """The two lobes and the phase model fitted to them (planes None: the fit failed)."""
+    """The two lobes and the phase model fitted to them (planes None: the fit failed).
+
+    ``centres``: the frequencies (cycles/pixel) the two lobes were filtered at.
+    """
 
     lobes: tuple
     planes: tuple | None
+    centres: tuple = ()
 
     @property
     def period_px(self) -> float:
@@ -189,12 +235,13 @@ def fit_phase(lattice: Lattice, filters: LobeFilters, model: str) -> PhaseFit:
     :func:`phasepose.phase.start_gradient`), and the lobe that is fitted is
     filtered there.
     """
-    lobes = []
+    lobes, centres = [], []
     for f in (lattice.peaks.f1, lattice.peaks.f2):
         first = filters.lobe(lattice.spectrum, lattice.shape, f, dot_fraction=None, cut=2.0)
         f = np.array(phase.start_gradient(first)) / (2 * np.pi)
         lobes.append(filters.lobe(lattice.spectrum, lattice.shape, f))
-    return PhaseFit(tuple(lobes), phase.fit_phase_planes(lobes, model=model))
+        centres.append(f)
+    return PhaseFit(tuple(lobes), phase.fit_phase_planes(lobes, model=model), tuple(centres))
 
 
 def lattice_check(fit: PhaseFit, policy: IntegrityPolicy) -> str | None:
@@ -548,7 +595,7 @@ def periodic_pose(fit: PhaseFit, lattice: Lattice, target, config: DetectorConfi
     if config.refine:
         model = replace(target, n_rows=6 * _MIDDLE_CELLS, n_cols=6 * _MIDDLE_CELLS)
         corr = bias_correction(model, config, filters, pose, fit.planes, lattice, frame,
-                               _LATTICE_MIDDLE, workers=workers)
+                               _LATTICE_MIDDLE, workers=workers, centres=fit.centres)
         if corr is not None:
             pose = pose.corrected(corr, target.period)
     x, y = pose.x % target.period, pose.y % target.period
@@ -637,7 +684,8 @@ def _usable_dots(samples: decoding.SiteSamples, polarity: int, shift: float, dra
 
 def bias_correction(target: Target, config: DetectorConfig, filters: LobeFilters,
                     pose: PoseEstimate, planes, lattice: Lattice, frame: AxisFrame,
-                    offsets: dict, profile_fit=None, *, workers: int | None = None) -> dict | None:
+                    offsets: dict, profile_fit=None, *, workers: int | None = None,
+                    centres: tuple = (), analytic: bool | None = None) -> dict | None:
     """The estimator's own bias at this pose: ``{"x", "y", "pixel_size", "theta"}`` or None.
 
     The phase step is biased by what the Fourier model leaves out: the
@@ -649,10 +697,42 @@ def bias_correction(target: Target, config: DetectorConfig, filters: LobeFilters
     error.  The model knows neither blur nor illumination, so on real images
     the correction is partial.  None when the model's measurement failed or
     its correction exceeds :data:`MAX_BIAS_CORRECTION` of a pixel.
+
+    With ``centres``, the frequencies the image's lobes were filtered at
+    (:attr:`PhaseFit.centres`), and no profile fit, the model's lobes are
+    filtered there from its spectrum computed at the lobes' own bins only
+    (:func:`phasepose.bias.model_lobes`), not from a rendered image: a
+    fraction of the cost.  The profile step needs the model's pixels, and
+    renders it, and so do images of fewer than :data:`ANALYTIC_MIN_PIXELS`
+    pixels, where rendering costs less; ``analytic`` True or False forces
+    one way or the other (``centres`` needed for the analytic one).
     """
+    model_pose = Pose(pose.x, pose.y, pose.theta, pose.pixel_size, config.mirrored)
+    if analytic is None:
+        analytic = (lattice.shape[0] * lattice.shape[1] >= ANALYTIC_MIN_PIXELS
+                    and _nufft_available())
+    if analytic and centres and profile_fit is None:
+        from .bias import model_lobes
+
+        sigmas = [filters.bandwidth * math.hypot(*f) / 3.0 for f in centres]
+        corr = None
+        for _ in range(2):
+            lobes = model_lobes(target, model_pose, lattice.shape, centres, sigmas,
+                                filters.dot_fraction, polarity=frame.polarity)
+            m_planes = phase.fit_phase_planes(lobes, model=config.phase_model)
+            if m_planes is None:
+                return None
+            corr = _pose_bias(target, pose, model_pose, m_planes, planes, frame, offsets)
+            if corr is None or _shift_px(corr, pose, lattice.shape) < _SECOND_PASS_PX:
+                return corr
+            # A large bias, measured at a pose off by that bias: measured again
+            # at the pose less it, the error of second order is gone.
+            model_pose = Pose(pose.x - corr["x"], pose.y - corr["y"],
+                              pose.theta - corr["theta"], pose.pixel_size - corr["pixel_size"],
+                              config.mirrored)
+        return corr
     from .model import coverage
 
-    model_pose = Pose(pose.x, pose.y, pose.theta, pose.pixel_size, config.mirrored)
     model = coverage(target, model_pose, lattice.shape).astype(np.float32)
     if frame.polarity < 0:
         model = 1.0 - model
@@ -672,6 +752,27 @@ def bias_correction(target: Target, config: DetectorConfig, filters: LobeFilters
                                          noise=profile_fit.noise)
         if m_fit is None:
             return None
+    return _pose_bias(target, pose, model_pose, m_planes, planes, frame, offsets)
+
+
+#: A bias correction that moves some pixel of the image by more than this
+#: (pixels) is measured a second time, at the corrected pose.  Measured at a
+#: pose off by the bias itself, the correction errs by about 1 % of that
+#: move: 8e-5 pixel for a correction moving the corners of a 256-pixel image
+#: by 1e-2 pixel (6 pixels per period), where the rule's 1e-4 was missed.
+_SECOND_PASS_PX = 2e-3
+
+
+def _shift_px(corr: dict, pose: PoseEstimate, shape) -> float:
+    """Largest move (pixels) over the image of the translation and rotation of
+    ``corr``.  Its change of scale, about 1e-6, is left out: measured at a
+    scale off by 3e-6, the correction changed by less than 6e-7 pixel."""
+    radius = 0.5 * math.hypot(*shape)
+    return max(abs(corr["x"]), abs(corr["y"])) / pose.pixel_size + radius * abs(corr["theta"])
+
+
+def _pose_bias(target, pose, model_pose, m_planes, planes, frame, offsets) -> dict | None:
+    """The model's measured pose less the pose it was made at (None: too large)."""
     # The model's phases are only known modulo 2 pi: take each the turn
     # nearest the measured one, which the model was rendered from.
     m_planes = tuple(replace(m, c=pl.c + math.remainder(m.c - pl.c, 2 * math.pi))
@@ -683,6 +784,14 @@ def bias_correction(target: Target, config: DetectorConfig, filters: LobeFilters
     if max(abs(corr["x"]), abs(corr["y"])) > MAX_BIAS_CORRECTION * pose.pixel_size:
         return None
     return corr
+
+
+@functools.lru_cache(maxsize=1)
+def _nufft_available() -> bool:
+    """finufft, the optional ``fast`` extra, is installed (else the rendered model)."""
+    import importlib.util
+
+    return importlib.util.find_spec("finufft") is not None
 
 
 # -- what a measurement keeps -------------------------------------------------

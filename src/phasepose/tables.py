@@ -58,7 +58,8 @@ COLUMNS = ("file", "found", "valid", "x", "y", "theta", "pixel_size", "unit",
            "margin_x", "margin_y", "tracked", "absolute", "unwrapped", "reason")
 
 _KINDS = {"file": "str", "unit": "str", "reason": "str", "found": "bool", "valid": "bool",
-          "tracked": "bool", "absolute": "bool", "unwrapped": "bool", "frame": "int", "bit_errors_x": "int", "bit_errors_y": "int"}
+          "tracked": "bool", "absolute": "bool", "unwrapped": "bool", "frame": "int",
+          "bit_errors_x": "int", "bit_errors_y": "int"}
 _KIND = {c: _KINDS.get(c, "float") for c in COLUMNS}
 
 # Why a frame has no measurement: the first word(s) of its reason.

@@ -12,7 +12,6 @@ in about 15 s.
 import io
 import json
 import pickle
-import re
 import struct
 import tempfile
 import zlib
@@ -40,15 +39,32 @@ def fuzz(examples: int):
 #: Frames above this are refused from the header, so that a mutated header cannot make a
 #: fuzzed decoder allocate much: the same check as at the default limit, only smaller.
 SMALL = 1 << 18
-#: A bytes literal in a message, as Python prints one: b'..' or b".." (not "fb'" in a word).
-RAW_BYTES = re.compile(r"""(^|[^\w\\'"])b['"]""")
+def has_bytes_literal(text: str) -> bool:
+    """A bytes literal as Python prints one, b'..' or b"..", outside the quoted strings
+    of the message (a dict key ':b' printed as {':b': None} is not one, nor "fb'" in a word)."""
+    quote = None
+    for i, ch in enumerate(text):
+        if quote is not None:
+            if ch == quote and text[i - 1] != "\\":
+                quote = None
+        elif ch in "'\"":
+            if i >= 1 and text[i - 1] == "b" and (i == 1 or not (text[i - 2].isalnum()
+                                                              or text[i - 2] in "_\\")):
+                return True
+            quote = ch
+    return False
+
+
+def test_the_bytes_literal_check():
+    assert has_bytes_literal("bad header=b'TOPS'") and has_bytes_literal("b'x'")
+    assert not has_bytes_literal("got {':b': None}") and not has_bytes_literal("a herb'")
 
 
 def assert_one_line(exc: BaseException, limit: int = 600):
     text = str(exc)
     assert text and "\n" not in text and "\r" not in text, repr(text)
     assert len(text) <= limit, len(text)
-    assert not RAW_BYTES.search(text), text
+    assert not has_bytes_literal(text), text
 
 
 # -- the descriptor reader ---------------------------------------------------------------

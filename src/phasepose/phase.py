@@ -786,6 +786,13 @@ class LobeBox:
     ``us`` and ``vs`` are frequencies in bins, not wrapped (``vs`` may be
     negative, and ``us`` too when the box crosses ``fu = 0``); ``f`` is the
     filter centre taken with ``fu >= 0``, ``(ku0, kv0)`` its nearest bin.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> box = lobe_box((256, 256), np.array([0.1, 0.02]), 0.01)
+    >>> box.ku0, box.kv0, box.us.size, box.vs.size
+    (26, 5, 19, 19)
     """
 
     shape: tuple[int, int]
@@ -798,7 +805,29 @@ class LobeBox:
 
 
 def lobe_box(shape, f: np.ndarray, sigma_f: float, cut: float = 3.5) -> LobeBox:
-    """The box of bins of the lobe filter at ``f``, cut at ``cut`` sigma (:func:`lobe`)."""
+    """The box of bins of the lobe filter at ``f``, cut at ``cut`` sigma (:func:`lobe`).
+
+    Parameters
+    ----------
+    shape : tuple of 2 int
+        Image size ``(H, W)``.
+    f : ndarray (2,)
+        Filter centre, cycles per pixel ``(fu, fv)``.
+    sigma_f : float
+        The Gaussian filter's standard deviation, cycles per pixel.
+    cut : float
+        Where the filter is cut, in standard deviations.
+
+    Returns
+    -------
+    LobeBox
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> lobe_box((256, 256), np.array([-0.1, -0.02]), 0.01).f   # taken with fu >= 0
+    array([0.1 , 0.02])
+    """
     h, w = shape
     f = np.asarray(f, dtype=float)
     if f[0] < 0:  # the half-spectrum holds fu >= 0; the lobe at -f is the same
@@ -833,9 +862,33 @@ def lobe_from_values(box: LobeBox, vals: np.ndarray,
                      dot_fraction: float | None = 0.5) -> Lobe:
     """The lobe of :func:`lobe` from the spectrum's values ``vals`` at the box's bins.
 
-    ``vals`` (rows ``box.vs``, columns ``box.us``) is not modified.  The
-    bias refinement (:mod:`phasepose.bias`) gives here the exact model's
-    spectrum, computed at these bins only.
+    Parameters
+    ----------
+    box : LobeBox
+        The bins (:func:`lobe_box`).
+    vals : ndarray of complex, shape (box.vs.size, box.us.size)
+        The spectrum there; not modified.  The bias refinement
+        (:mod:`phasepose.bias`) gives here the exact model's spectrum,
+        computed at these bins only.
+    dot_fraction : float or None
+        As for :func:`lobe`.
+
+    Returns
+    -------
+    Lobe
+        The same lobe as :func:`lobe` filters from the whole spectrum.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> u, v = np.meshgrid(np.arange(256), np.arange(256))
+    >>> image = np.cos(2 * np.pi * (0.1 * u + 0.02 * v)).astype(np.float32)
+    >>> spec = spectrum(prepare(image)[0])
+    >>> box = lobe_box(image.shape, np.array([0.1, 0.02]), 0.01)
+    >>> lb = lobe_from_values(box, _box_values(spec, box), dot_fraction=None)
+    >>> same = lobe(spec, image.shape, np.array([0.1, 0.02]), 0.01, dot_fraction=None)
+    >>> bool(np.allclose(lb.field, same.field))
+    True
     """
     h, w = box.shape
     f, sigma_f, us, vs = box.f, box.sigma_f, box.us, box.vs

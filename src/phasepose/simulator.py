@@ -495,12 +495,6 @@ def render(target: Target, pose: Pose, shape, degradations: Degradations | None 
         Also return a :class:`RenderMasks` with the occlusion mask, the dust
         and the illumination field.
 
-    Raises
-    ------
-    ValueError
-        For a bad target, pose or degradation, or an image of more than
-        :data:`phasepose.io.MAX_PIXELS` pixels (checked before any allocation).
-
     Returns
     -------
     image : ndarray
@@ -514,8 +508,10 @@ def render(target: Target, pose: Pose, shape, degradations: Degradations | None 
     ------
     ValueError
         If ``target``, ``pose`` or ``degradations`` is not of its type,
-        ``shape`` is not two positive integers, or ``seed`` is not a
-        non-negative integer, a SeedSequence or None.
+        ``shape`` is not two positive integers or holds more than
+        :data:`phasepose.io.MAX_PIXELS` pixels (checked before any
+        allocation), or ``seed`` is not a non-negative integer, a
+        SeedSequence or None.
 
     Notes
     -----

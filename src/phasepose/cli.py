@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -150,19 +151,18 @@ def _cmd_generate(args) -> int:
 def _cmd_render(args) -> int:
     import numpy as np
 
-    from .pose import Pose
     from .io import write_image
     from .simulator import render
     from .target import atomic_write
 
     target = _target(args)
     w, h = _size(args.size)
-    pose = Pose(args.x, args.y, args.theta, args.pixel_size, args.mirrored)
+    pose, camera = _render_pose(args)
     out = Path(args.output)
     if out.suffix.lower() not in (".png", ".tif", ".tiff"):
         raise UsageError(f"render writes .png, .tif or .tiff, not {out.name!r}")
     deg = _degradations(args)
-    image = render(target, pose, (h, w), deg, seed=args.seed)
+    image = render(target, pose, (h, w), deg, seed=args.seed, camera=camera)
     if image.dtype.kind == "f":
         depth = 16
         image = np.rint(np.clip(image, 0, 1) * 65535).astype(np.uint16)
@@ -170,12 +170,30 @@ def _cmd_render(args) -> int:
         depth = 8 if image.dtype == np.uint8 else 16
     write_image(out, image, bit_depth=depth)
     sidecar = out.with_suffix(".json")
-    truth = {"file": out.name, "target": target.to_descriptor(), **pose.to_dict(),
+    truth = {"file": out.name, "target": target.to_descriptor(),
+             **(pose.to_dict() if camera is None else pose.to_dict(camera)),
              "unit": target.unit, "size": [w, h], "seed": args.seed,
              "degradations": None if deg is None else _jsonable(deg)}
     atomic_write(sidecar, json.dumps(truth, indent=2, ensure_ascii=False) + "\n")
     print(f"wrote {out} and {sidecar}")
     return 0
+
+
+def _render_pose(args):
+    """The pose and camera of render's options: a Pose, or a TiltedPose and its Camera
+    when a focal length, a tilt or a principal point is given (focal length
+    default: telecentric)."""
+    from .pose import Pose
+
+    if args.focal_px is None and args.principal is None and not args.tilt_x \
+            and not args.tilt_y:
+        return Pose(args.x, args.y, args.theta, args.pixel_size, args.mirrored), None
+    from .camera import Camera, TiltedPose
+
+    camera = Camera(math.inf if args.focal_px is None else args.focal_px,
+                    None if args.principal is None else tuple(args.principal))
+    return TiltedPose(args.x, args.y, args.theta, args.pixel_size, args.tilt_x or 0.0,
+                      args.tilt_y or 0.0, args.mirrored), camera
 
 
 def _jsonable(obj):
@@ -403,6 +421,15 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--pixel-size", type=float, required=True, help="unit per pixel")
     r.add_argument("--size", required=True, help="WxH in pixels")
     r.add_argument("--mirrored", action="store_true")
+    cam = r.add_argument_group("pinhole camera and tilt (SPEC section 6; none by default)")
+    cam.add_argument("--focal-px", type=float, metavar="F",
+                     help="focal length, pixels (inf: telecentric, the default with a tilt)")
+    cam.add_argument("--principal", type=float, nargs=2, metavar=("CU", "CV"),
+                     help="principal point, pixels (default: the image centre)")
+    cam.add_argument("--tilt-x", type=float, metavar="A",
+                     help="rotation about the camera's x axis, rad: R = Rx(A) Ry(B) Rz(theta)")
+    cam.add_argument("--tilt-y", type=float, metavar="B",
+                     help="rotation about the camera's y axis, rad")
     _add_degradation_options(r)
     r.add_argument("-o", "--output", required=True, help="OUT.png or OUT.tif")
     r.set_defaults(func=_cmd_render)

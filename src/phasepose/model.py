@@ -12,7 +12,8 @@ import math
 
 import numpy as np
 
-from .pose import Pose
+from .camera import Camera, TiltedPose
+from .pose import Pose, image_centre
 from .target import Target
 
 __all__ = ["coverage", "check_shape"]
@@ -37,25 +38,36 @@ def check_shape(shape) -> tuple[int, int]:
     return int(h), int(w)
 
 
-def check_target_pose(target, pose) -> None:
-    """Raise a ValueError unless ``target`` is a Target and ``pose`` a Pose."""
+def check_target_pose(target, pose, camera=None) -> None:
+    """Raise a ValueError unless ``target`` is a Target, ``pose`` a Pose or a
+    TiltedPose and ``camera`` None or a Camera."""
     if not isinstance(target, Target):
         raise ValueError(f"target must be a phasepose.Target, got {type(target).__name__}")
-    if not isinstance(pose, Pose):
-        raise ValueError(f"pose must be a phasepose.Pose, got {type(pose).__name__}")
+    if not isinstance(pose, (Pose, TiltedPose)):
+        raise ValueError("pose must be a phasepose.Pose or a phasepose.camera.TiltedPose, "
+                         f"got {type(pose).__name__}")
+    if camera is not None and not isinstance(camera, Camera):
+        raise ValueError(f"camera must be a phasepose.camera.Camera or None, "
+                         f"got {type(camera).__name__}")
 
 
-def coverage(target: Target, pose: Pose, shape) -> np.ndarray:
+def coverage(target: Target, pose, shape, camera: Camera | None = None) -> np.ndarray:
     """Fraction of every pixel covered by the target's dots, integrated exactly.
 
     Parameters
     ----------
     target : Target
         The encoded target; only its present dots are drawn.
-    pose : Pose
-        Pose of the target in the image (SPEC section 2).
+    pose : Pose or TiltedPose
+        Pose of the target in the image: in-plane (SPEC section 2) or 6-DoF
+        (section 6, :class:`phasepose.camera.TiltedPose`).
     shape : tuple of 2 int
         Image size ``(H, W)``.
+    camera : Camera, optional
+        The camera of a :class:`~phasepose.camera.TiltedPose` (default: a
+        telecentric one); a fronto-parallel view through a camera whose
+        principal point is the image centre is the image of SPEC section 2
+        whatever the focal length.
 
     Returns
     -------
@@ -91,10 +103,29 @@ def coverage(target: Target, pose: Pose, shape) -> np.ndarray:
     Dots much larger than a pixel are cut into tiles; there the error grows
     like the ulp of the dot's corner coordinates (about 1e-11 for a dot of
     10 000 pixels).
+
+    A tilted view (a :class:`~phasepose.camera.TiltedPose` with a tilt, or a
+    principal point off the image centre) is the same integration over
+    each dot's own polygon: its four corners projected through the camera
+    (a homography of the target plane, so the square's image is the
+    quadrilateral of its projected corners, exactly).  Fronto-parallel
+    views take the shared-offset path above and give the same image bit
+    for bit as a :class:`~phasepose.Pose`.
     """
-    check_target_pose(target, pose)
+    check_target_pose(target, pose, camera)
     h, w = check_shape(shape)
     image = np.zeros((h, w))
+    if isinstance(pose, TiltedPose):
+        camera = Camera() if camera is None else camera
+        centred = camera.principal is None or camera.principal == image_centre((h, w))
+        if pose.fronto_parallel and centred:
+            pose = pose.planar
+        else:
+            items = _projected_items(target, pose.homography(camera, (h, w)), (h, w))
+            for item in items:
+                _add_patches(image, *item)
+            np.clip(image, 0.0, 1.0, out=image)
+            return image
     for items in _dot_items(target, pose, (h, w)):
         _add_patches(image, *items)
     # Sums of non-overlapping dots can exceed 1 or fall below 0 by an ulp.
@@ -168,6 +199,85 @@ def _dot_items(target: Target, pose: Pose, shape):
                 lu = (uc[sl] - (j0[sl] - 0.5))[:, None] + offsets[0]
                 lv = (vc[sl] - (i0[sl] - 0.5))[:, None] + offsets[1]
                 yield lu, lv, i0[sl], j0[sl], tile
+
+
+def _projected_items(target: Target, hom: np.ndarray, shape):
+    """:func:`_dot_items` for dots projected through a homography ``hom``.
+
+    Each dot's four corners are mapped on their own (``(u, v)`` of shape
+    (N, 4)); the tile is the largest patch of the chunk's dots.
+    """
+    h, w = shape
+    inv = np.linalg.inv(hom)
+    corners_u = np.array([-0.5, w - 0.5, w - 0.5, -0.5])
+    corners_v = np.array([-0.5, -0.5, h - 0.5, h - 0.5])
+    depth = inv[2, 0] * corners_u + inv[2, 1] * corners_v + inv[2, 2]
+    if not np.all(depth > 0):
+        raise ValueError("the target plane's horizon is in view: some pixels see no "
+                         "point of the target (tilt too large for this focal length)")
+    X = (inv[0, 0] * corners_u + inv[0, 1] * corners_v + inv[0, 2]) / depth
+    Y = (inv[1, 0] * corners_u + inv[1, 1] * corners_v + inv[1, 2]) / depth
+    c0, c1 = target.line_range(float(X.min()), float(X.max()))
+    r0, r1 = target.line_range(float(Y.min()), float(Y.max()))
+    if c0 > c1 or r0 > r1:
+        return
+    half = target.dot_size / 2
+    sq_x = np.array([-half, half, half, -half])
+    sq_y = np.array([-half, -half, half, half])
+    if np.linalg.det(hom) < 0:  # the map reverses the orientation (w > 0 in view)
+        sq_x, sq_y = sq_x[::-1], sq_y[::-1]
+    p = target.period
+    # Blocks of lattice sites sized for the largest dot seen (the image's
+    # corners bound the scale of a homography over the convex region).
+    jac = _scale_at(hom, X, Y) * target.dot_size
+    side = max(1, math.isqrt(max(1, _CHUNK // (min(int(jac) + 3, _TILE) + 1) ** 2)))
+    for rb in range(r0, r1 + 1, side):
+        for cb in range(c0, c1 + 1, side):
+            rr, cc = np.meshgrid(np.arange(rb, min(rb + side, r1 + 1)),
+                                 np.arange(cb, min(cb + side, c1 + 1)), indexing="ij")
+            present = target.dot_present(rr, cc)
+            xs = (cc[present] * p)[:, None] + sq_x
+            ys = (rr[present] * p)[:, None] + sq_y
+            wq = hom[2, 0] * xs + hom[2, 1] * ys + hom[2, 2]
+            uq = (hom[0, 0] * xs + hom[0, 1] * ys + hom[0, 2]) / wq
+            vq = (hom[1, 0] * xs + hom[1, 1] * ys + hom[1, 2]) / wq
+            j0 = np.floor(uq.min(axis=1) + 0.5).astype(np.int64)
+            i0 = np.floor(vq.min(axis=1) + 0.5).astype(np.int64)
+            pu = np.floor(uq.max(axis=1) + 0.5).astype(np.int64) - j0 + 1
+            pv = np.floor(vq.max(axis=1) + 0.5).astype(np.int64) - i0 + 1
+            seen = (j0 < w) & (j0 + pu > 0) & (i0 < h) & (i0 + pv > 0)
+            if not seen.any():
+                continue
+            uq, vq, i0, j0 = uq[seen], vq[seen], i0[seen], j0[seen]
+            patch_u, patch_v = int(pu[seen].max()), int(pv[seen].max())
+            tile = min(max(patch_u, patch_v), _TILE)
+            tiles_u, tiles_v = -(-patch_u // tile), -(-patch_v // tile)
+            if tiles_u * tiles_v > 1:
+                tile_i, tile_j = np.divmod(np.arange(tiles_u * tiles_v), tiles_u)
+                i0 = (i0[:, None] + tile_i * tile).ravel()
+                j0 = (j0[:, None] + tile_j * tile).ravel()
+                uq = np.repeat(uq, tile_i.size, axis=0)
+                vq = np.repeat(vq, tile_i.size, axis=0)
+                keep = (j0 < w) & (j0 + tile > 0) & (i0 < h) & (i0 + tile > 0)
+                uq, vq, i0, j0 = uq[keep], vq[keep], i0[keep], j0[keep]
+            per_chunk = max(1, _CHUNK // (tile + 1) ** 2)
+            for s in range(0, i0.size, per_chunk):
+                sl = slice(s, s + per_chunk)
+                yield (uq[sl] - (j0[sl] - 0.5)[:, None], vq[sl] - (i0[sl] - 0.5)[:, None],
+                       i0[sl], j0[sl], tile)
+
+
+def _scale_at(hom: np.ndarray, X: np.ndarray, Y: np.ndarray) -> float:
+    """Largest magnification (pixels per target unit) of ``hom`` at points ``(X, Y)``."""
+    wq = hom[2, 0] * X + hom[2, 1] * Y + hom[2, 2]
+    best = 0.0
+    for x, y, wv in zip(X, Y, wq, strict=True):
+        u = (hom[0, 0] * x + hom[0, 1] * y + hom[0, 2]) / wv
+        v = (hom[1, 0] * x + hom[1, 1] * y + hom[1, 2]) / wv
+        jac = np.array([[hom[0, 0] - u * hom[2, 0], hom[0, 1] - u * hom[2, 1]],
+                        [hom[1, 0] - v * hom[2, 0], hom[1, 1] - v * hom[2, 1]]]) / wv
+        best = max(best, float(np.linalg.norm(jac, 2)))
+    return best
 
 
 def _cumulative_area(x: np.ndarray, y: np.ndarray, n: int) -> np.ndarray:

@@ -403,15 +403,17 @@ def _blur(image: np.ndarray, sigma: float, radius: float) -> np.ndarray:
 
 
 def render(target: Target, pose: Pose, shape, degradations: Degradations | None = None, *,
-           seed=None, return_masks: bool = False):
+           seed=None, return_masks: bool = False, camera=None):
     """Image of a target at a pose, optionally degraded as in the paper's Section IV.
 
     Parameters
     ----------
     target : Target
         The encoded target.
-    pose : Pose
-        Its pose (SPEC section 2): a measurement of the image must return it.
+    pose : Pose or TiltedPose
+        Its pose (SPEC section 2, or section 6 for a
+        :class:`~phasepose.camera.TiltedPose`): a measurement of the image
+        must return it.
     shape : tuple of 2 int
         Image size ``(H, W)``.
     degradations : Degradations, optional
@@ -423,6 +425,9 @@ def render(target: Target, pose: Pose, shape, degradations: Degradations | None 
     return_masks : bool
         Also return a :class:`RenderMasks` with the occlusion mask, the dust
         and the illumination field.
+    camera : Camera, optional
+        The pinhole (or telecentric) camera of a tilted pose
+        (:func:`phasepose.model.coverage`).
 
     Returns
     -------
@@ -449,7 +454,7 @@ def render(target: Target, pose: Pose, shape, degradations: Degradations | None 
     image, so that the blur near the image edges sees the target beyond them.
     """
     if degradations is None:
-        image = coverage(target, pose, shape)
+        image = coverage(target, pose, shape, camera)
         if return_masks:
             h, w = image.shape
             return image, RenderMasks(np.zeros((h, w), bool), np.zeros((h, w)), np.ones((h, w)))
@@ -457,7 +462,7 @@ def render(target: Target, pose: Pose, shape, degradations: Degradations | None 
     if not isinstance(degradations, Degradations):
         raise ValueError("degradations must be a phasepose.simulator.Degradations or None, "
                          f"got {type(degradations).__name__}")
-    check_target_pose(target, pose)
+    check_target_pose(target, pose, camera)
     h, w = check_shape(shape)
     d = degradations
     streams = [np.random.default_rng(s) for s in _seed_sequence(seed).spawn(5)]
@@ -465,7 +470,7 @@ def render(target: Target, pose: Pose, shape, degradations: Degradations | None 
 
     m = _blur_margin(d)
     canvas = (h + 2 * m, w + 2 * m)   # same pose: the canvas centre is the image centre
-    grey = coverage(target, pose, canvas)
+    grey = coverage(target, pose, canvas, None if camera is None else camera.shifted(m))
     black, white = d.black, d.white_level
     grey *= white - black
     grey += black

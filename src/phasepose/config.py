@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field, fields
 
+from .camera import Camera
 from .phase import PHASE_MODELS
 
 __all__ = ["IntegrityPolicy", "DetectorConfig", "PHASE_MODELS", "POLARITIES"]
@@ -135,6 +136,14 @@ class DetectorConfig:
         (above 0, below 0.5).
     policy : IntegrityPolicy
         The integrity thresholds of ``valid``.
+    camera : Camera or None
+        The camera (:class:`phasepose.camera.Camera`: focal length in pixels,
+        ``inf`` telecentric, and principal point) for the 6-DoF pose of a
+        tilted target (SPEC section 6).  None (default): the in-plane pose of
+        section 2, as measured without it.  With a camera the lattice is
+        searched and fitted as a projective image of the target plane
+        (:mod:`phasepose.projective`), and the profile and bias refinements,
+        which model a fronto-parallel image, are not applied.
     """
 
     mirrored: bool = False
@@ -146,6 +155,7 @@ class DetectorConfig:
     refine: bool = True
     max_step: float = 0.25
     policy: IntegrityPolicy = field(default_factory=IntegrityPolicy)
+    camera: Camera | None = None
 
     def __post_init__(self):
         set_ = object.__setattr__
@@ -172,11 +182,16 @@ class DetectorConfig:
         if not isinstance(self.policy, IntegrityPolicy):
             raise ValueError(f"policy must be an IntegrityPolicy, got "
                              f"{type(self.policy).__name__}")
+        if self.camera is not None and not isinstance(self.camera, Camera):
+            raise ValueError(f"camera must be a phasepose.camera.Camera or None, got "
+                             f"{type(self.camera).__name__}")
 
     def to_dict(self) -> dict:
-        """The configuration as plain JSON-ready data (the policy as a nested dict)."""
+        """The configuration as plain JSON-ready data (the policy as a nested dict,
+        the camera as ``{"focal_px", "principal"}``, a telecentric focal length as None)."""
         out = asdict(self)
         out["period_range"] = list(self.period_range)
+        out["camera"] = None if self.camera is None else self.camera.to_dict()
         return out
 
     @classmethod
@@ -204,6 +219,15 @@ class DetectorConfig:
                 if bad:
                     raise ValueError(f"unknown integrity threshold(s): {', '.join(bad)}")
                 values["policy"] = IntegrityPolicy(**policy)
+        camera = values.get("camera")
+        if isinstance(camera, dict):
+            bad = sorted(set(camera) - {"focal_px", "principal"})
+            if bad:
+                raise ValueError(f"unknown camera key(s): {', '.join(bad)}")
+            focal = camera.get("focal_px")
+            principal = camera.get("principal")
+            values["camera"] = Camera(math.inf if focal is None else focal,
+                                      None if principal is None else tuple(principal))
         if "period_range" in values and isinstance(values["period_range"], list):
             values["period_range"] = tuple(values["period_range"])
         return cls(**values)

@@ -122,7 +122,15 @@ def _linear_inverse(plane1: PhasePlane, plane2: PhasePlane) -> np.ndarray:
 def _solve_lattice(plane1, plane2, inv, t1, t2, steps):
     """:func:`lattice_points` with the inverse Jacobian given, so that a
     caller that solves twice for the same planes inverts it once, and
-    ``steps`` Newton steps for the distortion terms."""
+    ``steps`` Newton steps for the distortion terms.
+
+    A phase model with its own inverse (``plane1.solve_pair(plane2, t1,
+    t2)``, the projective model of a tilted view,
+    :class:`phasepose.projective.ProjectivePhase`) is solved by it instead.
+    """
+    solve_pair = getattr(plane1, "solve_pair", None)
+    if solve_pair is not None:
+        return solve_pair(plane2, t1, t2)
     phase1 = 2 * np.pi * np.asarray(t1)
     phase2 = 2 * np.pi * np.asarray(t2)
     r1 = phase1 - plane1.c

@@ -127,17 +127,23 @@ class Detector:
 
         if min(img.shape) < 3 * cfg.period_range[0]:
             return result(f"image {img.shape[1]}x{img.shape[0]} is too small to hold a lattice")
-        done["lattice"] = lattice = stages.find_lattice(img, cfg.period_range,
-                                                        workers=self.workers)
+        cam = cfg.camera
+        find = stages.find_lattice if cam is None else stages.find_tilted_lattice
+        done["lattice"] = lattice = find(img, cfg.period_range, workers=self.workers)
         if lattice.peaks is None:
             return result("no lattice found in the image")
         done["phase"] = fit = stages.fit_phase(lattice, self._filters, cfg.phase_model)
-        if why := stages.lattice_check(fit, policy):
+        if cam is not None:
+            done["phase"] = fit = stages.fit_projective(img, fit, cam)
+        check = stages.lattice_check if cam is None else stages.projective_check
+        if why := check(fit, policy):
             return result(why)
         done["sync"] = sync = stages.synchronise(img, fit, cfg.polarity)
         if why := stages.cell_check(sync, policy):
             return result(why)
         done["codes"] = codes = stages.read_codes(sync, fit, target, cfg.mirrored, policy)
+        if cam is not None:
+            return self._measure_3d(img.shape, done, fit, codes, result)
         planes = fit.planes
         if cfg.profile and not codes.reasons:
             planes, done["profile_fit"] = stages.profile_planes(
@@ -156,6 +162,21 @@ class Detector:
         done["track"] = stages.TrackState.of(img.shape, planes, codes.frame, codes.offsets,
                                              done.get("correction"),
                                              tuple(pl.amplitude for pl in fit.planes))
+        return result(None)
+
+    def _measure_3d(self, shape, done: dict, fit, codes, result) -> Measurement:
+        """The end of :meth:`measure` with a camera: the 6-DoF pose (SPEC section 6).
+
+        The profile and bias refinements model a fronto-parallel image, so
+        they are not applied.
+        """
+        target = self.target
+        if codes.reasons:
+            done["pose"] = stages.estimate_pose(fit.planes, codes.frame, target.period,
+                                                codes.offsets)
+            return result("; ".join(codes.reasons))
+        done["pose"], done["pose_3d"] = stages.estimate_pose_3d(
+            fit, codes.frame, target.period, codes.offsets, self.config.camera, shape)
         return result(None)
 
     def _result(self, shape, done: dict, reason: str | None, keep_steps: bool) -> Measurement:
@@ -188,6 +209,9 @@ class Detector:
                 "correction_px": tuple(float(v) * fit.period_px for v in pf.correction[[0, 3]])}
         if "correction" in done:
             diag["refine_correction"] = done["correction"]
+        if done.get("pose_3d") is not None:
+            out.update(_pose_3d_fields(done["pose_3d"]))
+            diag.update(perspective_z=done["pose_3d"].z, perspective_chi2=done["pose_3d"].chi2)
         kept = stages.Stages(**{k: v for k, v in done.items() if k != "track"}) \
             if keep_steps else None
         return Measurement(diagnostics=diag, track_state=done.get("track"), stages=kept, **out)
@@ -216,8 +240,8 @@ class Detector:
         """
         state = previous.track_state if previous is not None and previous.valid else None
         img = _as_image(image)
-        if state is None or state.shape != img.shape:
-            return self.measure(img)
+        if state is None or state.shape != img.shape or self.config.camera is not None:
+            return self.measure(img)  # a tilted view is measured cold
         cfg, target = self.config, self.target
         prepared, _ = phase.prepare(img)
         spec = phase.spectrum(prepared, workers=self.workers)
@@ -252,6 +276,17 @@ class Detector:
                            image_shape=img.shape, tracked=True, diagnostics=diag,
                            track_state=stages.TrackState.of(img.shape, planes, state.frame,
                                                             state.offsets, state.correction))
+
+
+def _pose_3d_fields(p3) -> dict:
+    """The Measurement's 6-DoF fields of a :class:`phasepose.projective.Pose3D`."""
+    def vec(v):
+        return tuple(float(x) for x in v)
+
+    return dict(rvec=vec(p3.rvec), tvec=vec(p3.tvec), tilt=float(p3.tilt),
+                ambiguous=bool(p3.ambiguous), rvec_alt=vec(p3.rvec_alt),
+                tvec_alt=vec(p3.tvec_alt), u_rvec=vec(p3.u_rvec), u_tvec=vec(p3.u_tvec),
+                u_tilt=float(p3.u_tilt))
 
 
 def _as_image(image) -> np.ndarray:

@@ -5,7 +5,11 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field, fields
 
-__all__ = ["Measurement", "Uncertainty", "AxisCode"]
+__all__ = ["Measurement", "Uncertainty", "AxisCode", "POSE_3D_FIELDS"]
+
+#: The fields of a 6-DoF measurement (SPEC section 6), None without a camera.
+POSE_3D_FIELDS = ("rvec", "tvec", "tilt", "ambiguous", "rvec_alt", "tvec_alt", "u_rvec",
+                  "u_tvec", "u_tilt")
 
 
 @dataclass(frozen=True)
@@ -109,6 +113,26 @@ class Measurement:
     stages : phasepose.stages.Stages or None
         Every stage's result, when measured with ``keep_steps=True``; not
         compared, not written.
+    rvec, tvec : tuple of 3 float or None
+        With a camera (SPEC section 6) and ``valid``: the Rodrigues vector
+        (rad) of ``R`` and ``t`` (unit) in the camera frame, ``X_cam = R (X,
+        Y, 0) + t``; ``tvec``'s z is NaN (None in JSON) for a telecentric
+        camera.  None without a camera.  With a camera, ``x, y`` are at the
+        principal point, ``theta`` the angle of the target's x axis there and
+        ``pixel_size`` ``1 / sqrt(|det J|)``.
+    tilt : float or None
+        Angle (rad, in [0, pi/2)) between the optical axis and the target's normal.
+    ambiguous : bool or None
+        The image cannot tell the tilt from its mirror image about the
+        optical axis (telecentric, or too weak a perspective); ``rvec_alt``
+        and ``tvec_alt`` are then the other solution, which may be the true one.
+    rvec_alt, tvec_alt : tuple of 3 float or None
+        The other solution of the two-fold ambiguity (given whenever a
+        camera is; the less likely one).
+    u_rvec, u_tvec : tuple of 3 float or None
+        Standard uncertainties of the components of rvec (rad) and tvec (unit).
+    u_tilt : float or None
+        Standard uncertainty of the tilt (rad).
     """
 
     found: bool
@@ -129,9 +153,18 @@ class Measurement:
     diagnostics: dict = field(default_factory=dict, compare=False, repr=False)
     track_state: object = field(default=None, compare=False, repr=False)
     stages: object = field(default=None, compare=False, repr=False)
+    rvec: tuple[float, float, float] | None = None
+    tvec: tuple[float, float, float] | None = None
+    tilt: float | None = None
+    ambiguous: bool | None = None
+    rvec_alt: tuple[float, float, float] | None = None
+    tvec_alt: tuple[float, float, float] | None = None
+    u_rvec: tuple[float, float, float] | None = None
+    u_tvec: tuple[float, float, float] | None = None
+    u_tilt: float | None = None
 
     def to_dict(self) -> dict:
-        """A JSON-ready dict (NaN becomes None)."""
+        """A JSON-ready dict (NaN becomes None; the 6-DoF keys only with a camera)."""
 
         def clean(v):
             if isinstance(v, float):
@@ -142,8 +175,10 @@ class Measurement:
                 return [clean(x) for x in v]
             return v
 
-        d = {f.name: getattr(self, f.name) for f in fields(self)
-             if f.name not in ("diagnostics", "track_state", "stages")}
+        skip = {"diagnostics", "track_state", "stages"}
+        if self.rvec is None and self.ambiguous is None:
+            skip |= set(POSE_3D_FIELDS)
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip}
         d["uncertainty"] = asdict(self.uncertainty)
         d["bits"] = [asdict(b) for b in self.bits]
         return clean(d)

@@ -33,7 +33,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import ndimage
 
-from . import decoding, dotprofile, phase
+from . import decoding, dotprofile, phase, projective
 from .config import DetectorConfig, IntegrityPolicy
 from .measurement import AxisCode, Uncertainty
 from .pose import Pose, wrap_angle
@@ -43,7 +43,8 @@ from .target import Target
 __all__ = ["Lattice", "LobeFilters", "PhaseFit", "Synchronisation", "AxisFrame", "Codes",
            "PoseEstimate", "TrackState", "Stages", "find_lattice", "fit_phase", "lattice_check",
            "synchronise", "cell_check", "read_codes", "estimate_pose", "profile_planes",
-           "bias_correction", "MAX_BIAS_CORRECTION"]
+           "bias_correction", "MAX_BIAS_CORRECTION", "find_tilted_lattice", "fit_projective",
+           "projective_check", "estimate_pose_3d"]
 
 #: Largest bias correction, as a fraction of a pixel, that :func:`bias_correction`
 #: applies.  The bias is a few thousandths of a pixel; a correction of more than
@@ -503,6 +504,61 @@ def bias_correction(target: Target, config: DetectorConfig, filters: LobeFilters
     return corr
 
 
+# -- tilted views (SPEC section 6) ----------------------------------------------
+def find_tilted_lattice(image: np.ndarray, period_range: tuple[float, float], *,
+                        workers: int | None = None) -> Lattice:
+    """:func:`find_lattice` for a lattice that a tilt makes non-square in the image
+    (:func:`phasepose.projective.find_tilted_peaks`)."""
+    prepared, _ = phase.prepare(image)
+    spec = phase.spectrum(prepared, workers=workers)
+    lo, hi = period_range
+    return Lattice(image.shape, spec,
+                   projective.find_tilted_peaks(spec, image.shape, min_period=lo, max_period=hi))
+
+
+def fit_projective(image: np.ndarray, fit: PhaseFit, camera) -> PhaseFit:
+    """The projective phase model, fitted from the planes (:mod:`phasepose.projective`).
+
+    A telecentric camera sees no perspective: the model is then the planes
+    refitted with their joint covariance.  ``planes`` is None when the fit failed.
+    """
+    if fit.planes is None:
+        return fit
+    pair = projective.fit_projective(fit.lobes, fit.planes,
+                                     perspective=not camera.telecentric,
+                                     image=phase.prepare(image)[0])
+    return PhaseFit(fit.lobes, pair)
+
+
+def projective_check(fit: PhaseFit, policy: IntegrityPolicy) -> str | None:
+    """Why the projective phases do not describe one lattice, or None.
+
+    A tilt makes the lattice non-square in the image, so the plane check's
+    skew and period ratio do not apply; the residual check does.
+    """
+    if fit.planes is None:
+        return "no lattice found in the image"
+    if not fit.fit_rms <= policy.max_fit_rms:
+        return (f"the projective phase model does not fit the lobes (residual "
+                f"{fit.fit_rms:.2f} rad RMS, at most {policy.max_fit_rms:g})")
+    return None
+
+
+def estimate_pose_3d(fit: PhaseFit, frame: AxisFrame, period: float, offsets: dict, camera,
+                     shape) -> tuple[PoseEstimate, projective.Pose3D]:
+    """The 6-DoF pose (SPEC section 6) and the pose of the measurement at the principal point.
+
+    ``x, y`` are the target point at the principal point, ``theta`` the
+    angle of the target's x axis there and ``pixel_size`` ``1 / sqrt(|det J|)``.
+    """
+    p3 = projective.pose_from_phases(fit.planes, frame, offsets, period, camera, shape)
+    ux, uy, ut, us = (float(v) for v in p3.u_xy_theta_size)
+    fine = (p3.x % (3 * period), p3.y % (3 * period))
+    pose = PoseEstimate(p3.x, p3.y, wrap_angle(p3.theta), p3.pixel_size, fine,
+                        Uncertainty(x=ux, y=uy, theta=ut, pixel_size=us))
+    return pose, p3
+
+
 # -- what a measurement keeps -------------------------------------------------
 @dataclass(frozen=True)
 class TrackState:
@@ -542,3 +598,4 @@ class Stages:
     pose: PoseEstimate | None = None
     profile_fit: object = None
     correction: dict | None = None
+    pose_3d: projective.Pose3D | None = None

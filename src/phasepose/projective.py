@@ -1,0 +1,722 @@
+"""The projective phase model: the lattice phases of a tilted target seen by a pinhole.
+
+A target plane seen through a pinhole is a homography of the image: the
+target coordinates are ``(X, Y) = H^-1 (u, v)``, and both lattice phases
+``2 pi X / p`` (up to the axes' order, signs and origins) are ratios of
+affine functions of the pixel offsets with one shared denominator,
+
+    Phi_i(du, dv) = (a_i du' + b_i dv' + c_i) / (1 + g du' + h dv'),
+
+``(du, dv)`` the offsets from the image centre and ``(du', dv') = (du, dv)
+(1 + k r^2 / R^2)`` the lens's third-order radial term (optional, the one
+of :class:`phasepose.phase.PhasePlane`).  With ``g = h = 0`` it is the
+paper's pair of phase planes (with their radial term); the perspective
+terms ``g, h`` are what a tilt through a finite focal length adds.
+
+:func:`find_tilted_peaks` finds the two fundamentals of a lattice that is
+not square in the image (a tilt foreshortens and shears it);
+:func:`fit_projective` fits the model to the lobes' samples by weighted
+Gauss-Newton from the planes; :func:`pose_from_phases` turns it, with the
+camera and the decoded frame, into the 6-DoF pose of SPEC section 6.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from . import phase
+from .camera import Camera, rvec_from_rotation, tilt_of
+from .phase import Lobe, PhasePlane, median
+
+__all__ = ["ProjectivePhase", "find_tilted_peaks", "fit_projective", "Pose3D",
+           "pose_from_phases", "MAX_TILT", "AMBIGUITY_Z"]
+
+#: Largest tilt (rad) the peak search allows for: the two fundamentals may
+#: differ in length by ``cos(MAX_TILT)`` and in angle from a right angle by
+#: :data:`MAX_SKEW`.  Beyond 65 degrees a dot of 10 pixels is under 2 pixels
+#: across the tilt, too thin for the decoding's site boxes anyway.
+MAX_TILT = math.radians(65.0)
+#: Largest departure (rad) of the two fundamentals from a right angle the
+#: peak search allows: a square lattice tilted by 60 degrees about an axis at
+#: 45 degrees to its lines shows 37 degrees.
+MAX_SKEW = math.radians(42.0)
+#: The perspective terms settle the two-fold ambiguity of the tilt when the
+#: measured terms project onto the predicted ones by at least this many
+#: standard deviations: a Gaussian error of that size on the wrong side has
+#: odds of about 3.5 million to 1.
+AMBIGUITY_Z = 5.0
+
+
+# -- the phase model ---------------------------------------------------------------
+@dataclass(frozen=True)
+class ProjectivePhase(PhasePlane):
+    """One lattice phase of the projective model; called like a :class:`PhasePlane`.
+
+    ``a``, ``b``, ``c`` are the numerator's coefficients (so the gradient at
+    the image centre is ``(a - c g, b - c h)``), ``radial`` the shared
+    ``k``, ``g`` and ``h`` the shared perspective terms (1 / pixel).
+    ``params`` holds the joint parameter vector ``(a1, b1, c1, a2, b2, c2,
+    g, h[, k])`` of both phases and ``params_cov`` its covariance; ``axis``
+    says which of the two this one is.  ``cov`` is the covariance of this
+    phase's ``(a, b, c)`` as for a plane.
+    """
+
+    g: float = 0.0
+    h: float = 0.0
+    axis: int = 0
+    params: tuple = ()
+    params_cov: np.ndarray | None = None
+
+    def _undistort(self, du, dv):
+        if not self.radial:
+            return du, dv
+        su, sv = self.half_size
+        scale = 1.0 + (self.radial / (su * su + sv * sv)) * (du * du + dv * dv)
+        return du * scale, dv * scale
+
+    def __call__(self, du, dv):
+        """The unwrapped phase at offsets ``(du, dv)`` from the image centre."""
+        x, y = self._undistort(du, dv)
+        return (self.a * x + self.b * y + self.c) / (1.0 + self.g * x + self.h * y)
+
+    def mean_gradient(self, fraction: float = 0.5) -> np.ndarray:
+        """The phase gradient (rad / pixel) at the image centre."""
+        return np.array([self.a - self.c * self.g, self.b - self.c * self.h])
+
+    def distortion_bound(self) -> float:
+        su, sv = self.half_size
+        reach = abs(self.g) * su + abs(self.h) * sv
+        return reach * (abs(self.a) * su + abs(self.b) * sv + abs(self.c)) \
+            + abs(self.radial) * (abs(self.a) * su + abs(self.b) * sv)
+
+    def distortion_slope(self) -> float:
+        return 3 * abs(self.radial) * math.hypot(self.a, self.b) \
+            + 2 * math.hypot(self.g, self.h) * math.hypot(self.a, self.b)
+
+    def solve_pair(self, other: "ProjectivePhase", t1, t2):
+        """Pixel offsets ``(du, dv)`` where this phase is ``2 pi t1`` and ``other`` ``2 pi t2``.
+
+        The projective part is inverted exactly (a 2 x 2 linear system per
+        point), the radial term by fixed-point steps (it moves a point by
+        under a pixel, and each step divides what is left by ``1 / (3 |k|)``).
+        """
+        p1 = 2 * np.pi * np.asarray(t1, dtype=float)
+        p2 = 2 * np.pi * np.asarray(t2, dtype=float)
+        m11, m12, r1 = self.a - p1 * self.g, self.b - p1 * self.h, p1 - self.c
+        m21, m22, r2 = other.a - p2 * other.g, other.b - p2 * other.h, p2 - other.c
+        det = m11 * m22 - m12 * m21
+        x = (m22 * r1 - m12 * r2) / det
+        y = (m11 * r2 - m21 * r1) / det
+        if not self.radial:
+            return x, y
+        su, sv = self.half_size
+        k = self.radial / (su * su + sv * sv)
+        du, dv = x, y
+        for _ in range(4):
+            scale = 1.0 + k * (du * du + dv * dv)
+            du, dv = x / scale, y / scale
+        return du, dv
+
+
+def pair_from_params(params, cov, planes, *, rms=(0.0, 0.0), amplitude=None, samples=None):
+    """The two :class:`ProjectivePhase` of a joint parameter vector."""
+    p = np.asarray(params, dtype=float)
+    k = float(p[8]) if p.size > 8 else 0.0
+    out = []
+    for i, pl in enumerate(planes):
+        sl = slice(3 * i, 3 * i + 3)
+        out.append(ProjectivePhase(
+            float(p[3 * i]), float(p[3 * i + 1]), float(p[3 * i + 2]),
+            np.array(cov[sl, sl]) if cov is not None else pl.cov,
+            float(rms[i]), pl.amplitude if amplitude is None else float(amplitude[i]),
+            pl.samples if samples is None else int(samples[i]), radial=k,
+            half_size=pl.half_size, g=float(p[6]), h=float(p[7]), axis=i,
+            params=tuple(float(v) for v in p), params_cov=cov))
+    return out[0], out[1]
+
+
+# -- the peak search ---------------------------------------------------------------
+def find_tilted_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
+                      max_period: float = 40.0,
+                      candidates: int = 20) -> phase.LatticePeaks | None:
+    """The two fundamental peaks of a lattice seen tilted (not square in the image).
+
+    As :func:`phasepose.phase.find_lattice_peaks`, whose grid and helpers it
+    uses, but the second fundamental is searched among the spectral maxima
+    rather than at the first turned by 90 degrees: every pair of the
+    ``candidates`` strongest maxima (and their multiples by 3/2 and 3, the
+    code's sub-harmonics) whose lengths differ by at most ``cos``
+    :data:`MAX_TILT` and whose angle is within :data:`MAX_SKEW` of a right
+    angle is scored by the pair's amplitude times the presence of the
+    code's comb ``(i f1 + j f2) / 3``; a pair of diagonal harmonics sees the
+    true fundamentals at its half sum and difference and scores nothing.
+    The winner is reduced (Lagrange) to the shortest basis of its lattice.
+    """
+    h, w = shape
+    grid = phase._search_grid(h, w, spec.shape[1], min_period, max_period)
+    if grid is None:
+        return None
+    blk, kept, n_cols = grid.blk, grid.kept, grid.n_cols
+    amp = np.abs(spec[kept][:, :n_cols])
+    rows_max = amp.reshape(kept.size // blk, blk, n_cols).max(axis=1)
+    bamp = rows_max[:, 0::blk].copy()
+    for j in range(1, blk):
+        np.maximum(bamp, rows_max[:, j::blk], out=bamp)
+    padded = np.pad(bamp, 1, mode="wrap")
+    neigh = np.max([padded[1 + di:padded.shape[0] - 1 + di, 1 + dj:padded.shape[1] - 1 + dj]
+                    for di in (-1, 0, 1) for dj in (-1, 0, 1)], axis=0)
+    peaks = (bamp == neigh) & grid.allowed
+    iv, iu = np.nonzero(peaks)
+    if iv.size < 2:
+        return None
+    order = np.argsort(bamp[iv, iu])[::-1][:candidates]
+    clutter = median(bamp[grid.allowed]) + 1e-30
+    ring_level = phase._medians(bamp.ravel(), grid.ring, 32, clutter) + 1e-30
+    bv, bu = iv[order], iu[order]
+    blocks = amp.reshape(kept.size // blk, blk, n_cols // blk, blk)[bv, :, bu, :]
+    r, c = np.divmod(blocks.reshape(bv.size, -1).argmax(axis=1), blk)
+    row, col = kept[bv * blk + r], bu * blk + c
+    g = np.stack([col / w, np.where(row < h / 2.0, row, row - h) / h], axis=1)
+
+    def amplitude_at(f):
+        f = np.where(f[..., :1] < 0, -f, f)
+        ku = np.rint(f[..., 0] * w).astype(int)[..., None]
+        kv = np.rint(f[..., 1] * h).astype(int)[..., None]
+        return phase._abs_at(spec, h, ku + phase._NEAR_U, kv + phase._NEAR_V).max(axis=-1)
+
+    def clutter_at(f):
+        rad = np.hypot(f[..., 0], f[..., 1])
+        return ring_level[np.clip(np.digitize(rad, grid.ring_edges) - 1, 0, 31)]
+
+    n = g.shape[0]
+    i, j, s, m = np.meshgrid(np.arange(n), np.arange(n), [1.0, -1.0], [1.0, 1.5, 3.0],
+                             indexing="ij")
+    i, j, s, m = i.ravel(), j.ravel(), s.ravel(), m.ravel()
+    f1 = g[i] * m[:, None]
+    f2 = g[j] * (s * m)[:, None]
+    r1, r2 = np.hypot(*f1.T), np.hypot(*f2.T)
+    cross = f1[:, 0] * f2[:, 1] - f1[:, 1] * f2[:, 0]
+    sin_angle = cross / np.maximum(r1 * r2, 1e-30)
+    ok = (i != j) & (cross > 0) & (sin_angle >= math.cos(MAX_SKEW))
+    ok &= (np.minimum(r1, r2) >= 1.0 / max_period) & (np.maximum(r1, r2) <= 1.0 / min_period)
+    ok &= np.minimum(r1, r2) >= math.cos(MAX_TILT) * np.maximum(r1, r2)
+    if not ok.any():
+        return None
+    f1, f2 = f1[ok], f2[ok]
+    pts = np.stack([f1, f2, f1 / 3, f2 / 3, 2 * f1 / 3, 2 * f2 / 3, (f1 + f2) / 2,
+                    (f1 - f2) / 2, (f1 + f2) / 3, (f1 - f2) / 3, (2 * f1 + f2) / 3,
+                    (f1 + 2 * f2) / 3], axis=1)
+    vals = amplitude_at(pts)
+    pair = np.sqrt(vals[:, 0] * vals[:, 1])
+    comb_pts = np.concatenate([pts[:, 2:6], pts[:, 8:12]], axis=1)
+    comb = np.concatenate([vals[:, 2:6], vals[:, 8:12]], axis=1)
+    floor = np.maximum(phase.COMB_OVER_CLUTTER * clutter_at(comb_pts),
+                       phase.COMB_OVER_PAIR * pair[:, None])
+    presence = np.prod(np.minimum(1.0, comb / floor), axis=1)
+    finer = np.minimum(vals[:, 6], vals[:, 7]) > phase.DIAGONAL_HARMONIC * pair
+    score = np.where(finer, 0.0, pair * presence)
+    best = int(np.argmax(score))
+    if not score[best] > 0:
+        return None
+    a, b = _reduce(f1[best], f2[best])
+    a = phase._refine_peak(spec, shape, a, blk)
+    b = phase._refine_peak(spec, shape, b, blk)
+    a, b = (-v if v[0] < 0 or (v[0] == 0 and v[1] < 0) else v for v in (a, b))
+    strength = 0.5 * float(vals[best, 0] + vals[best, 1]) / clutter
+    return phase.LatticePeaks(a, b, strength)
+
+
+def _reduce(a: np.ndarray, b: np.ndarray):
+    """The shortest basis (Lagrange reduction) of the lattice of ``a`` and ``b``."""
+    a, b = np.array(a, float), np.array(b, float)
+    for _ in range(16):
+        if a @ a > b @ b:
+            a, b = b, a
+        mu = round(float(a @ b) / float(a @ a))
+        if mu == 0:
+            break
+        b = b - mu * a
+    return a, b
+
+
+# -- the fit -------------------------------------------------------------------------
+def _samples(lb: Lobe, cu: float, cv: float) -> dict:
+    """The coarse samples of a lobe the plane fit uses (every other one on large lobes,
+    as :func:`phasepose.phase.fit_phase_planes` takes them)."""
+    if min(lb.field.shape) >= 2 * phase.MIN_FIT_SIDE:
+        lb = replace(lb, field=lb.field[::2, ::2], u_grid=lb.u_grid[::2], v_grid=lb.v_grid[::2])
+    mv, mu = lb.field.shape
+    z = lb.with_carrier()
+    mag = np.abs(z).ravel()
+    h, w = lb.shape
+    return dict(du=np.tile(lb.u_grid - cu, mv), dv=np.repeat(lb.v_grid - cv, mu),
+                angle=np.angle(z).ravel(), mag=mag, mag2=mag * mag, sigma_f=lb.sigma_f,
+                cell=(w / mu) * (h / mv))
+
+
+def dechirped_samples(image: np.ndarray, model: ProjectivePhase, sigma_f: float) -> dict:
+    """Samples of one lattice phase taken along a fitted model (a band-pass that follows it).
+
+    The prepared image is demodulated by the model's phase at every pixel,
+    ``z = image exp(-i Phi)``, low-passed by the lobe's Gaussian (the same
+    ``sigma_f``, so the same noise and the same rejection of the code's
+    comb at ``f0 / 3``) and read on a grid of about ``sigma_x`` pixels:
+    the angle of the result is the model's residual, so the sample's phase
+    is ``Phi + angle(z)``.  Unlike the fixed band-pass of
+    :func:`phasepose.phase.lobe`, it keeps its full amplitude wherever the
+    model is right, however the lattice frequency varies over the field.
+    The dot transfer is not divided out: the code's missing dots bias the
+    phase by about 1e-3 pixel, far below what a pose from a tilt needs.
+    """
+    import scipy.fft as sfft
+
+    h, w = image.shape
+    cu, cv = (w - 1) / 2.0, (h - 1) / 2.0
+    phi = model((np.arange(w) - cu)[None, :], (np.arange(h) - cv)[:, None])
+    # In float32 (a phase of a few hundred rad to 2e-5 rad): twice as fast.
+    phi32 = phi.astype(np.float32)
+    z = np.empty(phi.shape, np.complex64)
+    z.real = image * np.cos(phi32)
+    z.imag = image * -np.sin(phi32)
+    spec = sfft.fft2(z, workers=1)
+    # The Gaussian low-pass cut at 3.5 sigma, inverse-transformed at the
+    # box's own size, as phase.lobe does with its carrier at 0.
+    hu = int(math.ceil(3.5 * sigma_f * w))
+    hv = int(math.ceil(3.5 * sigma_f * h))
+    mu = sfft.next_fast_len(2 * hu + 1)
+    mv = sfft.next_fast_len(2 * hv + 1)
+    ku = np.arange(-hu, hu + 1)
+    kv = np.arange(-hv, hv + 1)
+    vals = spec[np.ix_(kv % h, ku % w)].astype(np.complex128)
+    vals *= np.exp(-((kv / h) ** 2) / (2 * sigma_f**2))[:, None]
+    vals *= np.exp(-((ku / w) ** 2) / (2 * sigma_f**2))[None, :]
+    box = np.zeros((mv, mu), dtype=np.complex128)
+    box[np.ix_(kv % mv, ku % mu)] = vals
+    field = sfft.ifft2(box) * (mu * mv / (w * h))
+    gu, gv = np.arange(mu) * (w / mu) - cu, np.arange(mv) * (h / mv) - cv
+    grid_phi = model(gu[None, :], gv[:, None])
+    zz = field.ravel()
+    mag = np.abs(zz)
+    return dict(du=np.tile(gu, mv), dv=np.repeat(gv, mu),
+                angle=(grid_phi + np.angle(field)).ravel(), mag=mag, mag2=mag * mag,
+                sigma_f=sigma_f, cell=(w / mu) * (h / mv))
+
+
+def _model(params, du, dv, i, r2, radial):
+    """Phase of axis ``i`` and its Jacobian rows (n_params, N) at the samples."""
+    a, b, c = params[3 * i:3 * i + 3]
+    g, h = params[6], params[7]
+    k = params[8] if radial else 0.0
+    rho = (du * du + dv * dv) / r2
+    scale = 1.0 + k * rho
+    x, y = du * scale, dv * scale
+    den = 1.0 / (1.0 + g * x + h * y)
+    phi = (a * x + b * y + c) * den
+    jac = np.zeros((params.size, du.size))
+    jac[3 * i] = x * den
+    jac[3 * i + 1] = y * den
+    jac[3 * i + 2] = den
+    jac[6] = -phi * x * den
+    jac[7] = -phi * y * den
+    if radial:
+        jac[8] = ((a - phi * g) * du + (b - phi * h) * dv) * rho * den
+    return phi, jac
+
+
+#: Fractions of the half diagonal within which the first Gauss-Newton
+#: iterations take their samples: a plane fitted over the whole field can be
+#: turns off at its edges under a strong perspective, and the model grows
+#: out from the centre, where it is right, on the right turn of the phase.
+REACH = (0.25, 0.4, 0.55, 0.7, 0.85, 1.0)
+
+
+def fit_projective(lobes, planes, *, perspective: bool = True, iterations: int = 9,
+                   reach=REACH, image=None, passes: int = 1):
+    """Fit the projective phase model to both lobes, from the fitted planes.
+
+    Parameters
+    ----------
+    lobes : pair of Lobe
+        The band-passed lobes (:func:`phasepose.phase.lobe`).
+    planes : pair of PhasePlane
+        The planes fitted to them (:func:`phasepose.phase.fit_phase_planes`),
+        the start; their radial term, if any, is kept as a free parameter.
+    perspective : bool
+        Fit the perspective terms ``g, h`` (a pinhole); False keeps them at 0
+        (a telecentric lens: the model is then the planes', refitted).
+    iterations : int
+        Gauss-Newton iterations; the first ones use the samples within the
+        fractions ``reach`` of the half diagonal only, so that the wrapped
+        residuals far from the centre are taken on the right turn.
+    image : ndarray, optional
+        The prepared image (:func:`phasepose.phase.prepare`).  With it and a
+        perspective, the lobes are then taken again ``passes`` times along
+        the fitted model (:func:`dechirped_samples`) and the model refitted:
+        a band-pass fixed at the centre's frequency loses the edges of a
+        strongly foreshortened field, where the lattice frequency has moved
+        by tens of percent.
+    passes : int
+        Refits on the dechirped samples.
+
+    Returns
+    -------
+    (ProjectivePhase, ProjectivePhase) or None
+        None when the normal equations are singular.
+
+    Notes
+    -----
+    Weights and robustness are those of the plane fit: ``|field|^2`` (the
+    inverse phase-noise variance) times a Tukey biweight of the
+    amplitude-scaled residual (scale by the MAD, re-estimated at each
+    iteration); residuals are wrapped against the current model.  The
+    covariance is the inverse of the weighted normal matrix, each axis's
+    rows scaled by its residual variance and the whole inflated, as for the
+    planes, by the area over which the band-pass correlates the noise.
+    """
+    h, w = lobes[0].shape
+    cu, cv = (w - 1) / 2.0, (h - 1) / 2.0
+    su, sv = w / 2.0, h / 2.0
+    r2 = su * su + sv * sv
+    radial = bool(planes[0].radial)
+    axes = [_samples(lb, cu, cv) for lb in lobes]
+    params = np.array([planes[0].a, planes[0].b, planes[0].c, planes[1].a, planes[1].b,
+                       planes[1].c, 0.0, 0.0] + ([planes[0].radial] if radial else []))
+    free = np.ones(params.size, bool)
+    if not perspective:
+        free[6:8] = False
+    for i, ax in enumerate(axes):
+        ax["robust"] = np.ones(ax["du"].size)
+        ax["radius"] = np.sqrt((ax["du"] ** 2 + ax["dv"] ** 2) / r2)
+        # The phase at the centre from the central samples alone.
+        near = ax["radius"] <= reach[0]
+        lin = params[3 * i] * ax["du"] + params[3 * i + 1] * ax["dv"]
+        z = ax["mag"] * np.exp(1j * (ax["angle"] - lin))
+        if near.any():
+            params[3 * i + 2] = float(np.angle(np.sum(z[near])))
+    params = _gauss_newton(params, axes, free, r2, radial, reach, iterations)
+    if params is None:
+        return None
+    if image is not None and perspective:
+        for _ in range(passes):
+            pair = pair_from_params(params, None, planes)
+            axes = [dechirped_samples(image, pl, lb.sigma_f) for pl, lb in zip(pair, lobes,
+                                                                               strict=True)]
+            for ax in axes:
+                ax["robust"] = np.ones(ax["du"].size)
+                ax["radius"] = np.sqrt((ax["du"] ** 2 + ax["dv"] ** 2) / r2)
+            params = _gauss_newton(params, axes, free, r2, radial, (1.0,), 3)
+            if params is None:
+                return None
+    return _finish(params, axes, free, r2, radial, planes, (h, w))
+
+
+def _gauss_newton(params, axes, free, r2, radial, reach, iterations):
+    """Robust weighted Gauss-Newton iterations over growing reaches (None: singular)."""
+    schedule = list(reach) + [reach[-1]] * max(0, iterations - len(reach))
+    for it, frac in enumerate(schedule):
+        normal = np.zeros((params.size, params.size))
+        rhs = np.zeros(params.size)
+        for i, ax in enumerate(axes):
+            phi, jac = _model(params, ax["du"], ax["dv"], i, r2, radial)
+            res = ax["angle"] - phi
+            res -= 2 * np.pi * np.rint(res / (2 * np.pi))
+            inside = ax["radius"] <= frac
+            if it > 0:
+                scaled = res * ax["mag"]
+                used = (ax["robust"] > 0) & inside
+                scale = 1.4826 * median(np.abs(scaled[used])) if used.any() else 0.0
+                if scale > 0:
+                    xr = scaled / (4.685 * scale)
+                    ax["robust"] = np.where(np.abs(xr) < 1, (1 - xr * xr) ** 2, 0.0)
+            wt = ax["mag2"] * ax["robust"] * inside
+            wj = jac * wt
+            normal += wj @ jac.T
+            rhs += wj @ res
+        step = _solve(normal, rhs, free)
+        if step is None:
+            return None
+        params = params + step
+    return params
+
+
+def _finish(params, axes, free, r2, radial, planes, shape):
+    """The fitted pair at ``params``, with residuals, weights and covariance."""
+    h, w = shape
+    normal = np.zeros((params.size, params.size))
+    rms, amp, used_n = [], [], []
+    for i, ax in enumerate(axes):
+        phi, jac = _model(params, ax["du"], ax["dv"], i, r2, radial)
+        res = ax["angle"] - phi
+        res -= 2 * np.pi * np.rint(res / (2 * np.pi))
+        wt = ax["mag2"] * ax["robust"]
+        total = wt.sum()
+        if not total > 0:
+            return None
+        n_used = int(np.count_nonzero(wt > 1e-12 * wt.max()))
+        wres2 = float(wt @ (res * res))
+        s2 = wres2 / max(n_used - (free.sum() + 1) // 2, 1)
+        sigma_x = 1.0 / (2 * np.pi * ax["sigma_f"])
+        cell = ax["cell"]
+        inflation = max(1.0, 4 * np.pi * sigma_x**2 / cell)
+        normal += (jac * (wt / (s2 * inflation))) @ jac.T
+        rms.append(math.sqrt(wres2 / total))
+        amp.append(float(wt @ ax["mag"]) / total)
+        used_n.append(n_used)
+    cov = np.zeros_like(normal)
+    idx = np.flatnonzero(free)
+    try:
+        cov[np.ix_(idx, idx)] = np.linalg.inv(normal[np.ix_(idx, idx)])
+    except np.linalg.LinAlgError:
+        return None
+    return pair_from_params(params, cov, planes, rms=rms, amplitude=amp, samples=used_n)
+
+
+def _solve(normal, rhs, free):
+    """The Gauss-Newton step for the free parameters (column-scaled), None if singular."""
+    idx = np.flatnonzero(free)
+    nn = normal[np.ix_(idx, idx)]
+    scale = np.sqrt(np.maximum(np.diag(nn), 1e-300))
+    try:
+        sol = np.linalg.solve(nn / np.outer(scale, scale), rhs[idx] / scale) / scale
+    except np.linalg.LinAlgError:
+        return None
+    step = np.zeros(normal.shape[0])
+    step[idx] = sol
+    return step if np.all(np.isfinite(step)) else None
+
+
+# -- the pose ------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Pose3D:
+    """The 6-DoF pose of SPEC section 6 from the projective phases.
+
+    Attributes
+    ----------
+    rvec, tvec : ndarray (3,)
+        Rodrigues vector (rad) and translation (target unit) of the most
+        likely solution; ``tvec[2]`` is NaN for a telecentric camera.
+    rvec_alt, tvec_alt : ndarray (3,)
+        The other solution of the tilt's two-fold ambiguity (the tilt's
+        mirror image about the optical axis).
+    tilt : float
+        Angle (rad) between the optical axis and the target's normal, ``[0, pi/2)``.
+    ambiguous : bool
+        The image cannot tell the two solutions apart: telecentric, or a
+        perspective too weak against its uncertainty (``|z| <`` :data:`AMBIGUITY_Z`)
+        while the two solutions differ by more than 3 standard deviations.
+    z : float
+        The measured perspective terms projected on those the solution
+        predicts, in standard deviations (0 telecentric).
+    chi2 : float
+        Squared Mahalanobis distance of the measured perspective terms from
+        those the solution predicts (2 degrees of freedom; large: the focal
+        length does not fit the image).
+    x, y, theta, pixel_size : float
+        The target point at the principal point, the angle of the target's
+        x axis there and ``1 / sqrt(|det J|)`` (SPEC section 6).
+    cov : ndarray (11, 11)
+        Covariance of ``(rvec, tvec, x, y, theta, pixel_size, tilt)``.
+    """
+
+    rvec: np.ndarray
+    tvec: np.ndarray
+    rvec_alt: np.ndarray
+    tvec_alt: np.ndarray
+    tilt: float
+    ambiguous: bool
+    z: float
+    chi2: float
+    x: float
+    y: float
+    theta: float
+    pixel_size: float
+    cov: np.ndarray
+
+    def _std(self, sl) -> np.ndarray:
+        return np.sqrt(np.maximum(np.diag(self.cov)[sl], 0.0))
+
+    @property
+    def u_rvec(self) -> np.ndarray:
+        """Standard uncertainties of the rvec components (rad)."""
+        return self._std(slice(0, 3))
+
+    @property
+    def u_tvec(self) -> np.ndarray:
+        """Standard uncertainties of the tvec components (target unit; z NaN telecentric)."""
+        return self._std(slice(3, 6))
+
+    @property
+    def u_xy_theta_size(self) -> np.ndarray:
+        """Standard uncertainties of x, y, theta, pixel size."""
+        return self._std(slice(6, 10))
+
+    @property
+    def u_tilt(self) -> float:
+        return float(self._std(slice(10, 11))[0])
+
+
+def _frame_matrix(frame, offsets, period: float) -> np.ndarray:
+    """The affine map (3x3) from the two phases ``(Phi_1, Phi_2, 1)`` to ``(X, Y, 1)``.
+
+    Along target axis ``n`` read by plane ``i``, the line index is
+    ``sign (Phi_i / 2 pi - shift - corner) + 3 offset`` (:class:`phasepose.stages.AxisFrame`).
+    """
+    out = np.zeros((3, 3))
+    out[2, 2] = 1.0
+    for row, (name, ax) in enumerate(frame.axes()):
+        sgn = frame.sign[ax]
+        out[row, ax] = period * sgn / (2 * np.pi)
+        out[row, 2] = period * (3 * offsets[name] - sgn * (frame.shift + frame.corner[ax]))
+    return out
+
+
+def _geometry(params, shape, principal, frame_m):
+    """Pixel-to-target homography ``G``, the point ``(x, y)`` at the principal point,
+    the Jacobian ``J = d(u, v) / d(X, Y)`` there and the measured perspective ``m``."""
+    h, w = shape
+    cu0, cv0 = (w - 1) / 2.0, (h - 1) / 2.0
+    p = params
+    phases = np.array([[p[0], p[1], p[2]], [p[3], p[4], p[5]], [p[6], p[7], 1.0]])
+    shift = np.array([[1.0, 0.0, -cu0], [0.0, 1.0, -cv0], [0.0, 0.0, 1.0]])
+    g = frame_m @ phases @ shift
+    pp = np.array([principal[0], principal[1], 1.0])
+    gw = float(g[2] @ pp)
+    x, y = float(g[0] @ pp) / gw, float(g[1] @ pp) / gw
+    hom = np.linalg.inv(g)
+    hw = float(hom[2] @ np.array([x, y, 1.0]))
+    jac = (hom[:2, :2] - np.outer(pp[:2], hom[2, :2])) / hw
+    return x, y, jac, np.array([g[2, 0], g[2, 1]]) / gw
+
+
+def _rotations(jac):
+    """The two rotations whose 2 x 2 block is ``J / sigma_1(J)``, and ``sigma_1``.
+
+    ``B = U diag(1, c) V^T`` with ``U, V`` rotations and ``c`` signed; the
+    rotations are ``U3 Rx(+- acos c) V3^T``.
+    """
+    u, sv, vt = np.linalg.svd(jac)
+    c = sv[1] / sv[0]
+    if np.linalg.det(u) < 0:
+        u[:, 1] *= -1
+        c = -c
+    if np.linalg.det(vt) < 0:
+        vt[1] *= -1
+        c = -c
+    alpha = math.acos(max(-1.0, min(1.0, c)))
+    u3 = np.eye(3)
+    u3[:2, :2] = u
+    v3t = np.eye(3)
+    v3t[:2, :2] = vt
+    out = []
+    for a in (alpha, -alpha):
+        ca, sa = math.cos(a), math.sin(a)
+        rx = np.array([[1.0, 0.0, 0.0], [0.0, ca, -sa], [0.0, sa, ca]])
+        out.append(u3 @ rx @ v3t)
+    return out, float(sv[0])
+
+
+def _pose_vector(params, shape, principal, frame_m, camera: Camera, branch: int):
+    """``(rvec, tvec, x, y, theta, pixel_size, tilt)`` (11,) of one branch, and the
+    measured and predicted perspective terms."""
+    x, y, jac, m = _geometry(params, shape, principal, frame_m)
+    rots, sigma = _rotations(jac)
+    rot = rots[branch]
+    t = -(rot[:, 0] * x + rot[:, 1] * y)
+    if camera.telecentric:
+        t[2] = math.nan
+        q = np.zeros(2)
+    else:
+        t[2] += camera.focal_px / sigma
+        q = rot[:2, 2] / (camera.focal_px * rot[2, 2])
+    theta = math.atan2(jac[1, 0], jac[0, 0])
+    size = 1.0 / math.sqrt(abs(float(np.linalg.det(jac))))
+    vec = np.concatenate([rvec_from_rotation(rot), t, [x, y, theta, size, tilt_of(rot)]])
+    return vec, m, q, rot
+
+
+def pose_from_phases(pair, frame, offsets: dict, period: float, camera: Camera,
+                     shape) -> Pose3D:
+    """The 6-DoF pose (SPEC section 6) of the fitted projective phases.
+
+    Parameters
+    ----------
+    pair : (ProjectivePhase, ProjectivePhase)
+        The fitted phases (:func:`fit_projective`), with their joint covariance.
+    frame : phasepose.stages.AxisFrame
+        How the phases map to the target axes (the global cell).
+    offsets : dict
+        The code index of group 0 of each axis (``"x"``, ``"y"``): the
+        decoded absolute position.
+    period : float
+        The target's period (unit).
+    camera : Camera
+        The camera (focal length, principal point).
+    shape : (int, int)
+        The image's ``(H, W)``.
+
+    Notes
+    -----
+    The phases give the homography from pixels to the target plane.  At the
+    principal point its Jacobian is ``J = (f / d) R[:2, :2]`` (``1 / s R[:2, :2]``
+    telecentric), and a rotation's 2 x 2 block has 1 for its largest
+    singular value: so ``f / d = sigma_1(J)`` and ``R`` is one of the two
+    completions of ``J / sigma_1(J)`` to a rotation, the tilt and its mirror
+    image about the optical axis.  With a finite focal length the
+    homography's perspective terms ``m`` (its third row, normalised at the
+    principal point) must be ``+- (r13, r23) / (f r33)``: the sign settles
+    the ambiguity when ``m`` projects on it by :data:`AMBIGUITY_Z` standard
+    deviations.  Uncertainties are the fit's covariance propagated through
+    these steps by central differences.
+    """
+    params = np.asarray(pair[0].params, dtype=float)
+    cov = pair[0].params_cov
+    principal = camera.principal_point(shape)
+    frame_m = _frame_matrix(frame, offsets, period)
+    args = (shape, principal, frame_m, camera)
+    vec0, m, q, rot0 = _pose_vector(params, *args, 0)
+    steps = np.sqrt(np.maximum(np.diag(cov), 0.0)) * 1e-2
+    jac = np.zeros((vec0.size, params.size))
+    jac_m = np.zeros((2, params.size))
+    for j in np.flatnonzero(steps > 0):
+        dp = np.zeros(params.size)
+        dp[j] = steps[j]
+        hi, m_hi, _, _ = _pose_vector(params + dp, *args, 0)
+        lo, m_lo, _, _ = _pose_vector(params - dp, *args, 0)
+        jac[:, j] = (hi - lo) / (2 * steps[j])
+        jac_m[:, j] = (m_hi - m_lo) / (2 * steps[j])
+    cov_m = jac_m @ cov @ jac_m.T
+    z, chi2 = 0.0, math.nan
+    if not camera.telecentric and float(q @ q) > 0:
+        try:
+            info = np.linalg.inv(cov_m)
+            z = float(q @ info @ m) / math.sqrt(float(q @ info @ q))
+            sign = 1.0 if z >= 0 else -1.0
+            chi2 = float((m - sign * q) @ info @ (m - sign * q))
+        except np.linalg.LinAlgError:
+            z = 0.0
+    branch = 0 if z >= 0 else 1
+    vec, _, _, rot = _pose_vector(params, *args, branch)
+    alt, _, _, rot_alt = _pose_vector(params, *args, 1 - branch)
+    if branch == 1:  # the derivatives of the other branch: mirror the tilt's components
+        jac = np.zeros_like(jac)
+        for j in np.flatnonzero(steps > 0):
+            dp = np.zeros(params.size)
+            dp[j] = steps[j]
+            hi = _pose_vector(params + dp, *args, 1)[0]
+            lo = _pose_vector(params - dp, *args, 1)[0]
+            jac[:, j] = (hi - lo) / (2 * steps[j])
+    with np.errstate(invalid="ignore"):
+        cov_out = np.nan_to_num(jac, nan=0.0) @ cov @ np.nan_to_num(jac, nan=0.0).T
+    if camera.telecentric:
+        cov_out[5, :] = cov_out[:, 5] = math.nan
+    # The two solutions differ by a rotation of 2 alpha about an in-plane axis;
+    # within three standard deviations of the tilt they are one.
+    apart = math.acos(max(-1.0, min(1.0, (np.trace(rot.T @ rot_alt) - 1) / 2)))
+    u_tilt = math.sqrt(max(cov_out[10, 10], 0.0))
+    distinct = apart > 3 * 2 * u_tilt
+    ambiguous = bool(distinct and abs(z) < AMBIGUITY_Z)
+    return Pose3D(vec[:3], vec[3:6], alt[:3], alt[3:6], float(vec[10]), ambiguous, z, chi2,
+                  float(vec[6]), float(vec[7]), float(vec[8]), float(vec[9]), cov_out)

@@ -262,6 +262,28 @@ class TiltedPose:
         scale = 1.0 / self.pixel_size  # f / (f s), or 1 / s telecentric
         return spec_angles(self.rotation, scale)
 
+    @classmethod
+    def from_rt(cls, rot, tvec, camera: Camera, *, pixel_size: float | None = None):
+        """The pose of a rotation and a translation (``pixel_size`` ``s``: needed
+        telecentric, where ``t`` has no depth).
+
+        ``mirrored`` when the target's normal points away from the camera
+        (``R[2, 2] < 0``); the tilts and angle are the Tait-Bryan angles of
+        ``R = Rx(A) Ry(B) Rz(theta)`` (``R diag(1, -1, -1)`` mirrored).
+        """
+        from scipy.spatial.transform import Rotation
+
+        rot = np.asarray(rot, dtype=float)
+        t = np.asarray(tvec, dtype=float)
+        mirrored = bool(rot[2, 2] < 0)
+        proper = rot * np.array([1.0, -1.0, -1.0])[None, :] if mirrored else rot
+        a, b, theta = Rotation.from_matrix(proper).as_euler("XYZ")
+        x, y = np.linalg.solve(rot[:2, :2], -t[:2])
+        if pixel_size is None:
+            pixel_size = (float(rot[2, :2] @ [x, y]) + t[2]) / camera.focal_px
+        return cls(float(x), float(y), float(theta), float(pixel_size), float(a), float(b),
+                   mirrored)
+
     def to_dict(self, camera: Camera | None = None) -> dict:
         out = {"x": self.x, "y": self.y, "theta": self.theta, "pixel_size": self.pixel_size,
                "tilt_x": self.tilt_x, "tilt_y": self.tilt_y, "mirrored": self.mirrored}

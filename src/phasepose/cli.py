@@ -79,6 +79,11 @@ def _add_detector_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--extra-bits", type=int, default=1, metavar="N",
                    help="decided code bits needed beyond the code depth on each axis, each a "
                    "parity check of the code (default 1)")
+    g.add_argument("--focal-px", type=float, metavar="F",
+                   help="focal length in pixels (inf: telecentric): measure the 6-DoF pose of "
+                   "a tilted target (rvec, tvec, tilt, ambiguous; SPEC section 6, docs/TILT.md)")
+    g.add_argument("--principal", type=float, nargs=2, metavar=("CU", "CV"),
+                   help="principal point, pixels, with --focal-px (default: the image centre)")
 
 
 def _detector(args, target):
@@ -90,7 +95,18 @@ def _detector(args, target):
     return Detector(target, DetectorConfig(
         mirrored=args.mirrored, polarity=args.polarity, profile=args.profile,
         refine=args.refine, phase_model=args.phase_model, bandwidth=args.bandwidth,
-        period_range=tuple(args.period_range), policy=policy))
+        period_range=tuple(args.period_range), policy=policy, camera=_camera(args)))
+
+
+def _camera(args):
+    """The Camera of --focal-px and --principal, or None."""
+    if args.focal_px is None:
+        if args.principal is not None:
+            raise UsageError("--principal needs --focal-px")
+        return None
+    from .camera import Camera
+
+    return Camera(args.focal_px, None if args.principal is None else tuple(args.principal))
 
 
 def _size(text: str) -> tuple[int, int]:

@@ -176,14 +176,15 @@ class Detector:
                                                 codes.offsets)
             return result("; ".join(codes.reasons))
         done["pose"], done["pose_3d"] = stages.estimate_pose_3d(
-            fit, codes.frame, target.period, codes.offsets, self.config.camera, shape)
+            fit, codes.frame, target, codes.offsets, self.config.camera, shape)
         return result(None)
 
     def _result(self, shape, done: dict, reason: str | None, keep_steps: bool) -> Measurement:
         """The measurement of the stages ``done`` reached; valid when ``reason`` is None."""
         fit, sync, codes, pose = (done.get(k) for k in ("phase", "sync", "codes", "pose"))
         out = dict(unit=self.target.unit, mirrored=self.config.mirrored, image_shape=shape,
-                   reason=reason, found=sync is not None, valid=reason is None)
+                   reason=reason, found=sync is not None, valid=reason is None,
+                   camera=self.config.camera)
         diag: dict = {}
         if fit is not None and fit.planes is not None:
             p1, p2 = fit.planes

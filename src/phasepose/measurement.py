@@ -133,6 +133,9 @@ class Measurement:
         Standard uncertainties of the components of rvec (rad) and tvec (unit).
     u_tilt : float or None
         Standard uncertainty of the tilt (rad).
+    camera : phasepose.camera.Camera or None
+        The camera the image was measured with (None: the in-plane pose of
+        SPEC section 2, and no 6-DoF fields); not written.
     """
 
     found: bool
@@ -162,6 +165,7 @@ class Measurement:
     u_rvec: tuple[float, float, float] | None = None
     u_tvec: tuple[float, float, float] | None = None
     u_tilt: float | None = None
+    camera: object = field(default=None, compare=False, repr=False)
 
     def to_dict(self) -> dict:
         """A JSON-ready dict (NaN becomes None; the 6-DoF keys only with a camera)."""
@@ -175,8 +179,8 @@ class Measurement:
                 return [clean(x) for x in v]
             return v
 
-        skip = {"diagnostics", "track_state", "stages"}
-        if self.rvec is None and self.ambiguous is None:
+        skip = {"diagnostics", "track_state", "stages", "camera"}
+        if self.camera is None:
             skip |= set(POSE_3D_FIELDS)
         d = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in skip}
         d["uncertainty"] = asdict(self.uncertainty)

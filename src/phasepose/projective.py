@@ -69,6 +69,7 @@ class ProjectivePhase(PhasePlane):
     axis: int = 0
     params: tuple = ()
     params_cov: np.ndarray | None = None
+    stats: "FitStatistics | None" = None
 
     def _undistort(self, du, dv):
         if not self.radial:
@@ -121,7 +122,91 @@ class ProjectivePhase(PhasePlane):
         return du, dv
 
 
-def pair_from_params(params, cov, planes, *, rms=(0.0, 0.0), amplitude=None, samples=None):
+@dataclass(frozen=True)
+class FitStatistics:
+    """What the covariance of a projective fit is made of, per axis.
+
+    ``normals[i]`` is the axis's weighted normal matrix ``J W J^T`` (weights
+    ``|field|^2`` times the biweight), ``mean_sq[i]`` its weighted mean
+    squared residual (rad^2), ``dof_scale[i]`` the sum of weights over the
+    degrees of freedom and ``inflation[i]`` the noise correlation factor.
+    """
+
+    normals: tuple
+    mean_sq: tuple
+    dof_scale: tuple
+    inflation: tuple
+    free: np.ndarray
+
+    def covariance(self, floor=(0.0, 0.0)) -> np.ndarray | None:
+        """The parameters' covariance, the part ``floor`` (rad^2, per axis) of the mean
+        squared residual that the exact model image shows too taken out.
+
+        The residual of a noise-free image (the code's missing dots, the
+        band-pass's own response to the perspective) repeats from frame to
+        frame: it biases, it does not scatter.  At least
+        :data:`KEPT_RESIDUAL` of the residual is kept, so that a noise-free
+        image still states the size of what the model leaves.
+        """
+        normal = np.zeros_like(self.normals[0])
+        for nn, ms, scale, infl, fl in zip(self.normals, self.mean_sq, self.dof_scale,
+                                           self.inflation, floor, strict=True):
+            noise = max(ms - fl, KEPT_RESIDUAL * ms)
+            normal += nn / max(noise * scale * infl, 1e-300)
+        idx = np.flatnonzero(self.free)
+        cov = np.zeros_like(normal)
+        try:
+            cov[np.ix_(idx, idx)] = np.linalg.inv(normal[np.ix_(idx, idx)])
+        except np.linalg.LinAlgError:
+            return None
+        return cov
+
+
+#: Least fraction of a fit's mean squared residual counted as noise, whatever the
+#: model image explains of it (:meth:`FitStatistics.covariance`).
+KEPT_RESIDUAL = 0.1
+
+
+def with_residual_floor(pair, floor):
+    """The pair with its covariance recomputed without the model's own residual ``floor``."""
+    cov = pair[0].stats.covariance(floor)
+    if cov is None:
+        return pair
+    return tuple(replace(pl, params_cov=cov, cov=np.array(cov[3 * i:3 * i + 3, 3 * i:3 * i + 3]))
+                 for i, pl in enumerate(pair))
+
+
+def model_residual(model_image: np.ndarray, pair, sigma_f) -> tuple[float, float]:
+    """The weighted mean squared residual (rad^2, per axis) of the model fitted to an
+    exact image of the target at the measured pose (a prepared image).
+
+    The fit starts from the measured pair, on samples dechirped along it.
+    """
+    h, w = model_image.shape
+    r2 = (w * w + h * h) / 4.0
+    params = np.asarray(pair[0].params, dtype=float)
+    radial = params.size > 8
+    free = pair[0].stats.free
+    axes = [dechirped_samples(model_image, pl, sf) for pl, sf in zip(pair, sigma_f,
+                                                                     strict=True)]
+    for ax in axes:
+        ax["robust"] = np.ones(ax["du"].size)
+        ax["radius"] = np.sqrt((ax["du"] ** 2 + ax["dv"] ** 2) / r2)
+    fitted = _gauss_newton(params, axes, free, r2, radial, (1.0,), 2)
+    if fitted is None:
+        return (0.0, 0.0)
+    out = []
+    for i, ax in enumerate(axes):
+        phi, _ = _model(fitted, ax["du"], ax["dv"], i, r2, radial)
+        res = ax["angle"] - phi
+        res -= 2 * np.pi * np.rint(res / (2 * np.pi))
+        wt = ax["mag2"] * ax["robust"]
+        out.append(float(wt @ (res * res)) / max(float(wt.sum()), 1e-300))
+    return out[0], out[1]
+
+
+def pair_from_params(params, cov, planes, *, rms=(0.0, 0.0), amplitude=None, samples=None,
+                     stats=None):
     """The two :class:`ProjectivePhase` of a joint parameter vector."""
     p = np.asarray(params, dtype=float)
     k = float(p[8]) if p.size > 8 else 0.0
@@ -134,7 +219,7 @@ def pair_from_params(params, cov, planes, *, rms=(0.0, 0.0), amplitude=None, sam
             float(rms[i]), pl.amplitude if amplitude is None else float(amplitude[i]),
             pl.samples if samples is None else int(samples[i]), radial=k,
             half_size=pl.half_size, g=float(p[6]), h=float(p[7]), axis=i,
-            params=tuple(float(v) for v in p), params_cov=cov))
+            params=tuple(float(v) for v in p), params_cov=cov, stats=stats))
     return out[0], out[1]
 
 
@@ -257,6 +342,27 @@ def _samples(lb: Lobe, cu: float, cv: float) -> dict:
                 cell=(w / mu) * (h / mv))
 
 
+def _central_gradient(lb: Lobe, reach: float) -> tuple[float, float]:
+    """:func:`phasepose.phase.start_gradient` over the samples within ``reach`` of the
+    half diagonal: under a strong perspective the frequency of the whole
+    field's lobe is not that of its centre."""
+    h, w = lb.shape
+    z = lb.field
+    du = lb.u_grid - (w - 1) / 2.0
+    dv = lb.v_grid - (h - 1) / 2.0
+    near = (du[None, :] ** 2 + dv[:, None] ** 2) <= reach**2 * (w * w + h * h) / 4.0
+    mag = np.abs(z) * near
+    su = np.sum(z[:, 1:] * np.conj(z[:, :-1]) * np.sqrt(mag[:, 1:] * mag[:, :-1]))
+    sv = np.sum(z[1:, :] * np.conj(z[:-1, :]) * np.sqrt(mag[1:, :] * mag[:-1, :]))
+    a = 2 * np.pi * lb.ku / w
+    b = 2 * np.pi * lb.kv / h
+    if lb.u_grid.size > 1 and abs(su) > 0:
+        a += float(np.angle(su)) / (lb.u_grid[1] - lb.u_grid[0])
+    if lb.v_grid.size > 1 and abs(sv) > 0:
+        b += float(np.angle(sv)) / (lb.v_grid[1] - lb.v_grid[0])
+    return a, b
+
+
 def dechirped_samples(image: np.ndarray, model: ProjectivePhase, sigma_f: float) -> dict:
     """Samples of one lattice phase taken along a fitted model (a band-pass that follows it).
 
@@ -331,10 +437,12 @@ def _model(params, du, dv, i, r2, radial):
 #: turns off at its edges under a strong perspective, and the model grows
 #: out from the centre, where it is right, on the right turn of the phase.
 REACH = (0.25, 0.4, 0.55, 0.7, 0.85, 1.0)
+#: The reaches of the passes on dechirped samples (:func:`dechirped_samples`).
+DECHIRP_REACH = (0.6, 0.85, 1.0, 1.0)
 
 
 def fit_projective(lobes, planes, *, perspective: bool = True, iterations: int = 9,
-                   reach=REACH, image=None, passes: int = 1):
+                   reach=REACH, image=None):
     """Fit the projective phase model to both lobes, from the fitted planes.
 
     Parameters
@@ -357,9 +465,9 @@ def fit_projective(lobes, planes, *, perspective: bool = True, iterations: int =
         the fitted model (:func:`dechirped_samples`) and the model refitted:
         a band-pass fixed at the centre's frequency loses the edges of a
         strongly foreshortened field, where the lattice frequency has moved
-        by tens of percent.
-    passes : int
-        Refits on the dechirped samples.
+        by tens of percent.  The lobes then serve only the centre (the
+        first two ``reach``), and the dechirped samples the growing reaches
+        of :data:`DECHIRP_REACH`.
 
     Returns
     -------
@@ -390,26 +498,32 @@ def fit_projective(lobes, planes, *, perspective: bool = True, iterations: int =
     for i, ax in enumerate(axes):
         ax["robust"] = np.ones(ax["du"].size)
         ax["radius"] = np.sqrt((ax["du"] ** 2 + ax["dv"] ** 2) / r2)
-        # The phase at the centre from the central samples alone.
+        # The gradient and phase at the centre from the central samples alone.
+        params[3 * i:3 * i + 2] = _central_gradient(lobes[i], reach[0])
         near = ax["radius"] <= reach[0]
         lin = params[3 * i] * ax["du"] + params[3 * i + 1] * ax["dv"]
         z = ax["mag"] * np.exp(1j * (ax["angle"] - lin))
         if near.any():
             params[3 * i + 2] = float(np.angle(np.sum(z[near])))
-    params = _gauss_newton(params, axes, free, r2, radial, reach, iterations)
-    if params is None:
-        return None
-    if image is not None and perspective:
-        for _ in range(passes):
+    dechirp = image is not None and perspective
+    if dechirp:
+        # The lobes only near the centre, where their band-pass fits the
+        # lattice; then samples dechirped along the model, over growing reaches.
+        params = _gauss_newton(params, axes, free, r2, radial, reach[:2], 4)
+        for frac in DECHIRP_REACH:
+            if params is None:
+                return None
             pair = pair_from_params(params, None, planes)
-            axes = [dechirped_samples(image, pl, lb.sigma_f) for pl, lb in zip(pair, lobes,
-                                                                               strict=True)]
+            axes = [dechirped_samples(image, pl, lb.sigma_f)
+                    for pl, lb in zip(pair, lobes, strict=True)]
             for ax in axes:
                 ax["robust"] = np.ones(ax["du"].size)
                 ax["radius"] = np.sqrt((ax["du"] ** 2 + ax["dv"] ** 2) / r2)
-            params = _gauss_newton(params, axes, free, r2, radial, (1.0,), 3)
-            if params is None:
-                return None
+            params = _gauss_newton(params, axes, free, r2, radial, (frac,), 2)
+    else:
+        params = _gauss_newton(params, axes, free, r2, radial, reach, iterations)
+    if params is None:
+        return None
     return _finish(params, axes, free, r2, radial, planes, (h, w))
 
 
@@ -445,8 +559,8 @@ def _gauss_newton(params, axes, free, r2, radial, reach, iterations):
 def _finish(params, axes, free, r2, radial, planes, shape):
     """The fitted pair at ``params``, with residuals, weights and covariance."""
     h, w = shape
-    normal = np.zeros((params.size, params.size))
     rms, amp, used_n = [], [], []
+    normals, mean_sq, dof_scale, inflations = [], [], [], []
     for i, ax in enumerate(axes):
         phi, jac = _model(params, ax["du"], ax["dv"], i, r2, radial)
         res = ax["angle"] - phi
@@ -457,21 +571,21 @@ def _finish(params, axes, free, r2, radial, planes, shape):
             return None
         n_used = int(np.count_nonzero(wt > 1e-12 * wt.max()))
         wres2 = float(wt @ (res * res))
-        s2 = wres2 / max(n_used - (free.sum() + 1) // 2, 1)
         sigma_x = 1.0 / (2 * np.pi * ax["sigma_f"])
-        cell = ax["cell"]
-        inflation = max(1.0, 4 * np.pi * sigma_x**2 / cell)
-        normal += (jac * (wt / (s2 * inflation))) @ jac.T
+        normals.append((jac * wt) @ jac.T)
+        mean_sq.append(wres2 / total)
+        dof_scale.append(total / max(n_used - (free.sum() + 1) // 2, 1))
+        inflations.append(max(1.0, 4 * np.pi * sigma_x**2 / ax["cell"]))
         rms.append(math.sqrt(wres2 / total))
         amp.append(float(wt @ ax["mag"]) / total)
         used_n.append(n_used)
-    cov = np.zeros_like(normal)
-    idx = np.flatnonzero(free)
-    try:
-        cov[np.ix_(idx, idx)] = np.linalg.inv(normal[np.ix_(idx, idx)])
-    except np.linalg.LinAlgError:
+    stats = FitStatistics(tuple(normals), tuple(mean_sq), tuple(dof_scale), tuple(inflations),
+                          free)
+    cov = stats.covariance()
+    if cov is None:
         return None
-    return pair_from_params(params, cov, planes, rms=rms, amplitude=amp, samples=used_n)
+    return pair_from_params(params, cov, planes, rms=rms, amplitude=amp, samples=used_n,
+                            stats=stats)
 
 
 def _solve(normal, rhs, free):
@@ -519,6 +633,10 @@ class Pose3D:
         x axis there and ``1 / sqrt(|det J|)`` (SPEC section 6).
     cov : ndarray (11, 11)
         Covariance of ``(rvec, tvec, x, y, theta, pixel_size, tilt)``.
+    rotation : ndarray (3, 3)
+        ``R`` of ``rvec``.
+    scale : float
+        ``sigma_1(J)``: ``f / d``, or ``1 / s`` telecentric (pixels per unit).
     """
 
     rvec: np.ndarray
@@ -534,6 +652,8 @@ class Pose3D:
     theta: float
     pixel_size: float
     cov: np.ndarray
+    rotation: np.ndarray
+    scale: float
 
     def _std(self, sl) -> np.ndarray:
         return np.sqrt(np.maximum(np.diag(self.cov)[sl], 0.0))
@@ -718,5 +838,7 @@ def pose_from_phases(pair, frame, offsets: dict, period: float, camera: Camera,
     u_tilt = math.sqrt(max(cov_out[10, 10], 0.0))
     distinct = apart > 3 * 2 * u_tilt
     ambiguous = bool(distinct and abs(z) < AMBIGUITY_Z)
+    scale = _rotations(_geometry(params, shape, principal, frame_m)[2])[1]
     return Pose3D(vec[:3], vec[3:6], alt[:3], alt[3:6], float(vec[10]), ambiguous, z, chi2,
-                  float(vec[6]), float(vec[7]), float(vec[8]), float(vec[9]), cov_out)
+                  float(vec[6]), float(vec[7]), float(vec[8]), float(vec[9]), cov_out, rot,
+                  scale)

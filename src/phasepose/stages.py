@@ -544,14 +544,38 @@ def projective_check(fit: PhaseFit, policy: IntegrityPolicy) -> str | None:
     return None
 
 
-def estimate_pose_3d(fit: PhaseFit, frame: AxisFrame, period: float, offsets: dict, camera,
+def estimate_pose_3d(fit: PhaseFit, frame: AxisFrame, target: Target, offsets: dict, camera,
                      shape) -> tuple[PoseEstimate, projective.Pose3D]:
     """The 6-DoF pose (SPEC section 6) and the pose of the measurement at the principal point.
 
     ``x, y`` are the target point at the principal point, ``theta`` the
     angle of the target's x axis there and ``pixel_size`` ``1 / sqrt(|det J|)``.
+
+    The uncertainties are those of the noise: the fit's residual less the
+    residual that the same fit leaves on the exact image of the target at
+    the measured pose (:func:`phasepose.model.coverage`,
+    :meth:`phasepose.projective.FitStatistics.covariance`), which repeats
+    from frame to frame.  Without that, a residual of the model of a few
+    hundredths of a radian overstated the scatter of rvec and tvec 15 to 30
+    times at 0.5 % noise (``docs/TILT.md``).
     """
+    from .camera import TiltedPose
+    from .model import coverage
+
+    period = target.period
     p3 = projective.pose_from_phases(fit.planes, frame, offsets, period, camera, shape)
+    try:
+        at = TiltedPose.from_rt(p3.rotation, p3.tvec, camera, pixel_size=1.0 / p3.scale)
+        model = coverage(target, at, shape, camera).astype(np.float32)
+    except ValueError:  # a pose that cannot be rendered (horizon in view): keep the fit's
+        model = None
+    if model is not None:
+        if frame.polarity < 0:
+            model = 1.0 - model
+        floor = projective.model_residual(phase.prepare(model)[0], fit.planes,
+                                          [lb.sigma_f for lb in fit.lobes])
+        pair = projective.with_residual_floor(fit.planes, floor)
+        p3 = projective.pose_from_phases(pair, frame, offsets, period, camera, shape)
     ux, uy, ut, us = (float(v) for v in p3.u_xy_theta_size)
     fine = (p3.x % (3 * period), p3.y % (3 * period))
     pose = PoseEstimate(p3.x, p3.y, wrap_angle(p3.theta), p3.pixel_size, fine,

@@ -90,7 +90,21 @@ def measurement_row(file: str, frame: int, time_s: float | None, m) -> dict:
         row["margin_" + axis] = None if c is None else _num(c.margin)
     row["tracked"] = bool(m.tracked)
     row["reason"] = None if m.reason is None else _one_line(m.reason)
+    if getattr(m, "camera", None) is not None:  # the 6-DoF keys of SPEC section 6
+        row.update(_pose_3d_keys(m))
     return row
+
+
+def _pose_3d_keys(m) -> dict:
+    """``rvec``, ``tvec`` (z None telecentric), ``tilt``, ``ambiguous``, ``rvec_alt`` and
+    their uncertainties; None where the measurement has none (not valid)."""
+    def vec(v):
+        return None if v is None else [_num(x) for x in v]
+
+    return {"rvec": vec(m.rvec), "tvec": vec(m.tvec), "tilt": _num(m.tilt),
+            "ambiguous": None if m.ambiguous is None else bool(m.ambiguous),
+            "rvec_alt": vec(m.rvec_alt), "tvec_alt": vec(m.tvec_alt),
+            "u_rvec": vec(m.u_rvec), "u_tvec": vec(m.u_tvec), "u_tilt": _num(m.u_tilt)}
 
 
 def fault_row(file: str, frame: int, time_s: float | None, reason: str, unit: str) -> dict:

@@ -1,0 +1,218 @@
+"""Benchmark of the 6-DoF pose of tilted targets (issue 13, SPEC section 6).
+
+Random tilted views through a pinhole, rendered exactly (phasepose.model.coverage over
+the projected dots) and measured back with the camera given:
+
+* pinhole views: focal length 1500 to 5000 px, tilt 10 to 40 degrees about a random
+  axis, any in-plane rotation, both handednesses, 512 x 512 and 640 x 480 images,
+  about 10 px per period at the principal point; noise-free, then with a 0.5 px
+  Gaussian blur and a read noise of 0.5 % of the dot contrast (12-bit camera);
+* telecentric views of the same tilts;
+* the stated uncertainties of rvec and tvec against their scatter over noisy frames
+  of one tilted pose.
+
+    python benchmarks/tilt.py [--poses 200] [--frames 50] [--jobs 2] [--json OUT]
+
+Prints a markdown summary (docs/TILT.md holds the figures of a run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from multiprocessing import Pool
+
+import numpy as np
+
+from phasepose import Detector, Target
+from phasepose.camera import Camera, TiltedPose, rotation_from_rvec
+from phasepose.simulator import Degradations, render
+
+TARGET = Target(bits=8, period=9.0)
+PIXEL = 0.9  # 10 px per period at the principal point
+SHAPES = ((512, 512), (480, 640))
+#: Read noise (fraction of the dot contrast) of the noisy views, and of the
+#: uncertainty test's frames.
+NOISE = 0.005
+UNCERTAINTY_NOISE = (0.005, 0.02, 0.1)
+
+
+def tilts_for(tilt: float, azimuth: float) -> tuple[float, float]:
+    """``(A, B)`` of ``Rx(A) Ry(B)`` whose normal is tilted by ``tilt`` towards ``azimuth``."""
+    b = math.asin(math.sin(tilt) * math.cos(azimuth))
+    a = math.acos(min(1.0, math.cos(tilt) / math.cos(b))) * (1 if math.sin(azimuth) >= 0 else -1)
+    return a, b
+
+
+def random_views(n: int, seed: int) -> list[dict]:
+    rng = np.random.default_rng(seed)
+    views = []
+    for i in range(n):
+        tilt = math.radians(rng.uniform(10.0, 40.0))
+        a, b = tilts_for(tilt, rng.uniform(0, 2 * math.pi))
+        views.append(dict(index=i, focal=float(rng.uniform(1500.0, 5000.0)),
+                          x=float(rng.uniform(1500.0, 5500.0)),
+                          y=float(rng.uniform(1500.0, 5500.0)),
+                          theta=float(rng.uniform(-math.pi, math.pi)), a=a, b=b,
+                          mirrored=bool(rng.integers(2)), shape=SHAPES[i % 2],
+                          seed=int(rng.integers(2**31))))
+    return views
+
+
+def rotation_error(rvec, rot) -> float:
+    rel = rotation_from_rvec(rvec) @ rot.T
+    return math.acos(max(-1.0, min(1.0, (np.trace(rel) - 1) / 2)))
+
+
+def measure_view(job) -> dict:
+    view, telecentric, noisy = job
+    cam = Camera(math.inf if telecentric else view["focal"])
+    pose = TiltedPose(view["x"], view["y"], view["theta"], PIXEL, view["a"], view["b"],
+                      view["mirrored"])
+    image = render(TARGET, pose, view["shape"], degraded(NOISE) if noisy else None,
+                   seed=view["seed"], camera=cam)
+    t0 = time.perf_counter()
+    m = Detector(TARGET, mirrored=view["mirrored"], camera=cam).measure(image)
+    out = dict(index=view["index"], shape=list(view["shape"]), focal=view["focal"],
+               tilt=pose.tilt, valid=m.valid, reason=m.reason,
+               seconds=time.perf_counter() - t0)
+    if not m.valid:
+        return out
+    rot = pose.rotation
+    t_true = pose.translation(cam)
+    err = rotation_error(m.rvec, rot)
+    err_alt = rotation_error(m.rvec_alt, rot)
+    right_alt = err_alt < err
+    t_meas = np.array(m.tvec_alt if right_alt else m.tvec)
+    keep = np.isfinite(t_true)
+    out.update(ambiguous=m.ambiguous, rot_err=err, rot_err_alt=err_alt,
+               rot_err_best=min(err, err_alt),
+               t_rel=float(np.linalg.norm((t_meas - t_true)[keep]) / np.linalg.norm(t_true[keep])),
+               xy_err_periods=max(abs(m.x - pose.x), abs(m.y - pose.y)) / TARGET.period,
+               tilt_err=m.tilt - pose.tilt, z=m.diagnostics.get("perspective_z"))
+    return out
+
+
+def uncertainty_frames(frames: int, seed: int) -> list[dict]:
+    a, b = tilts_for(math.radians(25.0), 0.7)
+    base = dict(focal=2500.0, x=3210.0, y=2875.0, theta=0.4, a=a, b=b, mirrored=False,
+                shape=(512, 512))
+    return [dict(base, index=i, seed=seed + i) for i in range(frames)]
+
+
+def degraded(noise: float) -> Degradations:
+    """The 0.5 px blur and a read noise of ``noise`` times the dot contrast (12 bits)."""
+    return Degradations(blur_sigma=0.5, black=200.0, white=3800.0, bit_depth=12,
+                        read_noise=noise * 3600.0)
+
+
+def measure_frame(job) -> dict:
+    view, noise = job
+    cam = Camera(view["focal"])
+    pose = TiltedPose(view["x"], view["y"], view["theta"], PIXEL, view["a"], view["b"])
+    image = render(TARGET, pose, view["shape"], degraded(noise), seed=view["seed"], camera=cam)
+    m = Detector(TARGET, camera=cam).measure(image)
+    if not m.valid:
+        return dict(valid=False, reason=m.reason)
+    return dict(valid=True, rvec=list(m.rvec), tvec=list(m.tvec), u_rvec=list(m.u_rvec),
+                u_tvec=list(m.u_tvec), ambiguous=m.ambiguous,
+                rot_err=rotation_error(m.rvec, pose.rotation))
+
+
+def uncertainty_summary(frames: list[dict], noise: float) -> dict:
+    """Stated uncertainties (RMS over the frames) against the scatter, per component."""
+    ok = [f for f in frames if f["valid"]]
+    unc = dict(noise=noise, frames=len(frames), valid=len(ok))
+    if len(ok) >= 2:
+        for key in ("rvec", "tvec"):
+            scatter = np.std([f[key] for f in ok], axis=0, ddof=1)
+            stated = np.sqrt(np.mean(np.square([f["u_" + key] for f in ok]), axis=0))
+            unc[key + "_scatter"] = scatter.tolist()
+            unc[key + "_stated"] = stated.tolist()
+            unc[key + "_ratio"] = (stated / scatter).tolist()
+        unc["ambiguous"] = sum(f["ambiguous"] for f in ok)
+        unc["max_rot_err"] = max(f["rot_err"] for f in ok)
+    return unc
+
+
+def summarise(name: str, rows: list[dict], *, telecentric: bool = False) -> dict:
+    valid = [r for r in rows if r["valid"]]
+    s = dict(name=name, views=len(rows), valid=len(valid))
+    if not valid:
+        return s
+    amb = [r for r in valid if r["ambiguous"]]
+    unamb = [r for r in valid if not r["ambiguous"]]
+    s.update(ambiguous=len(amb),
+             # Wrong: the other solution is the right one, and this one is off.
+             wrong_unambiguous=sum(1 for r in unamb if r["rot_err"] > r["rot_err_alt"]
+                                   and r["rot_err"] > 1e-2),
+             max_rot_err=max(r["rot_err_best"] for r in valid),
+             max_rot_err_unambiguous=max((r["rot_err"] for r in unamb), default=None),
+             max_xy_err_periods=max(r["xy_err_periods"] for r in valid),
+             max_tilt_err=max(abs(r["tilt_err"]) for r in valid),
+             median_seconds=float(np.median([r["seconds"] for r in rows])))
+    if not telecentric:
+        s["max_t_rel"] = max(r["t_rel"] for r in valid)
+    s["failures"] = [dict(index=r["index"], reason=r["reason"]) for r in rows if not r["valid"]]
+    return s
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--poses", type=int, default=200, help="random pinhole views (default 200)")
+    p.add_argument("--frames", type=int, default=50, help="noisy frames of the uncertainty test")
+    p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--seed", type=int, default=13)
+    p.add_argument("--json", help="write every row and the summaries here")
+    args = p.parse_args(argv)
+    if args.poses < 1 or args.frames < 2 or args.jobs < 1:
+        p.error("--poses >= 1, --frames >= 2 and --jobs >= 1 are needed")
+    views = random_views(args.poses, args.seed)
+    results, summaries = {}, []
+    with Pool(args.jobs) as pool:
+        for name, tele, noisy in (("pinhole, noise-free", False, False),
+                                  ("pinhole, 0.5 % noise and 0.5 px blur", False, True),
+                                  ("telecentric, noise-free", True, False)):
+            rows = pool.map(measure_view, [(v, tele, noisy) for v in views], chunksize=4)
+            results[name] = rows
+            summaries.append(summarise(name, rows, telecentric=tele))
+            print(json.dumps(summaries[-1]), file=sys.stderr)
+        uncs = []
+        for noise in UNCERTAINTY_NOISE:
+            jobs = [(v, noise) for v in uncertainty_frames(args.frames, args.seed + 1000)]
+            uncs.append(uncertainty_summary(pool.map(measure_frame, jobs), noise))
+    print("| views | valid | ambiguous | wrong unambiguous | max rotation error (rad) | "
+          "max translation error (of distance) | max (x, y) error (period) | "
+          "max tilt error (rad) | median time (s) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for s in summaries:
+        t_rel = s.get("max_t_rel")
+        print(f"| {s['name']}: {s['views']} | {s['valid']} | {s.get('ambiguous', '-')} | "
+              f"{s.get('wrong_unambiguous', '-')} | {s.get('max_rot_err', math.nan):.2e} | "
+              + ("-" if t_rel is None else f"{100 * t_rel:.4f} %")
+              + f" | {s.get('max_xy_err_periods', math.nan):.2e} | "
+              f"{s.get('max_tilt_err', math.nan):.2e} | {s.get('median_seconds', math.nan):.2f} |")
+    print()
+    print("| read noise (of contrast) | valid frames | rvec: stated / scatter | "
+          "tvec: stated / scatter | rvec scatter (rad) | tvec scatter (unit) |")
+    print("|---|---|---|---|---|---|")
+    for unc in uncs:
+        if "rvec_ratio" not in unc:
+            continue
+        print(f"| {100 * unc['noise']:g} % | {unc['valid']} of {unc['frames']} | "
+              + ", ".join(f"{r:.2f}" for r in unc["rvec_ratio"]) + " | "
+              + ", ".join(f"{r:.2f}" for r in unc["tvec_ratio"]) + " | "
+              + ", ".join(f"{v:.1e}" for v in unc["rvec_scatter"]) + " | "
+              + ", ".join(f"{v:.1e}" for v in unc["tvec_scatter"]) + " |")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(dict(summaries=summaries, uncertainty=uncs, rows=results), fh, indent=1)
+    failed = any(s["valid"] < s["views"] for s in summaries)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -160,6 +160,34 @@ def summarise(name: str, rows: list[dict], *, telecentric: bool = False) -> dict
     return s
 
 
+def plot(results: dict, path: str) -> None:
+    """Rotation error and the perspective's z against the tilt, per condition."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    for (name, rows), marker in zip(results.items(), "o^s", strict=False):
+        ok = [r for r in rows if r["valid"]]
+        deg = [math.degrees(r["tilt"]) for r in ok]
+        ax1.semilogy(deg, [max(r["rot_err_best"], 1e-7) for r in ok], marker, ms=3, label=name,
+                     alpha=0.7)
+        if not name.startswith("telecentric"):
+            ax2.semilogy(deg, [max(abs(r["z"]), 1e-2) for r in ok], marker, ms=3, label=name,
+                         alpha=0.7)
+    ax1.axhline(1e-3, color="k", lw=0.8, ls="--")
+    ax1.set(xlabel="tilt (deg)", ylabel="rotation error (rad)",
+            title="rotation error (the right solution)")
+    ax2.axhline(5.0, color="k", lw=0.8, ls="--")
+    ax2.set(xlabel="tilt (deg)", ylabel="|z| (standard deviations)",
+            title="perspective's evidence for the tilt's sign")
+    ax1.legend(fontsize=7)
+    ax2.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--poses", type=int, default=200, help="random pinhole views (default 200)")
@@ -167,6 +195,7 @@ def main(argv=None) -> int:
     p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--seed", type=int, default=13)
     p.add_argument("--json", help="write every row and the summaries here")
+    p.add_argument("--plot", help="draw the errors against the tilt here (PNG)")
     args = p.parse_args(argv)
     if args.poses < 1 or args.frames < 2 or args.jobs < 1:
         p.error("--poses >= 1, --frames >= 2 and --jobs >= 1 are needed")
@@ -210,6 +239,8 @@ def main(argv=None) -> int:
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(dict(summaries=summaries, uncertainty=uncs, rows=results), fh, indent=1)
+    if args.plot:
+        plot(results, args.plot)
     failed = any(s["valid"] < s["views"] for s in summaries)
     return 1 if failed else 0
 

@@ -139,3 +139,140 @@ def test_render_command_writes_the_6dof_truth(tmp_path, capsys):
                      "-o", str(tmp_path / "b.png")])
         err = capsys.readouterr().err
         assert code == 2 and err.count("\n") == 1 and "focal length" in err
+
+
+# -- the projective phase model ----------------------------------------------------
+def _pair(g=2e-4, h=-1e-4, k=0.01):
+    from phasepose.projective import ProjectivePhase
+
+    kw = dict(cov=np.eye(3), rms=0.0, amplitude=1.0, samples=1, radial=k,
+              half_size=(160.0, 128.0), g=g, h=h)
+    return (ProjectivePhase(0.6, 0.1, 0.3, axis=0, **kw),
+            ProjectivePhase(-0.12, 0.55, -1.1, axis=1, **kw))
+
+
+def test_projective_model_without_perspective_is_the_plane():
+    from phasepose.phase import PhasePlane
+
+    p1, _ = _pair(0.0, 0.0)
+    plane = PhasePlane(0.6, 0.1, 0.3, np.eye(3), 0.0, 1.0, 1, radial=0.01,
+                       half_size=(160.0, 128.0))
+    du, dv = np.meshgrid(np.linspace(-160, 160, 7), np.linspace(-128, 128, 5))
+    np.testing.assert_allclose(p1(du, dv), plane(du, dv), rtol=0, atol=1e-12)
+
+
+def test_projective_inverse_solves_both_phases():
+    p1, p2 = _pair()
+    t1, t2 = np.meshgrid(np.linspace(-12, 14, 9), np.linspace(-9, 11, 8))
+    du, dv = p1.solve_pair(p2, t1, t2)
+    assert np.abs(du).max() > 50
+    np.testing.assert_allclose(p1(du, dv), 2 * np.pi * t1, atol=1e-6)
+    np.testing.assert_allclose(p2(du, dv), 2 * np.pi * t2, atol=1e-6)
+
+
+# -- measured back -------------------------------------------------------------------
+SMALL = Target(bits=6, period=9.0)
+SHAPE = (256, 288)
+
+
+def _rotation_error(rvec, rot) -> float:
+    rel = rotation_from_rvec(rvec) @ rot.T
+    return math.acos(max(-1.0, min(1.0, (np.trace(rel) - 1) / 2)))
+
+
+@pytest.mark.parametrize("focal, a, b, mirrored", [(1500.0, 0.45, -0.25, False),
+                                                   (3000.0, -0.2, 0.5, True)])
+def test_tilted_pinhole_view_measured_back(focal, a, b, mirrored):
+    from phasepose import Detector
+
+    cam = Camera(focal)
+    pose = TiltedPose(800.0, 700.0, 0.6, 0.9, a, b, mirrored)
+    m = Detector(SMALL, mirrored=mirrored, camera=cam).measure(render(SMALL, pose, SHAPE,
+                                                                      camera=cam))
+    assert m.valid, m.reason
+    assert not m.ambiguous  # strong perspective: the tilt's sign is read
+    assert _rotation_error(m.rvec, pose.rotation) < 1e-3
+    assert _rotation_error(m.rvec_alt, pose.rotation) > 0.3
+    t = pose.translation(cam)
+    assert np.linalg.norm(np.array(m.tvec) - t) < 1e-3 * np.linalg.norm(t)
+    assert max(abs(m.x - 800.0), abs(m.y - 700.0)) < 0.05 * SMALL.period
+    assert abs(m.tilt - pose.tilt) < 1e-3
+    theta, size = pose.spec_pose(cam)
+    assert abs(m.theta - theta) < 1e-4 and abs(m.pixel_size / size - 1) < 1e-4
+    assert all(u > 0 for u in m.u_rvec + m.u_tvec)
+    d = m.to_dict()
+    assert d["tvec"][2] == pytest.approx(t[2], rel=1e-3) and d["ambiguous"] is False
+
+
+def test_telecentric_view_gives_the_tilt_and_both_solutions():
+    from phasepose import Detector
+
+    cam = Camera(math.inf)
+    pose = TiltedPose(800.0, 700.0, -2.2, 0.9, 0.3, 0.35)
+    m = Detector(SMALL, camera=cam).measure(render(SMALL, pose, SHAPE, camera=cam))
+    assert m.valid, m.reason
+    assert m.ambiguous
+    assert abs(m.tilt - pose.tilt) < 3e-3
+    errors = sorted(_rotation_error(r, pose.rotation) for r in (m.rvec, m.rvec_alt))
+    assert errors[0] < 1e-3 < 0.3 < errors[1]
+    assert math.isnan(m.tvec[2]) and m.to_dict()["tvec"][2] is None
+
+
+def test_fronto_parallel_view_with_a_camera_is_the_planar_pose():
+    from phasepose import Detector
+
+    pose = Pose(800.0, 700.0, 0.6, 0.9)
+    image = render(SMALL, pose, SHAPE)
+    plain = Detector(SMALL).measure(image)
+    assert plain.valid and plain.rvec is None
+    assert not set(plain.to_dict()) & {"rvec", "tvec", "tilt", "ambiguous", "rvec_alt"}
+    m = Detector(SMALL, camera=Camera(2000.0)).measure(image)
+    assert m.valid, m.reason
+    assert m.tilt < 3e-3 and not m.ambiguous  # the two solutions are one
+    assert _rotation_error(m.rvec, np.array([[math.cos(0.6), -math.sin(0.6), 0],
+                                             [math.sin(0.6), math.cos(0.6), 0],
+                                             [0, 0, 1.0]])) < 3e-3
+    assert abs(m.x - plain.x) < 0.01 and abs(m.y - plain.y) < 0.01
+    assert abs(m.theta - plain.theta) < 1e-4
+
+
+def test_camera_config_round_trip_and_rejection():
+    from phasepose import Detector
+    from phasepose.config import DetectorConfig
+
+    cfg = DetectorConfig(camera=Camera(2500.0, (100.0, 90.0)))
+    assert DetectorConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    tele = DetectorConfig(camera=Camera())
+    assert DetectorConfig.from_dict(json.loads(json.dumps(tele.to_dict()))) == tele
+    assert DetectorConfig().to_dict()["camera"] is None
+    with pytest.raises(ValueError, match="camera must be"):
+        DetectorConfig(camera=2500.0)
+    with pytest.raises(ValueError, match="unknown camera key"):
+        DetectorConfig.from_dict({"camera": {"focal": 2500.0}})
+    with pytest.raises(ValueError, match="focal length"):
+        Detector(SMALL, camera=Camera(-1.0))
+
+
+def test_measure_command_with_a_focal_length(tmp_path, capsys):
+    cam = Camera(2000.0)
+    pose = TiltedPose(800.0, 700.0, 0.6, 0.9, 0.35, -0.3)
+    from phasepose.io import write_image
+
+    image = render(SMALL, pose, SHAPE, camera=cam)
+    path = tmp_path / "tilted.png"
+    write_image(path, np.rint(image * 65535).astype(np.uint16), bit_depth=16)
+    code = main(["measure", str(path), "--bits", "6", "--period", "9", "--focal-px", "2000",
+                 "--json", "--jobs", "1"])
+    row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert code == 0 and row["valid"]
+    assert _rotation_error(row["rvec"], pose.rotation) < 1e-3
+    for key in ("tvec", "tilt", "ambiguous", "rvec_alt", "u_rvec", "u_tvec"):
+        assert row[key] is not None
+    code = main(["measure", str(path), "--bits", "6", "--period", "9", "--json", "--jobs", "1"])
+    row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert "rvec" not in row
+    for bad in (["--focal-px", "0"], ["--focal-px", "nan"], ["--focal-px", "-5"],
+                ["--principal", "1", "2"]):
+        code = main(["measure", str(path), "--bits", "6", "--period", "9", *bad])
+        err = capsys.readouterr().err
+        assert code == 2 and err.count("\n") == 1, (bad, err)

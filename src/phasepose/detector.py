@@ -134,7 +134,7 @@ class Detector:
             return result("no lattice found in the image")
         done["phase"] = fit = stages.fit_phase(lattice, self._filters, cfg.phase_model)
         if cam is not None:
-            done["phase"] = fit = stages.fit_projective(img, fit, cam)
+            done["phase"] = fit = stages.fit_projective(img, lattice, fit, self._filters, cam)
         check = stages.lattice_check if cam is None else stages.projective_check
         if why := check(fit, policy):
             return result(why)

@@ -342,7 +342,7 @@ def _samples(lb: Lobe, cu: float, cv: float) -> dict:
                 cell=(w / mu) * (h / mv))
 
 
-def _central_gradient(lb: Lobe, reach: float) -> tuple[float, float]:
+def central_gradient(lb: Lobe, reach: float = 0.25) -> tuple[float, float]:
     """:func:`phasepose.phase.start_gradient` over the samples within ``reach`` of the
     half diagonal: under a strong perspective the frequency of the whole
     field's lobe is not that of its centre."""
@@ -499,7 +499,7 @@ def fit_projective(lobes, planes, *, perspective: bool = True, iterations: int =
         ax["robust"] = np.ones(ax["du"].size)
         ax["radius"] = np.sqrt((ax["du"] ** 2 + ax["dv"] ** 2) / r2)
         # The gradient and phase at the centre from the central samples alone.
-        params[3 * i:3 * i + 2] = _central_gradient(lobes[i], reach[0])
+        params[3 * i:3 * i + 2] = central_gradient(lobes[i], reach[0])
         near = ax["radius"] <= reach[0]
         lin = params[3 * i] * ax["du"] + params[3 * i + 1] * ax["dv"]
         z = ax["mag"] * np.exp(1j * (ax["angle"] - lin))
@@ -509,7 +509,15 @@ def fit_projective(lobes, planes, *, perspective: bool = True, iterations: int =
     if dechirp:
         # The lobes only near the centre, where their band-pass fits the
         # lattice; then samples dechirped along the model, over growing reaches.
-        params = _gauss_newton(params, axes, free, r2, radial, reach[:2], 4)
+        # The radial term starts at 0 and is left free only over the whole
+        # field: the planes' own (fitted to a perspective they cannot follow)
+        # and a term fitted near the centre, where it is weak, both sent the
+        # growth astray.
+        growing = free.copy()
+        if radial:
+            params[8] = 0.0
+            growing[8] = False
+        params = _gauss_newton(params, axes, growing, r2, radial, reach[:2], 4)
         for frac in DECHIRP_REACH:
             if params is None:
                 return None
@@ -519,7 +527,8 @@ def fit_projective(lobes, planes, *, perspective: bool = True, iterations: int =
             for ax in axes:
                 ax["robust"] = np.ones(ax["du"].size)
                 ax["radius"] = np.sqrt((ax["du"] ** 2 + ax["dv"] ** 2) / r2)
-            params = _gauss_newton(params, axes, free, r2, radial, (frac,), 2)
+            params = _gauss_newton(params, axes, free if frac >= 1.0 else growing, r2, radial,
+                                   (frac,), 2)
     else:
         params = _gauss_newton(params, axes, free, r2, radial, reach, iterations)
     if params is None:
@@ -757,6 +766,79 @@ def _pose_vector(params, shape, principal, frame_m, camera: Camera, branch: int)
     return vec, m, q, rot
 
 
+def _predicted_params(pose6, shape, principal, frame_inv, focal: float) -> np.ndarray:
+    """The phase homography's 8 parameters ``(a1, b1, c1, a2, b2, c2, g, h)`` that the
+    pose ``(rvec, t)`` predicts through a pinhole of focal length ``focal``."""
+    from .camera import rotation_from_rvec
+
+    h, w = shape
+    rot = rotation_from_rvec(pose6[:3])
+    cu, cv = principal
+    k = np.array([[focal, 0.0, cu], [0.0, focal, cv], [0.0, 0.0, 1.0]])
+    hom = k @ np.column_stack([rot[:, 0], rot[:, 1], pose6[3:6]])
+    back = np.array([[1.0, 0.0, (w - 1) / 2.0], [0.0, 1.0, (h - 1) / 2.0], [0.0, 0.0, 1.0]])
+    ph = frame_inv @ np.linalg.inv(hom) @ back
+    ph = ph / ph[2, 2]
+    return np.array([ph[0, 0], ph[0, 1], ph[0, 2], ph[1, 0], ph[1, 1], ph[1, 2], ph[2, 0],
+                     ph[2, 1]])
+
+
+def _pose_jacobian(fun, x: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    """Central-difference Jacobian of ``fun`` at ``x``."""
+    cols = []
+    for j in range(x.size):
+        dx = np.zeros(x.size)
+        dx[j] = steps[j]
+        cols.append((fun(x + dx) - fun(x - dx)) / (2 * steps[j]))
+    return np.column_stack(cols)
+
+
+def _fit_pose(measured, cov8, start, predict, iterations: int = 8):
+    """Weighted Gauss-Newton of the pose ``(rvec, t)`` to the measured phase homography.
+
+    Returns ``(pose6, chi2, cov6, predicted)``: the minimum of
+    ``(measured - predict(pose))^T cov8^-1 (measured - predict(pose))``
+    from ``start``, its value, the pose's covariance and the prediction.
+    """
+    # Whitening by the eigen-decomposition of the covariance (its scales span
+    # many decades: gradients in rad / pixel, phases in rad, perspective in 1 / pixel).
+    vals, vecs = np.linalg.eigh(cov8)
+    keep = vals > vals.max() * 1e-18
+    white = (vecs[:, keep] / np.sqrt(vals[keep])).T
+    x = np.array(start, dtype=float)
+    scale = np.maximum(np.abs(x), 1.0) * 1e-7
+    for _ in range(iterations):
+        pred = predict(x)
+        jac = white @ _pose_jacobian(predict, x, scale)
+        res = white @ (measured - pred)
+        step, *_ = np.linalg.lstsq(jac, res, rcond=None)
+        x = x + step
+        if np.all(np.abs(step) <= 1e-12 * np.maximum(np.abs(x), 1.0)):
+            break
+    pred = predict(x)
+    res = white @ (measured - pred)
+    jac = white @ _pose_jacobian(predict, x, scale)
+    try:
+        cov6 = np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        cov6 = np.full((6, 6), math.nan)
+    return x, float(res @ res), cov6, pred, white
+
+
+def _derived(pose6, focal: float) -> np.ndarray:
+    """``(rvec, t, x, y, theta, pixel_size, tilt)`` (11,) of a pinhole pose ``(rvec, t)``."""
+    from .camera import rotation_from_rvec
+
+    rot = rotation_from_rvec(pose6[:3])
+    t = pose6[3:6]
+    x, y = np.linalg.solve(rot[:2, :2], -t[:2])
+    depth = float(rot[2, :2] @ [x, y]) + t[2]
+    jac = (focal / depth) * rot[:2, :2]
+    return np.concatenate([pose6, [x, y, math.atan2(jac[1, 0], jac[0, 0]),
+                                   1.0 / math.sqrt(abs(float(np.linalg.det(jac)))),
+                                   tilt_of(rot)]])
+
+
 def pose_from_phases(pair, frame, offsets: dict, period: float, camera: Camera,
                      shape) -> Pose3D:
     """The 6-DoF pose (SPEC section 6) of the fitted projective phases.
@@ -784,61 +866,90 @@ def pose_from_phases(pair, frame, offsets: dict, period: float, camera: Camera,
     telecentric), and a rotation's 2 x 2 block has 1 for its largest
     singular value: so ``f / d = sigma_1(J)`` and ``R`` is one of the two
     completions of ``J / sigma_1(J)`` to a rotation, the tilt and its mirror
-    image about the optical axis.  With a finite focal length the
-    homography's perspective terms ``m`` (its third row, normalised at the
-    principal point) must be ``+- (r13, r23) / (f r33)``: the sign settles
-    the ambiguity when ``m`` projects on it by :data:`AMBIGUITY_Z` standard
-    deviations.  Uncertainties are the fit's covariance propagated through
-    these steps by central differences.
+    image about the optical axis.  Telecentric, that is all the image says:
+    both are given, ``ambiguous``.  With a finite focal length each is the
+    start of a weighted Gauss-Newton fit of ``(R, t)`` to all eight
+    parameters of the phase homography (its perspective terms, ``+- (r13,
+    r23) / (f r33)`` at the principal point, carry the sign of the tilt,
+    and, at small tilts, more of its size than the foreshortening does).
+    The better fit is the solution; the difference of the two fits'
+    chi-squares over twice their Mahalanobis distance is how far the
+    measurement lies towards it from midway, in standard deviations: the
+    solution is unambiguous from :data:`AMBIGUITY_Z`.  Uncertainties come
+    from the fit's covariance.
     """
     params = np.asarray(pair[0].params, dtype=float)
     cov = pair[0].params_cov
     principal = camera.principal_point(shape)
     frame_m = _frame_matrix(frame, offsets, period)
     args = (shape, principal, frame_m, camera)
-    vec0, m, q, rot0 = _pose_vector(params, *args, 0)
+    vec0, _, _, _ = _pose_vector(params, *args, 0)
+    alt0, _, _, _ = _pose_vector(params, *args, 1)
+    scale = _rotations(_geometry(params, shape, principal, frame_m)[2])[1]
+    if camera.telecentric:
+        return _telecentric_pose(params, cov, args, vec0, alt0, scale)
+    f = camera.focal_px
+    frame_inv = np.linalg.inv(frame_m)
+
+    def predict(x):
+        return _predicted_params(x, shape, principal, frame_inv, f)
+
+    measured, cov8 = params[:8], cov[:8, :8]
+    fits = [_fit_pose(measured, cov8, v[:6], predict) for v in (vec0, alt0)]
+    fits.sort(key=lambda r: r[1])
+    (best, chi2, cov6, pred, white), (other, chi2_alt, _, pred_alt, _) = fits
+    vec = _derived(best, f)
+    jac = _pose_jacobian(lambda x: _derived(x, f), best, np.maximum(np.abs(best), 1.0) * 1e-7)
+    cov_out = jac @ cov6 @ jac.T
+    rot = rotation_from_rvec_(vec[:3])
+    u_rot = math.sqrt(max(float(np.trace(cov_out[:3, :3])), 0.0))
+
+    def apart(rv):
+        rel = rot.T @ rotation_from_rvec_(rv[:3])
+        return math.acos(max(-1.0, min(1.0, (np.trace(rel) - 1) / 2)))
+
+    sols, _ = _rotations(_geometry(params, shape, principal, frame_m)[2])
+    near = [apart(rvec_from_rotation(r)) for r in sols]
+    if apart(other) <= max(3 * u_rot, 0.5 * max(near)):
+        # Both starts fell into one minimum (or the mirror's fit slid most of
+        # the way to it): the mirror solution is not a minimum.  It is reported
+        # as the mirror image of this one's tilt, unrefined.
+        mirror = (alt0 if near[0] <= near[1] else vec0)[:6]
+        other, pred_alt = mirror, predict(mirror)
+        res_alt = white @ (measured - pred_alt)
+        chi2_alt = float(res_alt @ res_alt)
+    dist = float(np.linalg.norm(white @ (pred - pred_alt)))
+    z = (chi2_alt - chi2) / (2 * dist) if dist > 0 else 0.0
+    alt = _derived(other, f)
+    ambiguous = bool(apart(other) > 3 * u_rot and z < AMBIGUITY_Z)
+    return Pose3D(vec[:3], vec[3:6], alt[:3], alt[3:6], float(vec[10]), ambiguous, float(z),
+                  chi2, float(vec[6]), float(vec[7]), float(vec[8]), float(vec[9]), cov_out,
+                  rot, scale)
+
+
+def rotation_from_rvec_(rvec):
+    from .camera import rotation_from_rvec
+
+    return rotation_from_rvec(rvec)
+
+
+def _telecentric_pose(params, cov, args, vec, alt, scale) -> Pose3D:
+    """The pose of a telecentric view: the two completions of ``J``, ambiguous."""
     steps = np.sqrt(np.maximum(np.diag(cov), 0.0)) * 1e-2
-    jac = np.zeros((vec0.size, params.size))
-    jac_m = np.zeros((2, params.size))
+    jac = np.zeros((vec.size, params.size))
     for j in np.flatnonzero(steps > 0):
         dp = np.zeros(params.size)
         dp[j] = steps[j]
-        hi, m_hi, _, _ = _pose_vector(params + dp, *args, 0)
-        lo, m_lo, _, _ = _pose_vector(params - dp, *args, 0)
+        hi = _pose_vector(params + dp, *args, 0)[0]
+        lo = _pose_vector(params - dp, *args, 0)[0]
         jac[:, j] = (hi - lo) / (2 * steps[j])
-        jac_m[:, j] = (m_hi - m_lo) / (2 * steps[j])
-    cov_m = jac_m @ cov @ jac_m.T
-    z, chi2 = 0.0, math.nan
-    if not camera.telecentric and float(q @ q) > 0:
-        try:
-            info = np.linalg.inv(cov_m)
-            z = float(q @ info @ m) / math.sqrt(float(q @ info @ q))
-            sign = 1.0 if z >= 0 else -1.0
-            chi2 = float((m - sign * q) @ info @ (m - sign * q))
-        except np.linalg.LinAlgError:
-            z = 0.0
-    branch = 0 if z >= 0 else 1
-    vec, _, _, rot = _pose_vector(params, *args, branch)
-    alt, _, _, rot_alt = _pose_vector(params, *args, 1 - branch)
-    if branch == 1:  # the derivatives of the other branch: mirror the tilt's components
-        jac = np.zeros_like(jac)
-        for j in np.flatnonzero(steps > 0):
-            dp = np.zeros(params.size)
-            dp[j] = steps[j]
-            hi = _pose_vector(params + dp, *args, 1)[0]
-            lo = _pose_vector(params - dp, *args, 1)[0]
-            jac[:, j] = (hi - lo) / (2 * steps[j])
-    with np.errstate(invalid="ignore"):
-        cov_out = np.nan_to_num(jac, nan=0.0) @ cov @ np.nan_to_num(jac, nan=0.0).T
-    if camera.telecentric:
-        cov_out[5, :] = cov_out[:, 5] = math.nan
-    # The two solutions differ by a rotation of 2 alpha about an in-plane axis;
-    # within three standard deviations of the tilt they are one.
+    jac = np.nan_to_num(jac, nan=0.0)
+    cov_out = jac @ cov @ jac.T
+    cov_out[5, :] = cov_out[:, 5] = math.nan
+    rot = rotation_from_rvec_(vec[:3])
+    rot_alt = rotation_from_rvec_(alt[:3])
     apart = math.acos(max(-1.0, min(1.0, (np.trace(rot.T @ rot_alt) - 1) / 2)))
-    u_tilt = math.sqrt(max(cov_out[10, 10], 0.0))
-    distinct = apart > 3 * 2 * u_tilt
-    ambiguous = bool(distinct and abs(z) < AMBIGUITY_Z)
-    scale = _rotations(_geometry(params, shape, principal, frame_m)[2])[1]
-    return Pose3D(vec[:3], vec[3:6], alt[:3], alt[3:6], float(vec[10]), ambiguous, z, chi2,
-                  float(vec[6]), float(vec[7]), float(vec[8]), float(vec[9]), cov_out, rot,
-                  scale)
+    u_rot = math.sqrt(max(float(np.trace(cov_out[:3, :3])), 0.0))
+    return Pose3D(vec[:3], vec[3:6], alt[:3], alt[3:6], float(vec[10]), bool(apart > 3 * u_rot),
+                  0.0, math.nan, float(vec[6]), float(vec[7]), float(vec[8]), float(vec[9]),
+                  cov_out, rot, scale)

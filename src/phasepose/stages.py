@@ -52,6 +52,13 @@ __all__ = ["Lattice", "LobeFilters", "PhaseFit", "Synchronisation", "AxisFrame",
 #: is kept rather than moved by that much.
 MAX_BIAS_CORRECTION = 0.05
 
+#: Largest weighted RMS (rad) of the projective phase model's residual
+#: (:func:`projective_check`), below :attr:`IntegrityPolicy.max_fit_rms`: a
+#: projective fit that went astray under a strong perspective left 0.5 to
+#: 0.6 rad and still decoded, 0.03 rad off in rotation; the fits of the
+#: tilt benchmark's views leave 0.01 to 0.05 (``docs/TILT.md``).
+MAX_PROJECTIVE_RMS = 0.35
+
 # Fraction of a dot's contrast under which the profile step counts a drawn dot
 # as hidden (occlusion, dust), and how far (cells) around a hidden dot the
 # dots are left out as likely cut by the same object's edge: with a margin of
@@ -516,18 +523,35 @@ def find_tilted_lattice(image: np.ndarray, period_range: tuple[float, float], *,
                    projective.find_tilted_peaks(spec, image.shape, min_period=lo, max_period=hi))
 
 
-def fit_projective(image: np.ndarray, fit: PhaseFit, camera) -> PhaseFit:
+def fit_projective(image: np.ndarray, lattice: Lattice, fit: PhaseFit, filters: LobeFilters,
+                   camera) -> PhaseFit:
     """The projective phase model, fitted from the planes (:mod:`phasepose.projective`).
 
     A telecentric camera sees no perspective: the model is then the planes
     refitted with their joint covariance.  ``planes`` is None when the fit failed.
+
+    Under a strong perspective the lattice frequency varies over the field
+    by tens of percent, and the lobes that :func:`fit_phase` filtered at the
+    field's mean frequency miss the centre's by up to a filter width, where
+    the code's comb leaks into them (their central phase gradient was 4 %
+    off on a 640 x 480 view at f = 1600 px, 33 degrees): so each lobe is
+    filtered again, twice, at the frequency of its centre.
     """
     if fit.planes is None:
         return fit
-    pair = projective.fit_projective(fit.lobes, fit.planes,
+    lobes = fit.lobes
+    if not camera.telecentric:
+        lobes = list(lobes)
+        for i, lb in enumerate(lobes):
+            for _ in range(2):
+                f = np.array(projective.central_gradient(lb)) / (2 * np.pi)
+                lb = filters.lobe(lattice.spectrum, lattice.shape, f)
+            lobes[i] = lb
+        lobes = tuple(lobes)
+    pair = projective.fit_projective(lobes, fit.planes,
                                      perspective=not camera.telecentric,
                                      image=phase.prepare(image)[0])
-    return PhaseFit(fit.lobes, pair)
+    return PhaseFit(lobes, pair)
 
 
 def projective_check(fit: PhaseFit, policy: IntegrityPolicy) -> str | None:
@@ -538,9 +562,10 @@ def projective_check(fit: PhaseFit, policy: IntegrityPolicy) -> str | None:
     """
     if fit.planes is None:
         return "no lattice found in the image"
-    if not fit.fit_rms <= policy.max_fit_rms:
+    limit = min(policy.max_fit_rms, MAX_PROJECTIVE_RMS)
+    if not fit.fit_rms <= limit:
         return (f"the projective phase model does not fit the lobes (residual "
-                f"{fit.fit_rms:.2f} rad RMS, at most {policy.max_fit_rms:g})")
+                f"{fit.fit_rms:.2f} rad RMS, at most {limit:g})")
     return None
 
 

@@ -244,7 +244,7 @@ def test_camera_config_round_trip_and_rejection():
     assert DetectorConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
     tele = DetectorConfig(camera=Camera())
     assert DetectorConfig.from_dict(json.loads(json.dumps(tele.to_dict()))) == tele
-    assert DetectorConfig().to_dict()["camera"] is None
+    assert "camera" not in DetectorConfig().to_dict()  # as before there was one
     with pytest.raises(ValueError, match="camera must be"):
         DetectorConfig(camera=2500.0)
     with pytest.raises(ValueError, match="unknown camera key"):

@@ -188,10 +188,18 @@ class DetectorConfig:
 
     def to_dict(self) -> dict:
         """The configuration as plain JSON-ready data (the policy as a nested dict,
-        the camera as ``{"focal_px", "principal"}``, a telecentric focal length as None)."""
+        the camera, when there is one, as ``{"focal_px", "principal"}``, a
+        telecentric focal length as None).
+
+        Without a camera the dict has no ``camera`` key: the settings that
+        campaigns recorded before there was one still compare equal.
+        """
         out = asdict(self)
         out["period_range"] = list(self.period_range)
-        out["camera"] = None if self.camera is None else self.camera.to_dict()
+        if self.camera is None:
+            del out["camera"]
+        else:
+            out["camera"] = self.camera.to_dict()
         return out
 
     @classmethod

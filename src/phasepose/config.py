@@ -71,6 +71,21 @@ class IntegrityPolicy:
         light: a contrast of 6 grey levels), and the distortion of the real
         image of ``../shared/data`` 0.33 with the plane model.  Without this
         check such a fit once gave a valid position 0.3 pixel off.
+
+    Raises
+    ------
+    ValueError
+        For a threshold out of its range, naming it.
+
+    Examples
+    --------
+    >>> from phasepose import IntegrityPolicy
+    >>> IntegrityPolicy(min_margin=15.0).min_margin
+    15.0
+    >>> IntegrityPolicy(min_extra_bits=-1)
+    Traceback (most recent call last):
+    ...
+    ValueError: min_extra_bits must be a whole number from 0 to 64, got -1
     """
 
     min_margin: float = 12.0
@@ -144,6 +159,20 @@ class DetectorConfig:
         searched and fitted as a projective image of the target plane
         (:mod:`phasepose.projective`), and the profile and bias refinements,
         which model a fronto-parallel image, are not applied.
+
+    Raises
+    ------
+    ValueError
+        For an option out of its range, naming it.
+
+    Examples
+    --------
+    >>> from phasepose import DetectorConfig, IntegrityPolicy
+    >>> cfg = DetectorConfig(refine=False, policy=IntegrityPolicy(min_margin=15.0))
+    >>> cfg.to_dict()["policy"]["min_margin"]
+    15.0
+    >>> DetectorConfig.from_dict(cfg.to_dict()) == cfg
+    True
     """
 
     mirrored: bool = False

@@ -47,17 +47,19 @@ def tilts_for(tilt: float, azimuth: float) -> tuple[float, float]:
     return a, b
 
 
-def random_views(n: int, seed: int) -> list[dict]:
+def random_views(n: int, seed: int, *, focal=(1500.0, 5000.0), tilt=(10.0, 40.0),
+                 shapes=SHAPES) -> list[dict]:
+    """``n`` random views: focal length (px) and tilt (deg) uniform in their ranges."""
     rng = np.random.default_rng(seed)
     views = []
     for i in range(n):
-        tilt = math.radians(rng.uniform(10.0, 40.0))
-        a, b = tilts_for(tilt, rng.uniform(0, 2 * math.pi))
-        views.append(dict(index=i, focal=float(rng.uniform(1500.0, 5000.0)),
+        angle = math.radians(rng.uniform(*tilt))
+        a, b = tilts_for(angle, rng.uniform(0, 2 * math.pi))
+        views.append(dict(index=i, focal=float(rng.uniform(*focal)),
                           x=float(rng.uniform(1500.0, 5500.0)),
                           y=float(rng.uniform(1500.0, 5500.0)),
                           theta=float(rng.uniform(-math.pi, math.pi)), a=a, b=b,
-                          mirrored=bool(rng.integers(2)), shape=SHAPES[i % 2],
+                          mirrored=bool(rng.integers(2)), shape=shapes[i % len(shapes)],
                           seed=int(rng.integers(2**31))))
     return views
 
@@ -68,11 +70,11 @@ def rotation_error(rvec, rot) -> float:
 
 
 def measure_view(job) -> dict:
-    view, telecentric, noisy = job
+    view, telecentric, noise = job
     cam = Camera(math.inf if telecentric else view["focal"])
     pose = TiltedPose(view["x"], view["y"], view["theta"], PIXEL, view["a"], view["b"],
                       view["mirrored"])
-    image = render(TARGET, pose, view["shape"], degraded(NOISE) if noisy else None,
+    image = render(TARGET, pose, view["shape"], degraded(noise) if noise else None,
                    seed=view["seed"], camera=cam)
     t0 = time.perf_counter()
     m = Detector(TARGET, mirrored=view["mirrored"], camera=cam).measure(image)
@@ -196,19 +198,30 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=13)
     p.add_argument("--json", help="write every row and the summaries here")
     p.add_argument("--plot", help="draw the errors against the tilt here (PNG)")
+    p.add_argument("--weak", type=int, default=0, metavar="N",
+                   help="also N views of weak perspective, where the tilt's sign is in doubt")
     args = p.parse_args(argv)
     if args.poses < 1 or args.frames < 2 or args.jobs < 1:
         p.error("--poses >= 1, --frames >= 2 and --jobs >= 1 are needed")
     views = random_views(args.poses, args.seed)
     results, summaries = {}, []
     with Pool(args.jobs) as pool:
-        for name, tele, noisy in (("pinhole, noise-free", False, False),
-                                  ("pinhole, 0.5 % noise and 0.5 px blur", False, True),
-                                  ("telecentric, noise-free", True, False)):
-            rows = pool.map(measure_view, [(v, tele, noisy) for v in views], chunksize=4)
+        for name, tele, noise in (("pinhole, noise-free", False, 0.0),
+                                  ("pinhole, 0.5 % noise and 0.5 px blur", False, NOISE),
+                                  ("telecentric, noise-free", True, 0.0)):
+            rows = pool.map(measure_view, [(v, tele, noise) for v in views], chunksize=4)
             results[name] = rows
             summaries.append(summarise(name, rows, telecentric=tele))
             print(json.dumps(summaries[-1]), file=sys.stderr)
+        weak = []
+        if args.weak:
+            # Weak perspectives: where the ambiguity must be flagged, never decided wrong.
+            wviews = random_views(args.weak, args.seed + 2000, focal=(20000.0, 200000.0),
+                                  tilt=(3.0, 15.0), shapes=((320, 320),))
+            weak = pool.map(measure_view, [(v, False, 0.1) for v in wviews], chunksize=4)
+            results["weak perspective, 10 % noise"] = weak
+            summaries.append(summarise("weak perspective (f 20 000 to 200 000 px, tilt 3 to "
+                                       "15 deg, 320 x 320), 10 % noise", weak))
         uncs = []
         for noise in UNCERTAINTY_NOISE:
             jobs = [(v, noise) for v in uncertainty_frames(args.frames, args.seed + 1000)]
@@ -239,8 +252,19 @@ def main(argv=None) -> int:
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(dict(summaries=summaries, uncertainty=uncs, rows=results), fh, indent=1)
+    if weak:
+        print()
+        print("Weak perspective: |z| against the right solution (views right / views):")
+        print()
+        print("| abs(z) | views | right |")
+        print("|---|---|---|")
+        ok = [r for r in weak if r["valid"]]
+        for lo, hi in ((0, 1), (1, 2), (2, 3), (3, 5), (5, 8), (8, math.inf)):
+            sel = [r for r in ok if lo <= abs(r["z"]) < hi]
+            right = sum(r["rot_err"] < r["rot_err_alt"] for r in sel)
+            print(f"| {lo} to {hi} | {len(sel)} | {right} |")
     if args.plot:
-        plot(results, args.plot)
+        plot({k: v for k, v in results.items() if not k.startswith("weak")}, args.plot)
     failed = any(s["valid"] < s["views"] for s in summaries)
     return 1 if failed else 0
 

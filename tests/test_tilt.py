@@ -276,3 +276,46 @@ def test_measure_command_with_a_focal_length(tmp_path, capsys):
         code = main(["measure", str(path), "--bits", "6", "--period", "9", *bad])
         err = capsys.readouterr().err
         assert code == 2 and err.count("\n") == 1, (bad, err)
+
+
+@pytest.mark.parametrize("mirrored", [False, True])
+def test_pose_from_rotation_and_translation_round_trip(mirrored):
+    cam = Camera(2500.0)
+    pose = TiltedPose(812.0, -33.0, 2.5, 0.7, -0.4, 0.3, mirrored)
+    back = TiltedPose.from_rt(pose.rotation, pose.translation(cam), cam)
+    for name in ("x", "y", "theta", "pixel_size", "tilt_x", "tilt_y"):
+        assert getattr(back, name) == pytest.approx(getattr(pose, name), abs=1e-9)
+    assert back.mirrored == mirrored
+    tele = TiltedPose.from_rt(pose.rotation, pose.translation(Camera()), Camera(),
+                              pixel_size=0.7)
+    assert tele.x == pytest.approx(812.0) and tele.pixel_size == 0.7
+
+
+def test_tilted_peaks_are_the_two_fundamentals():
+    from phasepose import phase
+    from phasepose.projective import find_tilted_peaks
+
+    cam = Camera(2000.0)
+    pose = TiltedPose(3000.0, 2500.0, 0.4, 0.9, 0.6, 0.2)
+    shape = (256, 256)
+    image = render(TARGET, pose, shape, camera=cam)
+    peaks = find_tilted_peaks(phase.spectrum(phase.prepare(image)[0]), shape)
+    # The lattice frequencies at the image centre: the rows of d(X, Y)/d(u, v) / period.
+    c = 127.5
+    x0, y0 = pose.to_target(c, c, shape, cam)
+    xu, yu = pose.to_target(c + 1e-3, c, shape, cam)
+    xv, yv = pose.to_target(c, c + 1e-3, shape, cam)
+    truth = np.array([[xu - x0, xv - x0], [yu - y0, yv - y0]]) / 1e-3 / TARGET.period
+    for f in (peaks.f1, peaks.f2):
+        # Within a few bins: the perspective spreads each peak over the field's frequencies.
+        assert min(np.linalg.norm(f - s * t) for t in truth for s in (1, -1)) < 4 / 256
+    cross = peaks.f1[0] * peaks.f2[1] - peaks.f1[1] * peaks.f2[0]
+    assert abs(cross) > 0.5 * np.linalg.norm(peaks.f1) ** 2  # two axes, not one twice
+
+
+def test_a_camera_with_a_periodic_target_is_refused():
+    from phasepose import Detector
+    from phasepose.periodic import PeriodicTarget
+
+    with pytest.raises(ValueError, match="coded targets only"):
+        Detector(PeriodicTarget(period=9.0), camera=Camera(2000.0))

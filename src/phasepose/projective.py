@@ -28,7 +28,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from . import phase
-from .camera import Camera, rvec_from_rotation, tilt_of
+from .camera import Camera, rotation_from_rvec, rvec_from_rotation, tilt_of
 from .phase import Lobe, PhasePlane, median
 
 __all__ = ["ProjectivePhase", "find_tilted_peaks", "fit_projective", "Pose3D",
@@ -450,19 +450,23 @@ def fit_projective(lobes, planes, *, perspective: bool = True, iterations: int =
     lobes : pair of Lobe
         The band-passed lobes (:func:`phasepose.phase.lobe`).
     planes : pair of PhasePlane
-        The planes fitted to them (:func:`phasepose.phase.fit_phase_planes`),
-        the start; their radial term, if any, is kept as a free parameter.
+        The planes fitted to them (:func:`phasepose.phase.fit_phase_planes`):
+        with a radial term, the model has one too, free.  The start is taken
+        from the lobes' central samples (:func:`central_gradient`).
     perspective : bool
         Fit the perspective terms ``g, h`` (a pinhole); False keeps them at 0
         (a telecentric lens: the model is then the planes', refitted).
     iterations : int
-        Gauss-Newton iterations; the first ones use the samples within the
-        fractions ``reach`` of the half diagonal only, so that the wrapped
-        residuals far from the centre are taken on the right turn.
+        Gauss-Newton iterations on the lobes' samples (without ``image``);
+        the first ones use the samples within the fractions ``reach`` of the
+        half diagonal only, so that the wrapped residuals far from the
+        centre are taken on the right turn.
+    reach : sequence of float
+        Those fractions (:data:`REACH`).
     image : ndarray, optional
         The prepared image (:func:`phasepose.phase.prepare`).  With it and a
-        perspective, the lobes are then taken again ``passes`` times along
-        the fitted model (:func:`dechirped_samples`) and the model refitted:
+        perspective, the samples are then taken along the fitted model
+        (:func:`dechirped_samples`) and the model refitted:
         a band-pass fixed at the centre's frequency loses the edges of a
         strongly foreshortened field, where the lattice frequency has moved
         by tens of percent.  The lobes then serve only the centre (the
@@ -628,15 +632,16 @@ class Pose3D:
         Angle (rad) between the optical axis and the target's normal, ``[0, pi/2)``.
     ambiguous : bool
         The image cannot tell the two solutions apart: telecentric, or a
-        perspective too weak against its uncertainty (``|z| <`` :data:`AMBIGUITY_Z`)
-        while the two solutions differ by more than 3 standard deviations.
+        perspective too weak against its uncertainty (``z <``
+        :data:`AMBIGUITY_Z`), while the two solutions differ by more than 3
+        standard deviations.
     z : float
-        The measured perspective terms projected on those the solution
-        predicts, in standard deviations (0 telecentric).
+        How far the measurement lies from midway between the two solutions'
+        predictions towards this one, in standard deviations (0 telecentric).
     chi2 : float
-        Squared Mahalanobis distance of the measured perspective terms from
-        those the solution predicts (2 degrees of freedom; large: the focal
-        length does not fit the image).
+        The pose fit's chi-square (8 phase homography parameters, 6 pose
+        parameters: 2 degrees of freedom; large when the focal length does
+        not fit the image or the model leaves more than noise); NaN telecentric.
     x, y, theta, pixel_size : float
         The target point at the principal point, the angle of the target's
         x axis there and ``1 / sqrt(|det J|)`` (SPEC section 6).
@@ -769,8 +774,6 @@ def _pose_vector(params, shape, principal, frame_m, camera: Camera, branch: int)
 def _predicted_params(pose6, shape, principal, frame_inv, focal: float) -> np.ndarray:
     """The phase homography's 8 parameters ``(a1, b1, c1, a2, b2, c2, g, h)`` that the
     pose ``(rvec, t)`` predicts through a pinhole of focal length ``focal``."""
-    from .camera import rotation_from_rvec
-
     h, w = shape
     rot = rotation_from_rvec(pose6[:3])
     cu, cv = principal
@@ -827,8 +830,6 @@ def _fit_pose(measured, cov8, start, predict, iterations: int = 8):
 
 def _derived(pose6, focal: float) -> np.ndarray:
     """``(rvec, t, x, y, theta, pixel_size, tilt)`` (11,) of a pinhole pose ``(rvec, t)``."""
-    from .camera import rotation_from_rvec
-
     rot = rotation_from_rvec(pose6[:3])
     t = pose6[3:6]
     x, y = np.linalg.solve(rot[:2, :2], -t[:2])
@@ -901,11 +902,11 @@ def pose_from_phases(pair, frame, offsets: dict, period: float, camera: Camera,
     vec = _derived(best, f)
     jac = _pose_jacobian(lambda x: _derived(x, f), best, np.maximum(np.abs(best), 1.0) * 1e-7)
     cov_out = jac @ cov6 @ jac.T
-    rot = rotation_from_rvec_(vec[:3])
+    rot = rotation_from_rvec(vec[:3])
     u_rot = math.sqrt(max(float(np.trace(cov_out[:3, :3])), 0.0))
 
     def apart(rv):
-        rel = rot.T @ rotation_from_rvec_(rv[:3])
+        rel = rot.T @ rotation_from_rvec(rv[:3])
         return math.acos(max(-1.0, min(1.0, (np.trace(rel) - 1) / 2)))
 
     sols, _ = _rotations(_geometry(params, shape, principal, frame_m)[2])
@@ -927,12 +928,6 @@ def pose_from_phases(pair, frame, offsets: dict, period: float, camera: Camera,
                   rot, scale)
 
 
-def rotation_from_rvec_(rvec):
-    from .camera import rotation_from_rvec
-
-    return rotation_from_rvec(rvec)
-
-
 def _telecentric_pose(params, cov, args, vec, alt, scale) -> Pose3D:
     """The pose of a telecentric view: the two completions of ``J``, ambiguous."""
     steps = np.sqrt(np.maximum(np.diag(cov), 0.0)) * 1e-2
@@ -946,8 +941,8 @@ def _telecentric_pose(params, cov, args, vec, alt, scale) -> Pose3D:
     jac = np.nan_to_num(jac, nan=0.0)
     cov_out = jac @ cov @ jac.T
     cov_out[5, :] = cov_out[:, 5] = math.nan
-    rot = rotation_from_rvec_(vec[:3])
-    rot_alt = rotation_from_rvec_(alt[:3])
+    rot = rotation_from_rvec(vec[:3])
+    rot_alt = rotation_from_rvec(alt[:3])
     apart = math.acos(max(-1.0, min(1.0, (np.trace(rot.T @ rot_alt) - 1) / 2)))
     u_rot = math.sqrt(max(float(np.trace(cov_out[:3, :3])), 0.0))
     return Pose3D(vec[:3], vec[3:6], alt[:3], alt[3:6], float(vec[10]), bool(apart > 3 * u_rot),

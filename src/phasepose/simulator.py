@@ -545,8 +545,10 @@ def render(target: Target, pose: Pose, shape, degradations: Degradations | None 
     >>> bool((render(target, truth, (128, 128), camera, seed=1) == image).all())
     True
     """
+    # Without a camera, the in-plane model's own call (tests stand in for it).
+    exact = coverage if camera is None else (lambda t, p, sh: coverage(t, p, sh, camera))
     if degradations is None:
-        image = coverage(target, pose, shape, camera)
+        image = exact(target, pose, shape)
         if return_masks:
             h, w = image.shape
             return image, RenderMasks(np.zeros((h, w), bool), np.zeros((h, w)), np.ones((h, w)))
@@ -562,7 +564,8 @@ def render(target: Target, pose: Pose, shape, degradations: Degradations | None 
 
     m = _blur_margin(d)
     canvas = (h + 2 * m, w + 2 * m)   # same pose: the canvas centre is the image centre
-    grey = coverage(target, pose, canvas, None if camera is None else camera.shifted(m))
+    grey = coverage(target, pose, canvas) if camera is None \
+        else coverage(target, pose, canvas, camera.shifted(m))
     black, white = d.black, d.white_level
     grey *= white - black
     grey += black

@@ -185,7 +185,7 @@ class Detector:
             return result(why)
         done["codes"] = codes = stages.read_codes(sync, fit, target, cfg.mirrored, policy)
         if cam is not None:
-            return self._measure_3d(img.shape, done, fit, codes, result)
+            return self._measure_3d(img, done, fit, codes, result)
         planes = fit.planes
         if cfg.profile and not codes.reasons:
             planes, done["profile_fit"] = stages.profile_planes(
@@ -206,7 +206,7 @@ class Detector:
                                              tuple(pl.amplitude for pl in fit.planes))
         return result(None)
 
-    def _measure_3d(self, shape, done: dict, fit, codes, result) -> Measurement:
+    def _measure_3d(self, img, done: dict, fit, codes, result) -> Measurement:
         """The end of :meth:`measure` with a camera: the 6-DoF pose (SPEC section 6).
 
         The profile and bias refinements model a fronto-parallel image, so
@@ -218,7 +218,7 @@ class Detector:
                                                 codes.offsets)
             return result("; ".join(codes.reasons))
         done["pose"], done["pose_3d"] = stages.estimate_pose_3d(
-            fit, codes.frame, target, codes.offsets, self.config.camera, shape)
+            img, fit, codes.frame, target, codes.offsets, self.config.camera)
         return result(None)
 
     def _result(self, shape, done: dict, reason: str | None, keep_steps: bool) -> Measurement:

@@ -137,6 +137,37 @@ class FitStatistics:
     dof_scale: tuple
     inflation: tuple
     free: np.ndarray
+    sigma_x: tuple = (1.0, 1.0)
+    normals_sq: tuple = ()
+
+    def noise_covariance(self, noise_var: float) -> np.ndarray | None:
+        """The parameters' covariance for white pixel noise of variance ``noise_var``.
+
+        A sample of a band-passed field ``z`` (Gaussian low-pass of spatial
+        width ``sigma_x``, unit gain) carries a phase noise of variance
+        ``s = noise_var / (8 pi sigma_x^2 |z|^2)``, times the correlation
+        factor of :attr:`inflation` (so that the information is that of the
+        continuous field, ``2 / noise_var`` times the integral of
+        ``|z|^2 J J^T``).  The fit weighs the samples by ``|z|^2`` times the
+        biweight ``b``, so its covariance is the sandwich
+        ``A^-1 (sum_i s_i N2_i) A^-1``, ``A`` the fit's normal matrix and
+        ``N2_i`` that of the weights ``|z|^2 b^2``: the biweight's
+        down-weighting of samples with a large residual costs less precision
+        than the inverse of ``A`` alone says (that overstated the scatter of
+        rvec by about 1.3 to 1.5).
+        """
+        idx = np.flatnonzero(self.free)
+        a = sum(self.normals)[np.ix_(idx, idx)]
+        b = np.zeros_like(a)
+        for nn2, sx, infl in zip(self.normals_sq, self.sigma_x, self.inflation, strict=True):
+            b += nn2[np.ix_(idx, idx)] * (noise_var / (8 * np.pi * sx * sx) * infl)
+        try:
+            a_inv = np.linalg.inv(a)
+        except np.linalg.LinAlgError:
+            return None
+        cov = np.zeros_like(self.normals[0])
+        cov[np.ix_(idx, idx)] = a_inv @ b @ a_inv
+        return cov
 
     def covariance(self, floor=(0.0, 0.0)) -> np.ndarray | None:
         """The parameters' covariance, the part ``floor`` (rad^2, per axis) of the mean
@@ -153,13 +184,86 @@ class FitStatistics:
                                            self.inflation, floor, strict=True):
             noise = max(ms - fl, KEPT_RESIDUAL * ms)
             normal += nn / max(noise * scale * infl, 1e-300)
-        idx = np.flatnonzero(self.free)
-        cov = np.zeros_like(normal)
-        try:
-            cov[np.ix_(idx, idx)] = np.linalg.inv(normal[np.ix_(idx, idx)])
-        except np.linalg.LinAlgError:
-            return None
-        return cov
+        return _inverse_free(normal, self.free)
+
+
+def _inverse_free(normal: np.ndarray, free: np.ndarray) -> np.ndarray | None:
+    """The inverse of the normal matrix over the free parameters (0 elsewhere)."""
+    idx = np.flatnonzero(free)
+    cov = np.zeros_like(normal)
+    try:
+        cov[np.ix_(idx, idx)] = np.linalg.inv(normal[np.ix_(idx, idx)])
+    except np.linalg.LinAlgError:
+        return None
+    return cov
+
+
+#: Gaussian blurs (pixels) tried on the model image by :func:`pixel_noise`,
+#: before a golden-section search between the neighbours of the best.
+NOISE_BLURS = (0.0, 0.4, 0.7, 1.0, 1.5, 2.2, 3.0)
+
+
+def pixel_noise(image: np.ndarray, model: np.ndarray, *, margin: int = 8) -> float | None:
+    """Standard deviation (grey levels) of an image's noise about its model image.
+
+    ``model`` is the exact image of the target at the measured pose
+    (coverage, 0 to 1).  It is blurred by a Gaussian (its exact transfer
+    function, by FFT), scaled and offset to the image by least squares, and
+    the robust spread (1.4826 MAD) of what is left, ``margin`` pixels in
+    from the borders, is the noise.  The blur is the one whose fit leaves
+    the least squares: the best of :data:`NOISE_BLURS`, then a golden-section
+    search to 0.005 pixel (a blur 0.05 pixel off left a spread 26 % above the
+    noise at 0.5 % of the contrast).  A blur that is not Gaussian,
+    illumination or dust leave more than noise: the estimate is then high,
+    the uncertainties conservative.  None when the image is too small.
+    """
+    import scipy.fft as sfft
+
+    h, w = model.shape
+    if min(h, w) <= 2 * margin + 8:
+        return None
+    img = np.asarray(image, dtype=np.float64)[margin:-margin, margin:-margin].ravel()
+    spec = sfft.rfft2(np.asarray(model, dtype=np.float64), workers=1)
+    f2 = sfft.fftfreq(h)[:, None] ** 2 + sfft.rfftfreq(w)[None, :] ** 2
+
+    def residual(sigma: float) -> np.ndarray:
+        m = sfft.irfft2(spec * np.exp(-2 * (np.pi * sigma) ** 2 * f2), s=(h, w), workers=1)
+        m = m[margin:-margin, margin:-margin].ravel()
+        design = np.column_stack([m, np.ones_like(m)])
+        coef, *_ = np.linalg.lstsq(design, img, rcond=None)
+        return img - design @ coef
+
+    def cost(sigma: float) -> float:
+        r = residual(sigma)
+        return float(r @ r)
+
+    costs = [cost(sg) for sg in NOISE_BLURS]
+    k = int(np.argmin(costs))
+    lo = NOISE_BLURS[max(k - 1, 0)]
+    hi = NOISE_BLURS[min(k + 1, len(NOISE_BLURS) - 1)]
+    ratio = (math.sqrt(5) - 1) / 2
+    a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+    ca, cb = cost(a), cost(b)
+    while hi - lo > 0.005:
+        if ca < cb:
+            hi, b, cb = b, a, ca
+            a = hi - ratio * (hi - lo)
+            ca = cost(a)
+        else:
+            lo, a, ca = a, b, cb
+            b = lo + ratio * (hi - lo)
+            cb = cost(b)
+    r = residual(0.5 * (lo + hi))
+    return float(1.4826 * median(np.abs(r - median(r))))
+
+
+def with_noise(pair, noise_var: float):
+    """The pair with the covariance of white pixel noise of variance ``noise_var``."""
+    cov = pair[0].stats.noise_covariance(noise_var)
+    if cov is None:
+        return pair
+    return tuple(replace(pl, params_cov=cov, cov=np.array(cov[3 * i:3 * i + 3, 3 * i:3 * i + 3]))
+                 for i, pl in enumerate(pair))
 
 
 #: Least fraction of a fit's mean squared residual counted as noise, whatever the
@@ -573,7 +677,7 @@ def _finish(params, axes, free, r2, radial, planes, shape):
     """The fitted pair at ``params``, with residuals, weights and covariance."""
     h, w = shape
     rms, amp, used_n = [], [], []
-    normals, mean_sq, dof_scale, inflations = [], [], [], []
+    normals, normals_sq, mean_sq, dof_scale, inflations = [], [], [], [], []
     for i, ax in enumerate(axes):
         phi, jac = _model(params, ax["du"], ax["dv"], i, r2, radial)
         res = ax["angle"] - phi
@@ -586,6 +690,7 @@ def _finish(params, axes, free, r2, radial, planes, shape):
         wres2 = float(wt @ (res * res))
         sigma_x = 1.0 / (2 * np.pi * ax["sigma_f"])
         normals.append((jac * wt) @ jac.T)
+        normals_sq.append((jac * (wt * ax["robust"])) @ jac.T)
         mean_sq.append(wres2 / total)
         dof_scale.append(total / max(n_used - (free.sum() + 1) // 2, 1))
         inflations.append(max(1.0, 4 * np.pi * sigma_x**2 / ax["cell"]))
@@ -593,7 +698,8 @@ def _finish(params, axes, free, r2, radial, planes, shape):
         amp.append(float(wt @ ax["mag"]) / total)
         used_n.append(n_used)
     stats = FitStatistics(tuple(normals), tuple(mean_sq), tuple(dof_scale), tuple(inflations),
-                          free)
+                          free, tuple(1.0 / (2 * np.pi * ax["sigma_f"]) for ax in axes),
+                          tuple(normals_sq))
     cov = stats.covariance()
     if cov is None:
         return None
@@ -828,6 +934,18 @@ def _fit_pose(measured, cov8, start, predict, iterations: int = 8):
     return x, float(res @ res), cov6, pred, white
 
 
+def _pose_covariance(cov8: np.ndarray, predict, pose6: np.ndarray) -> np.ndarray:
+    """The covariance of a pose ``(rvec, t)`` fitted to parameters of covariance ``cov8``."""
+    vals, vecs = np.linalg.eigh(cov8)
+    keep = vals > vals.max() * 1e-18
+    white = (vecs[:, keep] / np.sqrt(vals[keep])).T
+    jac = white @ _pose_jacobian(predict, pose6, np.maximum(np.abs(pose6), 1.0) * 1e-7)
+    try:
+        return np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        return np.full((6, 6), math.nan)
+
+
 def _derived(pose6, focal: float) -> np.ndarray:
     """``(rvec, t, x, y, theta, pixel_size, tilt)`` (11,) of a pinhole pose ``(rvec, t)``."""
     rot = rotation_from_rvec(pose6[:3])
@@ -841,7 +959,7 @@ def _derived(pose6, focal: float) -> np.ndarray:
 
 
 def pose_from_phases(pair, frame, offsets: dict, period: float, camera: Camera,
-                     shape) -> Pose3D:
+                     shape, *, report_cov: np.ndarray | None = None) -> Pose3D:
     """The 6-DoF pose (SPEC section 6) of the fitted projective phases.
 
     Parameters
@@ -859,6 +977,11 @@ def pose_from_phases(pair, frame, offsets: dict, period: float, camera: Camera,
         The camera (focal length, principal point).
     shape : (int, int)
         The image's ``(H, W)``.
+    report_cov : ndarray, optional
+        The covariance of the parameters that the stated uncertainties
+        (:attr:`Pose3D.cov`) propagate, when it is not the pair's own, which
+        decides the ambiguity (:func:`phasepose.stages.estimate_pose_3d`:
+        the noise's alone, and noise and model residual).
 
     Notes
     -----
@@ -888,7 +1011,8 @@ def pose_from_phases(pair, frame, offsets: dict, period: float, camera: Camera,
     alt0, _, _, _ = _pose_vector(params, *args, 1)
     scale = _rotations(_geometry(params, shape, principal, frame_m)[2])[1]
     if camera.telecentric:
-        return _telecentric_pose(params, cov, args, vec0, alt0, scale)
+        return _telecentric_pose(params, cov if report_cov is None else report_cov, args, vec0,
+                                 alt0, scale)
     f = camera.focal_px
     frame_inv = np.linalg.inv(frame_m)
 
@@ -900,6 +1024,8 @@ def pose_from_phases(pair, frame, offsets: dict, period: float, camera: Camera,
     fits.sort(key=lambda r: r[1])
     (best, chi2, cov6, pred, white), (other, chi2_alt, _, pred_alt, _) = fits
     vec = _derived(best, f)
+    if report_cov is not None:
+        cov6 = _pose_covariance(report_cov[:8, :8], predict, best)
     jac = _pose_jacobian(lambda x: _derived(x, f), best, np.maximum(np.abs(best), 1.0) * 1e-7)
     cov_out = jac @ cov6 @ jac.T
     rot = rotation_from_rvec(vec[:3])

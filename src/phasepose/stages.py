@@ -751,25 +751,32 @@ def projective_check(fit: PhaseFit, policy: IntegrityPolicy) -> str | None:
     return None
 
 
-def estimate_pose_3d(fit: PhaseFit, frame: AxisFrame, target: Target, offsets: dict, camera,
-                     shape) -> tuple[PoseEstimate, projective.Pose3D]:
+def estimate_pose_3d(image: np.ndarray, fit: PhaseFit, frame: AxisFrame, target: Target,
+                     offsets: dict, camera) -> tuple[PoseEstimate, projective.Pose3D]:
     """The 6-DoF pose (SPEC section 6) and the pose of the measurement at the principal point.
 
     ``x, y`` are the target point at the principal point, ``theta`` the
     angle of the target's x axis there and ``pixel_size`` ``1 / sqrt(|det J|)``.
 
-    The uncertainties are those of the noise: the fit's residual less the
-    residual that the same fit leaves on the exact image of the target at
-    the measured pose (:func:`phasepose.model.coverage`,
-    :meth:`phasepose.projective.FitStatistics.covariance`), which repeats
-    from frame to frame.  Without that, a residual of the model of a few
-    hundredths of a radian overstated the scatter of rvec and tvec 15 to 30
-    times at 0.5 % noise (``docs/TILT.md``).
+    The exact image of the target at the measured pose
+    (:func:`phasepose.model.coverage`) serves twice.  The ambiguity is
+    decided on the fit's residual less the residual that the same fit
+    leaves on it, which repeats from frame to frame, keeping a tenth of the
+    residual at least (:meth:`phasepose.projective.FitStatistics.covariance`):
+    the model's own errors must not pass for a perspective.  The stated
+    uncertainties are those of the pixel noise, measured as the spread of the
+    image about the model image, blurred and scaled to fit it
+    (:func:`phasepose.projective.pixel_noise`,
+    :meth:`~phasepose.projective.FitStatistics.noise_covariance`).  From the
+    residual alone they overstated the scatter of rvec and tvec 15 to 30
+    times at 0.5 % noise, and 7 to 10 times with the model's residual taken
+    out (``docs/TILT.md``).
     """
     from .camera import TiltedPose
     from .model import coverage
 
     period = target.period
+    shape = image.shape
     p3 = projective.pose_from_phases(fit.planes, frame, offsets, period, camera, shape)
     try:
         at = TiltedPose.from_rt(p3.rotation, p3.tvec, camera, pixel_size=1.0 / p3.scale)
@@ -782,7 +789,12 @@ def estimate_pose_3d(fit: PhaseFit, frame: AxisFrame, target: Target, offsets: d
         floor = projective.model_residual(phase.prepare(model)[0], fit.planes,
                                           [lb.sigma_f for lb in fit.lobes])
         pair = projective.with_residual_floor(fit.planes, floor)
-        p3 = projective.pose_from_phases(pair, frame, offsets, period, camera, shape)
+        noise = projective.pixel_noise(image, model)
+        report = None
+        if noise is not None and noise > 0:
+            report = projective.with_noise(fit.planes, noise * noise)[0].params_cov
+        p3 = projective.pose_from_phases(pair, frame, offsets, period, camera, shape,
+                                         report_cov=report)
     ux, uy, ut, us = (float(v) for v in p3.u_xy_theta_size)
     fine = (p3.x % (3 * period), p3.y % (3 * period))
     pose = PoseEstimate(p3.x, p3.y, wrap_angle(p3.theta), p3.pixel_size, fine,

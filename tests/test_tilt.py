@@ -319,3 +319,16 @@ def test_a_camera_with_a_periodic_target_is_refused():
 
     with pytest.raises(ValueError, match="coded targets only"):
         Detector(PeriodicTarget(period=9.0), camera=Camera(2000.0))
+
+
+def test_pixel_noise_is_read_off_the_model_image():
+    from phasepose.projective import pixel_noise
+
+    cam = Camera(2000.0)
+    pose = TiltedPose(800.0, 700.0, 0.6, 0.9, 0.35, -0.3)
+    model = coverage(SMALL, pose, SHAPE, cam)
+    for blur, noise in ((0.7, 30.0), (1.2, 5.0)):
+        deg = Degradations(blur_sigma=blur, black=300.0, white=3500.0, bit_depth=12,
+                           read_noise=noise)
+        image = render(SMALL, pose, SHAPE, deg, seed=2, camera=cam)
+        assert pixel_noise(image, model) == pytest.approx(noise, rel=0.08)

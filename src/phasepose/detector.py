@@ -151,7 +151,11 @@ class Detector:
         >>> m.valid, m.reason
         (False, 'no lattice found in the image')
         """
-        img = _as_image(image)
+        return self._measure(_as_image(image), keep_steps=keep_steps)
+
+    def _measure(self, img: np.ndarray, *, keep_steps: bool = False,
+                 spectrum: np.ndarray | None = None) -> Measurement:
+        """:meth:`measure` of a validated image; ``spectrum``: its prepared spectrum."""
         cfg, policy, target = self.config, self.config.policy, self.target
         done: dict = {}
 
@@ -164,9 +168,10 @@ class Detector:
         cam = cfg.camera
         if cam is None:
             lattice = stages.find_lattice(img, cfg.period_range, workers=self.workers,
-                                          coded=coded)
+                                          coded=coded, spectrum=spectrum)
         else:
-            lattice = stages.find_tilted_lattice(img, cfg.period_range, workers=self.workers)
+            lattice = stages.find_tilted_lattice(img, cfg.period_range, workers=self.workers,
+                                                 spectrum=spectrum)
         done["lattice"] = lattice
         if lattice.peaks is None:
             return result("no lattice found in the image")
@@ -198,7 +203,7 @@ class Detector:
         if cfg.refine:
             done["correction"] = corr = stages.bias_correction(
                 target, cfg, self._filters, pose, planes, lattice, codes.frame, codes.offsets,
-                done.get("profile_fit"), workers=self.workers)
+                done.get("profile_fit"), workers=self.workers, centres=fit.centres)
             if corr is not None:
                 done["pose"] = pose.corrected(corr, target.period)
         done["track"] = stages.TrackState.of(img.shape, planes, codes.frame, codes.offsets,
@@ -220,6 +225,18 @@ class Detector:
         done["pose"], done["pose_3d"] = stages.estimate_pose_3d(
             img, fit, codes.frame, target, codes.offsets, self.config.camera)
         return result(None)
+
+    def measure_stack(self, frames, *, track: bool = True, batch: int | None = None,
+                      rule=None):
+        """Measure every frame of a stack or stream: :func:`phasepose.stack.measure_stack`.
+
+        Yields one :class:`~phasepose.Measurement` per frame, in order; with
+        ``track`` (default) consecutive frames use continuity, the code read
+        again every ``rule.reread_every`` frames and at any doubt.
+        """
+        from .stack import measure_stack
+
+        return measure_stack(self, frames, track=track, batch=batch, rule=rule)
 
     def _result(self, shape, done: dict, reason: str | None, keep_steps: bool) -> Measurement:
         """The measurement of the stages ``done`` reached; valid when ``reason`` is None."""
@@ -312,17 +329,23 @@ class Detector:
         >>> m.tracked, round(m.x, 4), round(m.y, 4)
         (True, 20014.2, 30007.0)
         """
+        return self._track(_as_image(image), previous)
+
+    def _track(self, img: np.ndarray, previous: Measurement | None, *,
+               spectrum: np.ndarray | None = None) -> Measurement:
+        """:meth:`track` of a validated image; ``spectrum``: its prepared spectrum."""
         state = previous.track_state if previous is not None and previous.valid else None
-        img = _as_image(image)
         if state is None or state.shape != img.shape or self.config.camera is not None:
-            return self.measure(img)  # a tilted view is measured cold
+            return self._measure(img, spectrum=spectrum)  # a tilted view is measured cold
         cfg, target = self.config, self.target
-        prepared, _ = phase.prepare(img)
-        spec = phase.spectrum(prepared, workers=self.workers)
+        if spectrum is None:
+            prepared, _ = phase.prepare(img)
+            spectrum = phase.spectrum(prepared, workers=self.workers)
+        spec = spectrum
         lobes = [self._filters.lobe(spec, img.shape, f) for f in state.freqs]
         planes = phase.fit_phase_planes(lobes, model=cfg.phase_model)
         if planes is None:
-            return self.measure(img)
+            return self._measure(img, spectrum=spec)
         moved = []
         for pl, f_prev, c_prev, amp_prev in zip(planes, state.freqs, state.c,
                                                     state.amplitude, strict=True):
@@ -331,7 +354,7 @@ class Detector:
             if (abs(step) > 2 * math.pi * cfg.max_step or drift > TRACK_MAX_DRIFT
                     or pl.amplitude < TRACK_MIN_AMPLITUDE * amp_prev
                     or not pl.rms <= cfg.policy.max_fit_rms):
-                return self.measure(img)
+                return self._measure(img, spectrum=spec)
             moved.append(replace(pl, c=c_prev + step))
         planes = tuple(moved)
         if cfg.profile:
@@ -363,26 +386,5 @@ def _pose_3d_fields(p3) -> dict:
                 u_tilt=float(p3.u_tilt))
 
 
-def _as_image(image) -> np.ndarray:
-    """Validate an image array: integer grey levels are returned as they are
-    (every step reads them in float32 itself, without a converted copy),
-    floating ones as float32."""
-    if image is None:
-        raise ValueError("image is None")
-    arr = np.asarray(image)
-    if arr.dtype == bool or not (np.issubdtype(arr.dtype, np.integer)
-                                 or np.issubdtype(arr.dtype, np.floating)):
-        raise ValueError(f"image must hold integer or float grey levels, not {arr.dtype}")
-    if arr.ndim != 2:
-        raise ValueError(f"image must be a 2-D array, got {arr.ndim} dimension(s) "
-                         f"of shape {arr.shape}")
-    if arr.size == 0:
-        raise ValueError("image is empty")
-    if arr.dtype.kind != "f":
-        return arr  # integers are always finite
-    img = arr.astype(np.float32, copy=False)
-    # A float image is checked on its sum (one pass: NaN or inf anywhere
-    # makes it non-finite, overflow cannot in float64).
-    if not np.isfinite(img.sum(dtype=np.float64)):
-        raise ValueError("image contains NaN or infinite values")
-    return img
+# The image check is stage 0 of a measurement; its old name stays for the callers.
+_as_image = stages.as_image

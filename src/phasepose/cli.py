@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -105,6 +106,11 @@ def _add_detector_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--extra-bits", type=int, default=1, metavar="N",
                    help="decided code bits needed beyond the code depth on each axis, each a "
                    "parity check of the code (default 1)")
+    g.add_argument("--focal-px", type=float, metavar="F",
+                   help="focal length in pixels (inf: telecentric): measure the 6-DoF pose of "
+                   "a tilted target (rvec, tvec, tilt, ambiguous; SPEC section 6, docs/TILT.md)")
+    g.add_argument("--principal", type=float, nargs=2, metavar=("CU", "CV"),
+                   help="principal point, pixels, with --focal-px (default: the image centre)")
 
 
 def _detector(args, target):
@@ -116,7 +122,18 @@ def _detector(args, target):
     return Detector(target, DetectorConfig(
         mirrored=args.mirrored, polarity=args.polarity, profile=args.profile,
         refine=args.refine, phase_model=args.phase_model, bandwidth=args.bandwidth,
-        period_range=tuple(args.period_range), policy=policy))
+        period_range=tuple(args.period_range), policy=policy, camera=_camera(args)))
+
+
+def _camera(args):
+    """The Camera of --focal-px and --principal, or None."""
+    if args.focal_px is None:
+        if args.principal is not None:
+            raise UsageError("--principal needs --focal-px")
+        return None
+    from .camera import Camera
+
+    return Camera(args.focal_px, None if args.principal is None else tuple(args.principal))
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -244,12 +261,11 @@ def _cmd_render(args) -> int:
     import numpy as np
 
     from .io import write_image
-    from .pose import Pose
     from .simulator import render
 
     target = _target(args)
     w, h = _size(args.size)
-    pose = Pose(args.x, args.y, args.theta, args.pixel_size, args.mirrored)
+    pose, camera = _render_pose(args)
     out = Path(args.output)
     if out.suffix.lower() not in (".png", ".tif", ".tiff"):
         raise UsageError(f"render writes .png, .tif or .tiff, not {out.name!r}")
@@ -259,19 +275,38 @@ def _cmd_render(args) -> int:
                       what=f"the --target descriptor, and render writes the true pose of "
                       f"{out.name} beside it as {out.stem}.json: name the image otherwise")
     deg = _degradations(args)
-    image = render(target, pose, (h, w), deg, seed=args.seed)  # ValueError above MAX_PIXELS
+    image = render(target, pose, (h, w), deg, seed=args.seed,  # ValueError above MAX_PIXELS
+                   camera=camera)
     if image.dtype.kind == "f":
         depth = 16
         image = np.rint(np.clip(image, 0, 1) * 65535).astype(np.uint16)
     else:
         depth = 8 if image.dtype == np.uint8 else 16
     write_image(out, image, bit_depth=depth)
-    truth = {"file": out.name, "target": target.to_descriptor(), **pose.to_dict(),
+    truth = {"file": out.name, "target": target.to_descriptor(),
+             **(pose.to_dict() if camera is None else pose.to_dict(camera)),
              "unit": target.unit, "size": [w, h], "seed": args.seed,
              "degradations": None if deg is None else _jsonable(deg)}
     _write_output(sidecar, json.dumps(truth, indent=2, ensure_ascii=False) + "\n")
     print(f"wrote {out} and {sidecar}")
     return 0
+
+
+def _render_pose(args):
+    """The pose and camera of render's options: a Pose, or a TiltedPose and its Camera
+    when a focal length, a tilt or a principal point is given (focal length
+    default: telecentric)."""
+    from .pose import Pose
+
+    if args.focal_px is None and args.principal is None and not args.tilt_x \
+            and not args.tilt_y:
+        return Pose(args.x, args.y, args.theta, args.pixel_size, args.mirrored), None
+    from .camera import Camera, TiltedPose
+
+    camera = Camera(math.inf if args.focal_px is None else args.focal_px,
+                    None if args.principal is None else tuple(args.principal))
+    return TiltedPose(args.x, args.y, args.theta, args.pixel_size, args.tilt_x or 0.0,
+                      args.tilt_y or 0.0, args.mirrored), camera
 
 
 def _jsonable(obj):
@@ -586,6 +621,15 @@ def _parser() -> argparse.ArgumentParser:
                    help="show the target from its back (through its glass); measure such an "
                    "image with --mirrored: measured without, it still gives a valid pose, with "
                    "x and y exchanged and another theta")
+    cam = r.add_argument_group("pinhole camera and tilt (SPEC section 6; none by default)")
+    cam.add_argument("--focal-px", type=float, metavar="F",
+                     help="focal length, pixels (inf: telecentric, the default with a tilt)")
+    cam.add_argument("--principal", type=float, nargs=2, metavar=("CU", "CV"),
+                     help="principal point, pixels (default: the image centre)")
+    cam.add_argument("--tilt-x", type=float, metavar="A",
+                     help="rotation about the camera's x axis, rad: R = Rx(A) Ry(B) Rz(theta)")
+    cam.add_argument("--tilt-y", type=float, metavar="B",
+                     help="rotation about the camera's y axis, rad")
     _add_degradation_options(r)
     r.add_argument("-o", "--output", required=True,
                    help="OUT.png or OUT.tif; the true pose is written as OUT.json beside it")

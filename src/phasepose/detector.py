@@ -99,6 +99,9 @@ class Detector:
         if isinstance(target, PeriodicTarget) and config.polarity == "auto":
             raise ValueError("a periodic target has no global cell to tell its polarity: "
                              "give polarity 'bright' or 'dark'")
+        if isinstance(target, PeriodicTarget) and config.camera is not None:
+            raise ValueError("the 6-DoF pose (a camera) is measured on coded targets only, "
+                             "not yet on periodic ones")
         self.target = target
         self.config = config
         self.workers = workers
@@ -162,13 +165,21 @@ class Detector:
         if min(img.shape) < 3 * cfg.period_range[0]:
             return result(f"image {img.shape[1]}x{img.shape[0]} is too small to hold a lattice")
         coded = not isinstance(target, PeriodicTarget)
-        done["lattice"] = lattice = stages.find_lattice(img, cfg.period_range,
-                                                        workers=self.workers, coded=coded,
-                                                        spectrum=spectrum)
+        cam = cfg.camera
+        if cam is None:
+            lattice = stages.find_lattice(img, cfg.period_range, workers=self.workers,
+                                          coded=coded, spectrum=spectrum)
+        else:
+            lattice = stages.find_tilted_lattice(img, cfg.period_range, workers=self.workers,
+                                                 spectrum=spectrum)
+        done["lattice"] = lattice
         if lattice.peaks is None:
             return result("no lattice found in the image")
         done["phase"] = fit = stages.fit_phase(lattice, self._filters, cfg.phase_model)
-        if why := stages.lattice_check(fit, policy):
+        if cam is not None:
+            done["phase"] = fit = stages.fit_projective(img, lattice, fit, self._filters, cam)
+        check = stages.lattice_check if cam is None else stages.projective_check
+        if why := check(fit, policy):
             return result(why)
         if not coded:
             done["pose"], done["correction"] = stages.periodic_pose(
@@ -178,6 +189,8 @@ class Detector:
         if why := stages.cell_check(sync, policy):
             return result(why)
         done["codes"] = codes = stages.read_codes(sync, fit, target, cfg.mirrored, policy)
+        if cam is not None:
+            return self._measure_3d(img, done, fit, codes, result)
         planes = fit.planes
         if cfg.profile and not codes.reasons:
             planes, done["profile_fit"] = stages.profile_planes(
@@ -198,6 +211,21 @@ class Detector:
                                              tuple(pl.amplitude for pl in fit.planes))
         return result(None)
 
+    def _measure_3d(self, img, done: dict, fit, codes, result) -> Measurement:
+        """The end of :meth:`measure` with a camera: the 6-DoF pose (SPEC section 6).
+
+        The profile and bias refinements model a fronto-parallel image, so
+        they are not applied.
+        """
+        target = self.target
+        if codes.reasons:
+            done["pose"] = stages.estimate_pose(fit.planes, codes.frame, target.period,
+                                                codes.offsets)
+            return result("; ".join(codes.reasons))
+        done["pose"], done["pose_3d"] = stages.estimate_pose_3d(
+            img, fit, codes.frame, target, codes.offsets, self.config.camera)
+        return result(None)
+
     def measure_stack(self, frames, *, track: bool = True, batch: int | None = None,
                       rule=None):
         """Measure every frame of a stack or stream: :func:`phasepose.stack.measure_stack`.
@@ -216,7 +244,7 @@ class Detector:
         periodic = isinstance(self.target, PeriodicTarget)
         out = dict(unit=self.target.unit, mirrored=self.config.mirrored, image_shape=shape,
                    reason=reason, found=sync is not None or (periodic and pose is not None),
-                   valid=reason is None, absolute=not periodic)
+                   valid=reason is None, absolute=not periodic, camera=self.config.camera)
         diag: dict = {}
         if fit is not None and fit.planes is not None:
             p1, p2 = fit.planes
@@ -243,6 +271,9 @@ class Detector:
                 "correction_px": tuple(float(v) * fit.period_px for v in pf.correction[[0, 3]])}
         if "correction" in done:
             diag["refine_correction"] = done["correction"]
+        if done.get("pose_3d") is not None:
+            out.update(_pose_3d_fields(done["pose_3d"]))
+            diag.update(perspective_z=done["pose_3d"].z, perspective_chi2=done["pose_3d"].chi2)
         kept = stages.Stages(**{k: v for k, v in done.items() if k != "track"}) \
             if keep_steps else None
         return Measurement(diagnostics=diag, track_state=done.get("track"), stages=kept, **out)
@@ -304,8 +335,8 @@ class Detector:
                spectrum: np.ndarray | None = None) -> Measurement:
         """:meth:`track` of a validated image; ``spectrum``: its prepared spectrum."""
         state = previous.track_state if previous is not None and previous.valid else None
-        if state is None or state.shape != img.shape:
-            return self._measure(img, spectrum=spectrum)
+        if state is None or state.shape != img.shape or self.config.camera is not None:
+            return self._measure(img, spectrum=spectrum)  # a tilted view is measured cold
         cfg, target = self.config, self.target
         if spectrum is None:
             prepared, _ = phase.prepare(img)
@@ -342,6 +373,17 @@ class Detector:
                            image_shape=img.shape, tracked=True, diagnostics=diag,
                            track_state=stages.TrackState.of(img.shape, planes, state.frame,
                                                             state.offsets, state.correction))
+
+
+def _pose_3d_fields(p3) -> dict:
+    """The Measurement's 6-DoF fields of a :class:`phasepose.projective.Pose3D`."""
+    def vec(v):
+        return tuple(float(x) for x in v)
+
+    return dict(rvec=vec(p3.rvec), tvec=vec(p3.tvec), tilt=float(p3.tilt),
+                ambiguous=bool(p3.ambiguous), rvec_alt=vec(p3.rvec_alt),
+                tvec_alt=vec(p3.tvec_alt), u_rvec=vec(p3.u_rvec), u_tvec=vec(p3.u_tvec),
+                u_tilt=float(p3.u_tilt))
 
 
 # The image check is stage 0 of a measurement; its old name stays for the callers.

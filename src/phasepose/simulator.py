@@ -474,15 +474,17 @@ def _check_render_size(shape) -> None:
 
 
 def render(target: Target, pose: Pose, shape, degradations: Degradations | None = None, *,
-           seed=None, return_masks: bool = False):
+           seed=None, return_masks: bool = False, camera=None):
     """Image of a target at a pose, optionally degraded as in the paper's Section IV.
 
     Parameters
     ----------
     target : Target
         The encoded target.
-    pose : Pose
-        Its pose (SPEC section 2): a measurement of the image must return it.
+    pose : Pose or TiltedPose
+        Its pose (SPEC section 2, or section 6 for a
+        :class:`~phasepose.camera.TiltedPose`): a measurement of the image
+        must return it.
     shape : tuple of 2 int
         Image size ``(H, W)``.
     degradations : Degradations, optional
@@ -494,6 +496,9 @@ def render(target: Target, pose: Pose, shape, degradations: Degradations | None 
     return_masks : bool
         Also return a :class:`RenderMasks` with the occlusion mask, the dust
         and the illumination field.
+    camera : Camera, optional
+        The pinhole (or telecentric) camera of a tilted pose
+        (:func:`phasepose.model.coverage`).
 
     Returns
     -------
@@ -555,8 +560,10 @@ def render(target: Target, pose: Pose, shape, degradations: Degradations | None 
     True
     """
     _check_render_size(shape)
+    # Without a camera, the in-plane model's own call (tests stand in for it).
+    exact = coverage if camera is None else (lambda t, p, sh: coverage(t, p, sh, camera))
     if degradations is None:
-        image = coverage(target, pose, shape)
+        image = exact(target, pose, shape)
         if return_masks:
             h, w = image.shape
             return image, RenderMasks(np.zeros((h, w), bool), np.zeros((h, w)), np.ones((h, w)))
@@ -564,7 +571,7 @@ def render(target: Target, pose: Pose, shape, degradations: Degradations | None 
     if not isinstance(degradations, Degradations):
         raise ValueError("degradations must be a phasepose.simulator.Degradations or None, "
                          f"got {type(degradations).__name__}")
-    check_target_pose(target, pose)
+    check_target_pose(target, pose, camera)
     h, w = check_shape(shape)
     d = degradations
     streams = [np.random.default_rng(s) for s in _seed_sequence(seed).spawn(5)]
@@ -572,7 +579,8 @@ def render(target: Target, pose: Pose, shape, degradations: Degradations | None 
 
     m = _blur_margin(d)
     canvas = (h + 2 * m, w + 2 * m)   # same pose: the canvas centre is the image centre
-    grey = coverage(target, pose, canvas)
+    grey = coverage(target, pose, canvas) if camera is None \
+        else coverage(target, pose, canvas, camera.shifted(m))
     black, white = d.black, d.white_level
     grey *= white - black
     grey += black

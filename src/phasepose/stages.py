@@ -54,7 +54,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import ndimage
 
-from . import decoding, dotprofile, phase
+from . import decoding, dotprofile, phase, projective
 from .config import DetectorConfig, IntegrityPolicy
 from .measurement import AxisCode, Uncertainty
 from .pose import Pose, wrap_angle
@@ -65,7 +65,8 @@ __all__ = ["Lattice", "LobeFilters", "PhaseFit", "Synchronisation", "AxisFrame",
            "PoseEstimate", "TrackState", "Stages", "find_lattice", "fit_phase", "lattice_check",
            "synchronise", "cell_check", "read_codes", "estimate_pose", "periodic_frame",
            "periodic_pose", "profile_planes",
-           "bias_correction", "MAX_BIAS_CORRECTION", "ANALYTIC_MIN_PIXELS"]
+           "bias_correction", "MAX_BIAS_CORRECTION", "ANALYTIC_MIN_PIXELS",
+           "find_tilted_lattice", "fit_projective", "projective_check", "estimate_pose_3d"]
 
 #: Least number of pixels of an image whose bias refinement computes the
 #: model's spectrum at the lobes' bins (:mod:`phasepose.bias`) rather than
@@ -81,6 +82,13 @@ ANALYTIC_MIN_PIXELS = 512 * 512
 #: a twentieth means the model's measurement went wrong, and the unrefined pose
 #: is kept rather than moved by that much.
 MAX_BIAS_CORRECTION = 0.05
+
+#: Largest weighted RMS (rad) of the projective phase model's residual
+#: (:func:`projective_check`), below :attr:`IntegrityPolicy.max_fit_rms`: a
+#: projective fit that went astray under a strong perspective left 0.5 to
+#: 0.6 rad and still decoded, 0.03 rad off in rotation; the fits of the
+#: tilt benchmark's views leave 0.01 to 0.05 (``docs/TILT.md``).
+MAX_PROJECTIVE_RMS = 0.35
 
 # Fraction of a dot's contrast under which the profile step counts a drawn dot
 # as hidden (occlusion, dust), and how far (cells) around a hidden dot the
@@ -786,6 +794,117 @@ def _pose_bias(target, pose, model_pose, m_planes, planes, frame, offsets) -> di
     return corr
 
 
+# -- tilted views (SPEC section 6) ----------------------------------------------
+def find_tilted_lattice(image: np.ndarray, period_range: tuple[float, float], *,
+                        workers: int | None = None,
+                        spectrum: np.ndarray | None = None) -> Lattice:
+    """:func:`find_lattice` for a lattice that a tilt makes non-square in the image
+    (:func:`phasepose.projective.find_tilted_peaks`)."""
+    if spectrum is None:
+        spectrum = phase.spectrum(phase.prepare(image)[0], workers=workers)
+    spec = spectrum
+    lo, hi = period_range
+    return Lattice(image.shape, spec,
+                   projective.find_tilted_peaks(spec, image.shape, min_period=lo, max_period=hi))
+
+
+def fit_projective(image: np.ndarray, lattice: Lattice, fit: PhaseFit, filters: LobeFilters,
+                   camera) -> PhaseFit:
+    """The projective phase model, fitted from the planes (:mod:`phasepose.projective`).
+
+    A telecentric camera sees no perspective: the model is then the planes
+    refitted with their joint covariance.  ``planes`` is None when the fit failed.
+
+    Under a strong perspective the lattice frequency varies over the field
+    by tens of percent, and the lobes that :func:`fit_phase` filtered at the
+    field's mean frequency miss the centre's by up to a filter width, where
+    the code's comb leaks into them (their central phase gradient was 4 %
+    off on a 640 x 480 view at f = 1600 px, 33 degrees): so each lobe is
+    filtered again, twice, at the frequency of its centre.
+    """
+    if fit.planes is None:
+        return fit
+    lobes = fit.lobes
+    if not camera.telecentric:
+        lobes = list(lobes)
+        for i, lb in enumerate(lobes):
+            for _ in range(2):
+                f = np.array(projective.central_gradient(lb)) / (2 * np.pi)
+                lb = filters.lobe(lattice.spectrum, lattice.shape, f)
+            lobes[i] = lb
+        lobes = tuple(lobes)
+    pair = projective.fit_projective(lobes, fit.planes,
+                                     perspective=not camera.telecentric,
+                                     image=phase.prepare(image)[0])
+    return PhaseFit(lobes, pair)
+
+
+def projective_check(fit: PhaseFit, policy: IntegrityPolicy) -> str | None:
+    """Why the projective phases do not describe one lattice, or None.
+
+    A tilt makes the lattice non-square in the image, so the plane check's
+    skew and period ratio do not apply; the residual check does.
+    """
+    if fit.planes is None:
+        return "no lattice found in the image"
+    limit = min(policy.max_fit_rms, MAX_PROJECTIVE_RMS)
+    if not fit.fit_rms <= limit:
+        return (f"the projective phase model does not fit the lobes (residual "
+                f"{fit.fit_rms:.2f} rad RMS, at most {limit:g})")
+    return None
+
+
+def estimate_pose_3d(image: np.ndarray, fit: PhaseFit, frame: AxisFrame, target: Target,
+                     offsets: dict, camera) -> tuple[PoseEstimate, projective.Pose3D]:
+    """The 6-DoF pose (SPEC section 6) and the pose of the measurement at the principal point.
+
+    ``x, y`` are the target point at the principal point, ``theta`` the
+    angle of the target's x axis there and ``pixel_size`` ``1 / sqrt(|det J|)``.
+
+    The exact image of the target at the measured pose
+    (:func:`phasepose.model.coverage`) serves twice.  The ambiguity is
+    decided on the fit's residual less the residual that the same fit
+    leaves on it, which repeats from frame to frame, keeping a tenth of the
+    residual at least (:meth:`phasepose.projective.FitStatistics.covariance`):
+    the model's own errors must not pass for a perspective.  The stated
+    uncertainties are those of the pixel noise, measured as the spread of the
+    image about the model image, blurred and scaled to fit it
+    (:func:`phasepose.projective.pixel_noise`,
+    :meth:`~phasepose.projective.FitStatistics.noise_covariance`).  From the
+    residual alone they overstated the scatter of rvec and tvec 15 to 30
+    times at 0.5 % noise, and 7 to 10 times with the model's residual taken
+    out (``docs/TILT.md``).
+    """
+    from .camera import TiltedPose
+    from .model import coverage
+
+    period = target.period
+    shape = image.shape
+    p3 = projective.pose_from_phases(fit.planes, frame, offsets, period, camera, shape)
+    try:
+        at = TiltedPose.from_rt(p3.rotation, p3.tvec, camera, pixel_size=1.0 / p3.scale)
+        model = coverage(target, at, shape, camera).astype(np.float32)
+    except ValueError:  # a pose that cannot be rendered (horizon in view): keep the fit's
+        model = None
+    if model is not None:
+        if frame.polarity < 0:
+            model = 1.0 - model
+        floor = projective.model_residual(phase.prepare(model)[0], fit.planes,
+                                          [lb.sigma_f for lb in fit.lobes])
+        pair = projective.with_residual_floor(fit.planes, floor)
+        noise = projective.pixel_noise(image, model)
+        report = None
+        if noise is not None and noise > 0:
+            report = projective.with_noise(fit.planes, noise * noise)[0].params_cov
+        p3 = projective.pose_from_phases(pair, frame, offsets, period, camera, shape,
+                                         report_cov=report)
+    ux, uy, ut, us = (float(v) for v in p3.u_xy_theta_size)
+    fine = (p3.x % (3 * period), p3.y % (3 * period))
+    pose = PoseEstimate(p3.x, p3.y, wrap_angle(p3.theta), p3.pixel_size, fine,
+                        Uncertainty(x=ux, y=uy, theta=ut, pixel_size=us))
+    return pose, p3
+
+
 @functools.lru_cache(maxsize=1)
 def _nufft_available() -> bool:
     """finufft, the optional ``fast`` extra, is installed (else the rendered model)."""
@@ -833,3 +952,4 @@ class Stages:
     pose: PoseEstimate | None = None
     profile_fit: object = None
     correction: dict | None = None
+    pose_3d: projective.Pose3D | None = None

@@ -382,6 +382,10 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--trials", type=int, default=None, help="trials (default: the protocol's)")
     e.add_argument("--seed", type=int, default=0, help="seed of the run (default 0)")
     e.add_argument("--size", type=int, default=1024, help="image side, pixels (default 1024)")
+    e.add_argument("--scene", choices=("paper", "real-sampling"), default=None,
+                   help="field of view: paper (40 periods across, the default) or "
+                   "real-sampling (69.7 periods across, as the real image; the default of "
+                   "resolution)")
     e.add_argument("--out", default="experiments", help="output folder (default ./experiments)")
     e.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
     e.set_defaults(func=_cmd_experiment)

@@ -12,7 +12,7 @@ named ``EXPERIMENT``; :func:`run` runs one by name through the common runner
 ======================  ================================================
 
 From the shell: ``phasepose experiment NAME [--trials N] [--seed S] [--size 1024]
-[--out DIR] [--workers W]``.  Plots need matplotlib and the resolution
+[--scene paper|real-sampling] [--out DIR] [--workers W]``.  Plots need matplotlib and the resolution
 experiment's cross-correlation scikit-image: ``pip install 'phasepose[experiments]'``.
 """
 
@@ -49,7 +49,7 @@ def main(args) -> int:
     from pathlib import Path
 
     summary = run(args.name, trials=args.trials, seed=args.seed, size=args.size,
-                  out=args.out, workers=args.workers)
+                  out=args.out, workers=args.workers, scene=getattr(args, "scene", None))
     out = Path(args.out)
     print(f"wrote {out / (args.name + '.csv')}, {out / (args.name + '.md')}"
           + (f", {out / (args.name + '.png')}" if (out / (args.name + '.png')).exists() else ""))

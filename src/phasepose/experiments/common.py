@@ -1,16 +1,26 @@
-"""What the experiments share: the target, the camera, random poses, the right answer.
+"""What the experiments share: the target, the scenes, the camera, random poses, the right answer.
 
-The scene of every experiment is the paper's: the 12-bit target of period
-9 µm seen in square images of 1024 pixels with about 14.7 pixels per period
-(the sampling of the paper's real image, ``../shared/data``), i.e. 69.7
-periods across the field.  Other ``--size`` values keep that field of view
-and change the sampling (5.5 pixels per period at 384).
+Every experiment looks at the paper's 12-bit target of period 9 µm in
+square images, in one of the named :data:`SCENES` (``--scene``):
+
+``paper`` (the default)
+    The paper's own field of view (Section III-B4: "around 40 lines and
+    columns spread over 1024 x 1024 pixels"): 40 periods across the image,
+    25.6 pixels per period at 1024 pixels, about 13 coding lines per axis.
+``real-sampling``
+    The sampling of the paper's real image (``../shared/data``): 14.7 pixels
+    per period at 1024 pixels, 69.7 periods across, about 23 coding lines
+    per axis, nearly twice the paper's redundancy.
+
+Both keep their field of view at other ``--size`` values, which change the
+sampling (12.8 and 7.35 pixels per period at 512).  The occluding discs are
+the paper's in both (Section IV-E: radii 20 to 75 pixels per 1024 pixels).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -18,14 +28,73 @@ from ..pose import Pose
 from ..simulator import Degradations
 from ..target import Target
 
-__all__ = ["TARGET", "PIXELS_PER_PERIOD", "NOMINAL", "LOW_LIGHT", "pixel_size", "trial_rng",
-           "random_pose", "position_error_px", "is_right", "pose_fields", "measurement_fields",
-           "measurement_row", "camera"]
+__all__ = ["TARGET", "Scene", "SCENES", "DEFAULT_SCENE", "scene", "PIXELS_PER_PERIOD", "NOMINAL",
+           "LOW_LIGHT", "pixel_size", "trial_rng", "random_pose", "position_error_px", "is_right",
+           "pose_fields", "measurement_fields", "measurement_row", "camera"]
 
 #: The paper's target: 12 bits, period 9 µm (11 x 11 cm).
 TARGET = Target(bits=12, period=9.0, unit="µm", description="12-bit, 9 µm (paper Section IV)")
-#: Pixels per period at 1024 pixels.
-PIXELS_PER_PERIOD = 14.7
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A field of view of the experiments.
+
+    Attributes
+    ----------
+    name : str
+        Name given to ``--scene``.
+    pixels_per_period : float
+        Pixels per period of the target at 1024 pixels across (the field of
+        view is ``1024 / pixels_per_period`` periods at every size).
+    occlusion_radius : (float, float)
+        Radii of the occluding discs, pixels per 1024 pixels of the image.
+    description : str
+        One line for the summaries.
+    """
+
+    name: str
+    pixels_per_period: float
+    occlusion_radius: tuple[float, float] = (20.0, 75.0)
+    description: str = ""
+
+    @property
+    def periods_across(self) -> float:
+        """Periods of the target across the image."""
+        return 1024.0 / self.pixels_per_period
+
+    def period_px(self, size: int) -> float:
+        """Pixels per period in images of ``size`` pixels."""
+        return self.pixels_per_period * size / 1024.0
+
+    def caption(self, size: int) -> str:
+        """``scene NAME (P periods across, X px per period)`` for the summaries."""
+        return (f"scene {self.name} ({self.periods_across:.1f} periods across, "
+                f"{self.period_px(size):.2f} px per period)")
+
+
+#: The named scenes; the first is the default of the occlusion, defocus and
+#: noise-light experiments.
+SCENES = {
+    "paper": Scene("paper", 1024.0 / 40.0,
+                   description="the paper's field of view: 40 periods across the image"),
+    "real-sampling": Scene("real-sampling", 14.7,
+                           description="the sampling of the paper's real image: "
+                                       "69.7 periods across"),
+}
+DEFAULT_SCENE = "paper"
+#: Pixels per period at 1024 pixels in the default scene.
+PIXELS_PER_PERIOD = SCENES[DEFAULT_SCENE].pixels_per_period
+
+
+def scene(name: str | Scene | None = None) -> Scene:
+    """The scene called ``name`` (default :data:`DEFAULT_SCENE`)."""
+    if isinstance(name, Scene):
+        return name
+    name = DEFAULT_SCENE if name is None else name
+    if name not in SCENES:
+        raise ValueError(f"unknown scene {name!r}: use one of {', '.join(SCENES)}")
+    return SCENES[name]
 #: The nominal camera of the paper's Table I: grey levels 0 - 3754 of 12 bits,
 #: shot noise of a 10 000 e- full well, read noise 1 grey level (~2.4 e-).
 NOMINAL = Degradations(black=0.0, white=3754.0, bit_depth=12, shot_noise=True, read_noise=1.0)
@@ -38,9 +107,9 @@ def camera(**changes) -> Degradations:
     return replace(NOMINAL, **changes)
 
 
-def pixel_size(size: int, target: Target = TARGET) -> float:
-    """Pixel size (target unit) giving the paper's field of view in ``size`` pixels."""
-    return target.period / (PIXELS_PER_PERIOD * size / 1024.0)
+def pixel_size(size: int, target: Target = TARGET, scene_name=None) -> float:
+    """Pixel size (target unit) giving the scene's field of view in ``size`` pixels."""
+    return target.period / scene(scene_name).period_px(size)
 
 
 def trial_rng(seed: int, index: int, *stream: int) -> np.random.Generator:
@@ -48,10 +117,11 @@ def trial_rng(seed: int, index: int, *stream: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([seed, index, *stream]))
 
 
-def random_pose(rng: np.random.Generator, size: int, target: Target = TARGET) -> Pose:
+def random_pose(rng: np.random.Generator, size: int, target: Target = TARGET,
+                scene_name=None) -> Pose:
     """A pose uniform over the whole target: the image stays on it, any angle,
-    seen from either side."""
-    s = pixel_size(size, target)
+    seen from either side, at the pixel size of the scene."""
+    s = pixel_size(size, target, scene_name)
     margin = 0.75 * math.hypot(size, size) * s + 2 * target.period
     x, y = rng.uniform(margin, target.size - margin, 2)
     theta = rng.uniform(-math.pi, math.pi)

@@ -25,7 +25,7 @@ import numpy as np
 from ..detector import Detector
 from ..simulator import Degradations, render
 from .common import TARGET, measurement_fields, measurement_row, pose_fields, random_pose, rate, \
-    trial_rng
+    scene, trial_rng
 from .runner import Experiment, Summary
 
 __all__ = ["EXPERIMENT", "GAUSS_SIGMAS", "DISC_RADII", "run_trial", "summarise",
@@ -57,7 +57,7 @@ def _camera(psf: str, blur_px: float) -> Degradations:
 def run_trial(spec) -> list[dict]:
     cfg = spec.config
     rng = trial_rng(cfg.seed, spec.index)
-    pose = random_pose(rng, cfg.size)
+    pose = random_pose(rng, cfg.size, scene_name=cfg.scene)
     ppp = TARGET.period / pose.pixel_size
     detector = Detector(TARGET, mirrored=pose.mirrored)
     rows = []
@@ -106,7 +106,7 @@ def _all_right_up_to(table) -> float:
 def summarise(rows, config, trials) -> Summary:
     fig = {"trials": trials, "wrong_valid": sum(bool(r["wrong_valid"]) for r in rows)}
     lines = [f"{trials} trials, {config.size} x {config.size} px, "
-             f"{14.7 * config.size / 1024:.2f} px per period, grey levels 0-3754 of 12 bits, "
+             f"{scene(config.scene).caption(config.size)}, grey levels 0-3754 of 12 bits, "
              f"white noise {NOISE:.0%} of the dynamics, default Detector.", ""]
     for psf, label in (("gauss", "Gaussian sigma"), ("disc", "disc radius")):
         table = curve(rows, psf)
@@ -160,4 +160,4 @@ def summarise(rows, config, trials) -> Summary:
 
 EXPERIMENT = Experiment(
     name="defocus", title="Defocus (paper Section IV-C)", fields=FIELDS,
-    run_trial=run_trial, summarise=summarise, default_trials=20)
+    run_trial=run_trial, summarise=summarise, default_trials=20, protocol=2)

@@ -32,7 +32,7 @@ import numpy as np
 
 from ..detector import Detector
 from ..simulator import render
-from .common import NOMINAL, TARGET, camera, is_right, random_pose, trial_rng
+from .common import NOMINAL, TARGET, camera, is_right, random_pose, scene, trial_rng
 from .occlusion import _reason_kind
 from .runner import Experiment, Summary
 
@@ -95,7 +95,7 @@ def run_trial(spec) -> list[dict]:
     cfg = spec.config
     pose_index, case = divmod(spec.index, len(CASES))
     case = CASES[case]
-    pose = random_pose(trial_rng(cfg.seed, pose_index), cfg.size)
+    pose = random_pose(trial_rng(cfg.seed, pose_index), cfg.size, scene_name=cfg.scene)
     detector = Detector(TARGET, mirrored=pose.mirrored)
     ref_bits, ref_codes = _reference(detector, pose, cfg.size)
     rng = trial_rng(cfg.seed, spec.index, 1)
@@ -178,7 +178,7 @@ def summarise(rows, config, trials) -> Summary:
     fig["cases"] = per_case
     text = [
         f"{trials} trials ({len(images)} images), {config.size} x {config.size} px, "
-        f"{14.7 * config.size / 1024:.2f} px per period, default Detector.",
+        f"{scene(config.scene).caption(config.size)}, default Detector.",
         "",
         "| | paper | target | here |",
         "|---|---|---|---|",
@@ -226,4 +226,4 @@ def _describe(d) -> str:
 
 EXPERIMENT = Experiment(
     name="noise-light", title="Noise and non-uniform illumination (paper Section IV-D)",
-    fields=FIELDS, run_trial=run_trial, summarise=summarise, default_trials=3, protocol=2)
+    fields=FIELDS, run_trial=run_trial, summarise=summarise, default_trials=3, protocol=3)

@@ -18,7 +18,7 @@ import numpy as np
 from ..detector import Detector
 from ..simulator import render
 from .common import (TARGET, camera, measurement_fields, measurement_row, pose_fields,
-                     random_pose, rate, trial_rng)
+                     random_pose, rate, scene, trial_rng)
 from .runner import Experiment, Summary
 
 __all__ = ["EXPERIMENT", "FRACTIONS", "run_trial", "summarise"]
@@ -36,13 +36,15 @@ FIELDS = ("step", "fraction_requested", "fraction", "render_seed") + pose_fields
 def run_trial(spec) -> list[dict]:
     cfg = spec.config
     rng = trial_rng(cfg.seed, spec.index)
-    pose = random_pose(rng, cfg.size)
+    view = scene(cfg.scene)
+    pose = random_pose(rng, cfg.size, scene_name=view)
     render_seed = int(rng.integers(2**32))
     detector = Detector(TARGET, mirrored=pose.mirrored)
     rows = []
     for step, f in enumerate(FRACTIONS):
-        image, masks = render(TARGET, pose, (cfg.size, cfg.size), camera(occlusion=f),
-                              seed=render_seed, return_masks=True)
+        deg = camera(occlusion=f, occlusion_radius=view.occlusion_radius)
+        image, masks = render(TARGET, pose, (cfg.size, cfg.size), deg, seed=render_seed,
+                              return_masks=True)
         m = detector.measure(image)
         rows.append({"step": step, "fraction_requested": f,
                      "fraction": masks.occluded_fraction, "render_seed": render_seed,
@@ -82,7 +84,7 @@ def summarise(rows, config, trials) -> Summary:
            "levels": table}
     lines = [
         f"{trials} trials, {config.size} x {config.size} px, "
-        f"{14.7 * config.size / 1024:.2f} px per period, nominal camera (0-3754 of 12 bits, "
+        f"{scene(config.scene).caption(config.size)}, nominal camera (0-3754 of 12 bits, "
         "shot + read noise), default Detector.",
         "",
         "| | paper (300 trials) | target | here |",
@@ -133,4 +135,4 @@ def _reason_kind(reason: str) -> str:
 
 EXPERIMENT = Experiment(
     name="occlusion", title="Occlusion (paper Section IV-E)", fields=FIELDS,
-    run_trial=run_trial, summarise=summarise, default_trials=300)
+    run_trial=run_trial, summarise=summarise, default_trials=300, protocol=2)

@@ -51,13 +51,13 @@ def _median_or_nan(values) -> float:
     v = v[np.isfinite(v)]
     return float(np.median(v)) if v.size else float("nan")
 
-def the_pose(seed: int, size: int):
-    """The one pose of a run."""
-    return random_pose(trial_rng(seed, 0, 7), size)
+def the_pose(seed: int, size: int, scene_name: str = "real-sampling"):
+    """The one pose of a run (Table I's accuracy is measured at the real image's sampling)."""
+    return random_pose(trial_rng(seed, 0, 7), size, scene_name=scene_name)
 
 
 def _frame(cfg, condition: str, index: int):
-    pose = the_pose(cfg.seed, cfg.size)
+    pose = the_pose(cfg.seed, cfg.size, cfg.scene)
     c = list(CONDITIONS).index(condition)
     seed = int(trial_rng(cfg.seed, index, 1 + c).integers(2**32))
     return pose, seed, render(TARGET, pose, (cfg.size, cfg.size), CONDITIONS[condition],
@@ -144,13 +144,13 @@ def bounds(config) -> dict:
     """The Cramér-Rao bound of each condition at the run's pose."""
     from ..crb import pose_crb
 
-    pose = the_pose(config.seed, config.size)
+    pose = the_pose(config.seed, config.size, config.scene)
     return {c: pose_crb(TARGET, pose, (config.size, config.size), d)
             for c, d in CONDITIONS.items()}
 
 
 def summarise(rows, config, trials) -> Summary:
-    pose = the_pose(config.seed, config.size)
+    pose = the_pose(config.seed, config.size, config.scene)
     nm = pose.pixel_size * 1000.0  # nm per pixel (target in µm)
     crb = bounds(config)
     fig = {"trials": trials, "pose": pose.to_dict()}
@@ -242,4 +242,4 @@ def summarise(rows, config, trials) -> Summary:
 
 EXPERIMENT = Experiment(
     name="resolution", title="Static resolution (paper Section IV-A/B, Table I)", fields=FIELDS,
-    run_trial=run_trial, summarise=summarise, default_trials=400)
+    run_trial=run_trial, summarise=summarise, default_trials=400, scenes=("real-sampling",))

@@ -35,13 +35,15 @@ class RunConfig:
     """Settings of a run, fixed for all its trials (a rerun must repeat them).
 
     ``size`` is the side of the square images in pixels; ``protocol`` the
-    version of the experiment's protocol, bumped when its trials change.
+    version of the experiment's protocol, bumped when its trials change;
+    ``scene`` the name of the field of view (:data:`.common.SCENES`).
     """
 
     experiment: str
     seed: int
     size: int
     protocol: int
+    scene: str = "paper"
 
 
 @dataclass(frozen=True)
@@ -83,6 +85,8 @@ class Experiment:
         Trials run when ``--trials`` is not given.
     protocol : int
         Version of the protocol (see :class:`RunConfig`).
+    scenes : tuple of str
+        The scenes (:data:`.common.SCENES`) it runs in, its default first.
     """
 
     name: str
@@ -92,10 +96,12 @@ class Experiment:
     summarise: Callable
     default_trials: int
     protocol: int = 1
+    scenes: tuple[str, ...] = ("paper", "real-sampling")
 
 
 def run(experiment: Experiment, *, trials: int | None = None, seed: int = 0, size: int = 1024,
-        out=".", workers: int | None = None, progress: bool = True) -> Summary:
+        out=".", workers: int | None = None, progress: bool = True,
+        scene: str | None = None) -> Summary:
     """Run (or resume) an experiment and write its CSV, summary and plot.
 
     Parameters
@@ -113,6 +119,8 @@ def run(experiment: Experiment, *, trials: int | None = None, seed: int = 0, siz
         Worker processes; default the number of CPUs.  1 runs in this process.
     progress : bool
         Show a progress bar on standard error.
+    scene : str, optional
+        Field of view, one of ``experiment.scenes`` (default its first).
 
     Returns
     -------
@@ -131,7 +139,11 @@ def run(experiment: Experiment, *, trials: int | None = None, seed: int = 0, siz
     workers = (os.cpu_count() or 1) if workers is None else workers
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
-    config = RunConfig(experiment.name, seed, size, experiment.protocol)
+    scene = experiment.scenes[0] if scene is None else scene
+    if scene not in experiment.scenes:
+        raise ValueError(f"the {experiment.name} experiment has no scene {scene!r}: use one "
+                         f"of {', '.join(experiment.scenes)}")
+    config = RunConfig(experiment.name, seed, size, experiment.protocol, scene)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     stem = out / experiment.name
@@ -169,7 +181,7 @@ def run(experiment: Experiment, *, trials: int | None = None, seed: int = 0, siz
     summary = experiment.summarise(rows, config, trials)
     plot_note = _plot(experiment.name, rows, stem.with_suffix(".png"), config)
     command = (f"phasepose experiment {experiment.name} --trials {trials} --seed {seed} "
-               f"--size {size}")
+               f"--size {size} --scene {scene}")
     text = (f"# {experiment.title}\n\n`{command}` (protocol {config.protocol}; "
             f"{len(rows)} rows in `{csv_path.name}`; {plot_note}; phasepose "
             f"{version})\n\n{summary.markdown}\n")
@@ -186,7 +198,7 @@ def read_rows(path) -> list[dict]:
 # -- resumable CSV ---------------------------------------------------------------
 def _check_meta(path: Path, config: RunConfig, columns) -> None:
     meta = {"experiment": config.experiment, "seed": config.seed, "size": config.size,
-            "protocol": config.protocol, "columns": list(columns)}
+            "protocol": config.protocol, "scene": config.scene, "columns": list(columns)}
     if path.exists():
         old = json.loads(path.read_text(encoding="utf-8"))
         if old != meta:

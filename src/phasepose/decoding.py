@@ -13,12 +13,14 @@ Paper Section III-B, equations (4) to (17):
    the whole run (:func:`phasepose.sequence.locate_run`).
 
 Where the paper thresholds each coding ratio at 0.5, we also keep a soft
-decision: the log-likelihood ratio (LLR) of each coding dot under a
-two-level Gaussian model whose noise is measured on the always-present and
-always-missing dots of the same image, mixed with the chance, also measured
-on the always-present dots, that a present dot is hidden.  Each dot's LLR is clipped so that one
-dust speck or occluded dot cannot outvote its line, and a line's LLR is the
-sum over its dots.  The run is then placed where the summed agreement is
+decision: the log-likelihood ratio (LLR) of each coding dot, read against
+the always-present dots around it (:func:`dot_evidence`).  They tell,
+locally, how bright a lit dot is there, and how likely the dot is to be
+hidden (an occluder, dust, a patch out of the light): a dark coding dot
+among lit references is a confident 0, one among dark references an
+erasure.  Each dot's LLR is clipped, and a line's LLR is the sum over its
+dots, the centre dots of its cells included as far as their crossing line
+is known to code 1.  The run is then placed where the summed agreement is
 largest, and the margin to the second-best place is a log-odds.
 """
 
@@ -44,14 +46,30 @@ __all__ = [
     "global_cell",
     "CodingLines",
     "coding_lines",
+    "DotEvidence",
+    "dot_evidence",
     "DOT_LLR_CLIP",
+    "HIDDEN_GIVEN_REFERENCES",
+    "LIT_WINDOW",
     "UNDECIDED_LLR",
 ]
 
 #: Largest |LLR| (nats) one coding dot may contribute to its line's decision.
-DOT_LLR_CLIP = 3.0
-#: Lines with |LLR| (nats) below this are undecided (odds under e : 1).
-UNDECIDED_LLR = 1.0
+#: A dark dot is bounded well below by its chance of being hidden (at most
+#: log(1 / 0.008) = 4.8 nats); the clip bounds a lit one, which only an
+#: unmodelled bright defect could fake: two lit dots are needed for the 12
+#: nats of the decision rule.  At 3 nats (before the local evidence model)
+#: a line with two lit dots was outvoted by a disc's worth of weakly dark ones.
+DOT_LLR_CLIP = 8.0
+#: Largest |LLR| (nats) of the crossing line that the centre dot (1, 1) of a
+#: cell may lean on: it counts for this line only as much as the crossing
+#: line is known to code 1 (odds of at most e^6 : 1).
+CROSSING_LLR_CLIP = 6.0
+#: Lines with |LLR| (nats) below this are undecided (odds under e^2 : 1).
+#: At 1 nat, 1 to 2 % of the lines between 1 and 2 nats were wrong, and
+#: with the 12-bit code at 40 periods across (every run of 13 to 17 lines
+#: has a place one bit away) one wrong bit refuses the image.
+UNDECIDED_LLR = 2.0
 
 _CENTRE_SITE = math.pi / 3  # eq. (4)
 _BACKGROUND_SITE = 3 * math.pi / 4  # eq. (5)
@@ -425,11 +443,13 @@ class CodingLines:
         return locate_run(run, depth, weight)
 
 
-def _cells(th: Thumbnails, sync: GlobalCell):
+def _cells(th: Thumbnails, sync: GlobalCell, *extra: np.ndarray):
     """Rearrange thumbnail elements into coding cells ``[m1, m2, a, b]``.
 
     Returns the mean dot-site intensity, the dot-site pixel counts, and for
-    each axis the index of the first cell group.
+    each axis the index of the first cell group; then each array of
+    ``extra`` (one value per thumbnail element) rearranged the same way
+    (NaN where a cell has no element).
     """
     a = sync.site(0, th.k1)
     b = sync.site(1, th.k2)
@@ -442,11 +462,14 @@ def _cells(th: Thumbnails, sync: GlobalCell):
     # Flat index of every thumbnail element in the C-ordered [m1, m2, a, b]
     # arrays; (m, a) is one-to-one with k on each axis, so no two collide.
     key = ((9 * n2 * m1 + 3 * a)[:, None] + (9 * m2 + b)[None, :]).ravel()
-    fg = np.full(n1 * n2 * 9, np.nan)
-    fg[key] = th.mean_fg.ravel()
-    cnt = np.zeros(n1 * n2 * 9)
-    cnt[key] = th.n_fg.ravel()
-    return fg.reshape(n1, n2, 3, 3), cnt.reshape(n1, n2, 3, 3), int(g1.min()), int(g2.min())
+
+    def arranged(values, fill):
+        out = np.full(n1 * n2 * 9, fill)
+        out[key] = values.ravel()
+        return out.reshape(n1, n2, 3, 3)
+
+    return (arranged(th.mean_fg, np.nan), arranged(th.n_fg, 0.0), int(g1.min()),
+            int(g2.min()), *(arranged(v, np.nan) for v in extra))
 
 
 # Cell sites, as 3 a + b, of the always-present dots (0, 2), (2, 0), (2, 2)
@@ -461,31 +484,26 @@ def _sites(cells: np.ndarray, sites) -> np.ndarray:
     return np.take(cells.reshape(*cells.shape[:2], 9), sites, axis=-1)
 
 
-def _axis_lines(coding, coding_n, fg_ref, bg_ref, g_min, sign, corner, sigma, eps):
+def _axis_lines(coding, coding_n, dot_llr, fg_ref, bg_ref, g_min, sign, corner, centre=None):
     """The :class:`CodingLines` of one axis from its cells' coding dots and references.
 
     ``coding[m_axis, m_other, 2]`` holds the mean intensities of the two
-    coding dots of each cell, ``coding_n`` their pixel counts, ``fg_ref``
-    and ``bg_ref[m_axis, m_other]`` the cell's references; ``sigma`` is the
-    noise of one dot-site mean and ``eps`` the chance that a present dot is
-    hidden.  The sums over each line keep the arrays' layout (axis 2 comes
-    transposed), which fixes the order in which numpy adds their terms.
+    coding dots of each cell, ``coding_n`` their pixel counts and
+    ``dot_llr`` their log-likelihood ratios (:func:`dot_evidence`, NaN where
+    a dot is out of view); ``fg_ref`` and ``bg_ref[m_axis, m_other]`` are
+    the cell's references, which give the coding ratio of eq. (16).  The
+    sums over each line keep the arrays' layout (axis 2 comes transposed),
+    which fixes the order in which numpy adds their terms.
     """
     contrast = fg_ref - bg_ref
-    ok = ((coding_n > 0) & np.isfinite(coding)) \
-        & (np.isfinite(contrast) & (contrast > 0))[..., None]
-    mid = 0.5 * (fg_ref + bg_ref)[..., None]
-    # A bit-1 dot reads as a lit dot, or, with probability eps, as hidden:
-    # P(v | 1) / P(v | 0) = (1 - eps) exp(llr) + eps.  So a dark dot says
-    # "0" with at most log(1 / eps), and a stretch of a line under one
-    # disc (errors that are not independent) does not outvote the rest.
+    seen = (coding_n > 0) & np.isfinite(coding) & np.isfinite(dot_llr)
+    ok = seen & (np.isfinite(contrast) & (contrast > 0))[..., None]
     with np.errstate(invalid="ignore", divide="ignore"):
-        llr = contrast[..., None] * (coding - mid) / sigma**2
-        llr = np.where(ok, np.logaddexp(math.log1p(-eps) + llr, math.log(eps)), 0.0)
-        llr = np.clip(llr, -DOT_LLR_CLIP, DOT_LLR_CLIP)
         ratio_dot = (coding - bg_ref[..., None]) / contrast[..., None]
-    llr_line = llr.sum(axis=(1, 2))
-    dots = ok.sum(axis=(1, 2))
+    llr_line = np.where(seen, dot_llr, 0.0).sum(axis=(1, 2))
+    dots = seen.sum(axis=(1, 2))
+    if centre is not None:
+        llr_line = llr_line + np.where(np.isfinite(centre), centre, 0.0).sum(axis=1)
     pixels = np.where(ok, coding_n, 0).sum(axis=(1, 2))
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = np.where(ok, ratio_dot * coding_n, 0).sum(axis=(1, 2)) / pixels
@@ -498,21 +516,239 @@ def _axis_lines(coding, coding_n, fg_ref, bg_ref, g_min, sign, corner, sigma, ep
                        line_contrast[keep], dots[keep], pixels[keep].astype(int))
 
 
+# Lattice offsets of the neighbours within sqrt(5) periods of a dot, the
+# inner ring (up to sqrt(2)) apart: the always-present ones among them (3 in
+# the inner ring and 4 or 5 in the outer one around a coding dot) tell
+# whether its place is visible.
+_NEAR = tuple((d1, d2) for d1 in range(-2, 3) for d2 in range(-2, 3)
+              if 0 < d1 * d1 + d2 * d2 <= 5)
+_INNER = 2  # squared radius of the inner ring
+#: Half side, in lattice steps, of the window over which the lit level of
+#: the always-present dots is taken (9 x 9 dots, 27 of them always present).
+LIT_WINDOW = 4
+#: Chance that a dot is hidden (under an occluder, dust, out of the light)
+#: when ``i`` of the 3 always-present dots within sqrt(2) periods of it
+#: (row) and ``o`` of the 5 between sqrt(2) and sqrt(5) periods (column) are
+#: dark, counted softly (the outer ring scaled to 5).  From the upper
+#: envelope, rounded up and made monotonic, of what black discs of radius
+#: 0.8 to 2.9 periods (the paper's discs at 40 periods across) covering 10
+#: to 70 % of an image do, measured on the simulator's masks; discs of the
+#: real-sampling scene (1.4 to 5.1 periods) stay below it.  The entries
+#: under one half are half the envelope: with the envelope itself the
+#: lines' LLRs were under-confident (no wrong line of 3 900 above 2 nats),
+#: and halved they still are (``docs/ROBUSTNESS.md``, "the evidence model").
+HIDDEN_GIVEN_REFERENCES = ((0.008, 0.015, 0.033, 0.14, 0.18, 0.2),
+                           (0.13, 0.13, 0.21, 0.72, 0.75, 0.8),
+                           (0.8, 0.8, 0.8, 0.8, 0.92, 0.95),
+                           (0.99, 0.99, 0.99, 0.99, 0.99, 0.99))
+#: Above this chance of being hidden, a dark site is an erasure (LLR 0).
+ERASURE_HIDDEN = 0.9
+#: Chance that a drawn dot is cut by an occluder's edge (reads part-lit).
+PARTLY_HIDDEN = 0.05
+#: Chance that an absent dot reads lit or part-lit (a bright defect).
+ARTEFACT = 1e-3
+
+
+@dataclass(frozen=True)
+class DotEvidence:
+    """What each dot site of the thumbnails says, read against its neighbours.
+
+    All arrays are indexed like the thumbnails ``[k1, k2]``.
+
+    Attributes
+    ----------
+    contrast : ndarray
+        Dot-centre mean minus the mean of its cell corners (NaN out of view).
+    lit : ndarray
+        Local contrast of a lit dot: the always-present dots of the
+        surrounding window that are lit, averaged (:data:`LIT_WINDOW`).
+    p_lit : ndarray
+        Chance that each always-present dot is lit (0 elsewhere).
+    hidden : ndarray
+        Chance that a dot would be hidden, from the always-present dots
+        near it (:data:`HIDDEN_GIVEN_REFERENCES`).
+    llr : ndarray
+        Log-likelihood ratio (nats) of "a dot is drawn here" against "no dot",
+        clipped to :data:`DOT_LLR_CLIP`; NaN out of view.
+    sigma : float
+        Noise (standard deviation) of one contrast.
+    """
+
+    contrast: np.ndarray
+    lit: np.ndarray
+    p_lit: np.ndarray
+    hidden: np.ndarray
+    llr: np.ndarray
+    sigma: float
+
+
+def _box_sum(a: np.ndarray, r: int) -> np.ndarray:
+    """Sums of ``a`` over the ``(2 r + 1)`` square windows centred on each element
+    (zero beyond the edges)."""
+    c = np.pad(a, ((r + 1, r), (r + 1, r))).cumsum(axis=0).cumsum(axis=1)
+    w = 2 * r + 1
+    return c[w:, w:] - c[:-w, w:] - c[w:, :-w] + c[:-w, :-w]
+
+
+def _shifted(a: np.ndarray, d1: int, d2: int, fill) -> np.ndarray:
+    """``a[i + d1, j + d2]`` at every ``(i, j)``, ``fill`` beyond the edges."""
+    out = np.full(a.shape, fill, dtype=a.dtype)
+    n1, n2 = a.shape
+    out[max(0, -d1):n1 - max(0, d1), max(0, -d2):n2 - max(0, d2)] = \
+        a[max(0, d1):n1 - max(0, -d1), max(0, d2):n2 - max(0, -d2)]
+    return out
+
+
+def _bilinear(table: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """``table`` interpolated at fractional indices ``(i, j)`` (within its shape)."""
+    i0 = np.minimum(np.floor(i).astype(int), table.shape[0] - 2)
+    j0 = np.minimum(np.floor(j).astype(int), table.shape[1] - 2)
+    fi, fj = i - i0, j - j0
+    return ((1 - fi) * (1 - fj) * table[i0, j0] + fi * (1 - fj) * table[i0 + 1, j0]
+            + (1 - fi) * fj * table[i0, j0 + 1] + fi * fj * table[i0 + 1, j0 + 1])
+
+
+def _sigmoid(g: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh(0.5 * g))
+
+
+def _contrast_noise(x: np.ndarray, ref: np.ndarray) -> float:
+    """Noise of one dot contrast, from pairs of adjacent always-present dots.
+
+    The difference of two neighbours has twice the variance of one and, for
+    Gaussian noise, is independent of their mean: pairs are kept where their
+    mean is lit (over half the 90th percentile of the references), which
+    drops the hidden ones without biasing the spread.  Robust (MAD).
+    """
+    values = x[ref]
+    if values.size < 4:
+        return 0.0
+    top = float(np.percentile(values, 90))
+    diffs = []
+    for d1, d2 in ((1, 0), (0, 1)):
+        other = _shifted(x, d1, d2, np.nan)
+        both = ref & _shifted(ref, d1, d2, False)
+        mean = 0.5 * (x + other)
+        keep = both & (mean > 0.5 * top)
+        diffs.append((x - other)[keep])
+    d = np.concatenate(diffs)
+    if d.size < 8:
+        return 0.0
+    return 1.4826 * median(np.abs(d)) / math.sqrt(2.0)
+
+
+def _presence_llr(x, lit, sigma, eps):
+    """LLR of "a dot is drawn" for contrasts ``x``, lit level ``lit``, noise ``sigma``
+    and chance ``eps`` that a drawn dot is hidden.
+
+    A drawn dot reads ``lit`` (visible), 0 (hidden), or, with chance
+    :data:`PARTLY_HIDDEN`, anything between (an occluder's edge across it);
+    an absent dot reads 0, or with chance :data:`ARTEFACT` anything between
+    0 and ``lit`` (a bright defect: nothing else makes it bright).
+    """
+    span = np.maximum(lit, 0.0) + 2.0 * sigma
+    outside = np.maximum(np.maximum(-x, x - lit), 0.0)
+    log_u = -np.log(span) - 0.5 * (outside / sigma) ** 2
+    log_n0 = -0.5 * (x / sigma) ** 2 - math.log(sigma)
+    log_n1 = -0.5 * ((x - lit) / sigma) ** 2 - math.log(sigma)
+    # Constants of the normal density cancel; the flat part carries its own.
+    log_u = log_u + 0.5 * math.log(2 * math.pi)
+    eps = np.clip(eps, 1e-6, 1.0 - PARTLY_HIDDEN - 1e-6)
+    one = np.logaddexp(np.logaddexp(np.log1p(-eps - PARTLY_HIDDEN) + log_n1,
+                                    np.log(eps) + log_n0), math.log(PARTLY_HIDDEN) + log_u)
+    zero = np.logaddexp(math.log1p(-ARTEFACT) + log_n0, math.log(ARTEFACT) + log_u)
+    return one - zero
+
+
+def dot_evidence(th: Thumbnails, sync: GlobalCell) -> DotEvidence:
+    """The evidence of every dot site, against the always-present dots near it.
+
+    Notes
+    -----
+    The paper's coding ratio (eq. 16) compares a coding dot with the
+    foreground and background of its own image region.  Here it is made
+    probabilistic and local:
+
+    1. the contrast ``x`` of each dot site is its centre minus its cell
+       corners (eq. 5's background), so a slow change of light cancels;
+    2. the lit level ``L`` around each site is the mean contrast of the lit
+       always-present dots of a window of :data:`LIT_WINDOW`, found by a
+       few rounds of a two-level (lit or dark) mixture, which leaves the
+       hidden ones out; the noise ``sigma`` of a contrast comes from pairs of
+       adjacent lit references (:func:`_contrast_noise`);
+    3. a dot drawn at a site reads ``L`` if it is visible and dark (as an
+       absent dot) if it is hidden, with the chance ``eps`` of
+       :data:`HIDDEN_GIVEN_REFERENCES` given how many of the always-present
+       dots within sqrt(5) periods are dark.  So
+       ``LLR = log((1 - eps) exp(L (x - L / 2) / sigma^2) + eps)``:
+       a dark site among lit references is a confident 0 (``eps`` small),
+       one among dark references says nothing (``eps`` near 1, ``L`` near 0).
+    """
+    a = sync.site(0, th.k1)[:, None]
+    b = sync.site(1, th.k2)[None, :]
+    # Always present: cell sites (0, 2), (2, 0) and (2, 2).
+    present = (a != 1) & (b != 1) & ((a == 2) | (b == 2))
+    with np.errstate(invalid="ignore"):
+        x = th.mean_fg - th.mean_bg
+    seen = np.isfinite(x)
+    ref = present & seen
+    xz = np.where(seen, x, 0.0)
+    values = xz[ref]
+    top = float(np.percentile(values, 90)) if values.size else 0.0
+    sigma = max(_contrast_noise(x, ref), 0.02 * abs(top), 1e-12)
+
+    refs = ref.astype(float)
+    n_win = _box_sum(refs, LIT_WINDOW)
+    lit = _box_sum(refs * xz, LIT_WINDOW) / np.maximum(n_win, 1.0)
+    for _ in range(4):
+        p_lit = np.where(ref, _sigmoid(lit * (xz - 0.5 * lit) / sigma**2), 0.0)
+        weight = _box_sum(p_lit, LIT_WINDOW)
+        # Fewer than one lit reference in the window: keep the plain mean.
+        lit = np.where(weight >= 1.0, _box_sum(p_lit * xz, LIT_WINDOW)
+                       / np.maximum(weight, 1e-12), lit)
+    lit = np.maximum(lit, 0.0)
+    p_lit = np.where(ref, _sigmoid(lit * (xz - 0.5 * lit) / sigma**2), 0.0)
+
+    counts = {True: [np.zeros(x.shape), np.zeros(x.shape)],
+              False: [np.zeros(x.shape), np.zeros(x.shape)]}
+    for d1, d2 in _NEAR:
+        r = _shifted(ref, d1, d2, False)
+        n, dark = counts[d1 * d1 + d2 * d2 <= _INNER]
+        n += r
+        dark += np.where(r, 1.0 - _shifted(p_lit, d1, d2, 0.0), 0.0)
+    (n_in, dark_in), (n_out, dark_out) = counts[True], counts[False]
+    # Inner references out of view count as dark; the outer ring is scaled
+    # to 5 when 3 or more of its references are in view, else as dark too.
+    inner = np.clip(dark_in + 3.0 - n_in, 0.0, 3.0)
+    outer = np.clip(np.where(n_out >= 3, 5.0 * dark_out / np.maximum(n_out, 1.0),
+                             dark_out + 5.0 - n_out), 0.0, 5.0)
+    eps = _bilinear(np.asarray(HIDDEN_GIVEN_REFERENCES), inner, outer)
+    llr = _presence_llr(xz, lit, sigma, eps)
+    # Among mostly dark references a dark site is an erasure: the dots of a
+    # line under one occluder are not independent votes.  A lit one still counts.
+    llr = np.where(eps >= ERASURE_HIDDEN, np.maximum(llr, 0.0), llr)
+    llr = np.where(seen, np.clip(llr, -DOT_LLR_CLIP, DOT_LLR_CLIP), np.nan)
+    return DotEvidence(np.where(seen, x, np.nan), lit, p_lit, eps, llr, sigma)
+
+
 def coding_lines(th: Thumbnails, sync: GlobalCell) -> tuple[CodingLines, CodingLines, dict]:
     """Coding ratio, soft decision and place of every coding line of both axes.
 
     For the coding line of group ``m`` on axis 1, the coding dots are the
     cell sites (1, 0) and (1, 2), which code for axis 1 only; the centre
     site (1, 1), which codes for both, is left out as in the paper.  The
-    references are local, per coding cell: the foreground is the mean of the
-    always-present sites (0, 2), (2, 0) and (2, 2), the background the
-    always-missing corner (0, 0).  Axis 2 is the same with the sites
-    transposed.
+    coding ratio (eq. 16) takes its references per coding cell: the
+    foreground is the mean of the always-present sites (0, 2), (2, 0) and
+    (2, 2), the background the always-missing corner (0, 0).  The line's
+    LLR is the sum of its coding dots' (:func:`dot_evidence`), each read
+    against the always-present dots around it.  Axis 2 is the same with
+    the sites transposed.
 
     Returns the two :class:`CodingLines` and a dict of diagnostics: the noise
-    scale used for the LLRs and the group offsets.
+    scale of the dot contrasts, the cell references and the group offsets.
     """
-    fg, cnt, g1_min, g2_min = _cells(th, sync)
+    ev = dot_evidence(th, sync)
+    fg, cnt, g1_min, g2_min, dot_llr = _cells(th, sync, ev.llr)
     present = _sites(fg, _PRESENT_SITES)
     n_present = _sites(cnt, _PRESENT_SITES)
     usable = (n_present > 0) & np.isfinite(present)
@@ -521,37 +757,36 @@ def coding_lines(th: Thumbnails, sync: GlobalCell) -> tuple[CodingLines, CodingL
         ref_fg = np.where(n_usable > 0, np.where(usable, present, 0.0).sum(axis=-1)
                           / np.maximum(n_usable, 1), np.nan)
     ref_bg = np.where(cnt[..., 0, 0] > 0, fg[..., 0, 0], np.nan)
-    # Noise of one dot-site mean: spread of the always-present dots about
-    # their cell's reference (robust), pooled over the image.
-    dev = present - ref_fg[..., None]
-    dev = dev[np.isfinite(dev) & (n_present > 0)]
     contrast_all = ref_fg - ref_bg
     contrast_all = contrast_all[np.isfinite(contrast_all)]
     typical = median(np.abs(contrast_all)) if contrast_all.size else 0.0
-    # The deviation of one of three from their mean has 2/3 of its variance.
-    sigma = 1.4826 * median(np.abs(dev)) * math.sqrt(1.5) if dev.size else 0.0
-    sigma = max(sigma, 0.02 * typical, 1e-12)
-    # How often a present dot is hidden (occlusion, dust, a defect: nothing
-    # makes an absent dot bright), from the always-present dots of this
-    # image: the fraction that read below half the typical contrast above
-    # their cell's background.
-    lit = (present - ref_bg[..., None])[(n_present > 0) & np.isfinite(present)
-                                        & np.isfinite(ref_bg)[..., None]]
-    dark = np.count_nonzero(lit < 0.5 * typical) / lit.size if lit.size and typical > 0 else 0.0
-    # Noise alone darkens that many lit dots (a dot minus its background has
-    # twice the variance of one site): only the excess is hidden.
-    by_noise = 0.5 * math.erfc(0.5 * typical / (2.0 * sigma)) if typical > 0 else 0.0
-    hidden = max(0.0, dark - by_noise) / max(1e-9, 1.0 - by_noise)
-    eps = min(max(hidden, 0.01), 0.9)
+    hidden_refs = ev.p_lit[np.isfinite(ev.contrast) & (ev.p_lit > 0)]
 
-    c1 = _sites(fg, _CODING_SITES[0])
-    n1 = _sites(cnt, _CODING_SITES[0])
-    lines1 = _axis_lines(c1, n1, ref_fg, ref_bg, g1_min, sync.sign[0], sync.corner[0],
-                         sigma, eps)
-    c2 = _sites(fg, _CODING_SITES[1]).transpose(1, 0, 2)
-    n2 = _sites(cnt, _CODING_SITES[1]).transpose(1, 0, 2)
-    lines2 = _axis_lines(c2, n2, ref_fg.T, ref_bg.T, g2_min, sync.sign[1], sync.corner[1],
-                         sigma, eps)
-    diag = {"sigma": sigma, "typical_contrast": typical, "hidden": eps, "fg": fg, "cnt": cnt,
-            "ref_fg": ref_fg, "ref_bg": ref_bg, "g_min": (g1_min, g2_min)}
-    return lines1, lines2, diag
+    args = []
+    for axis in (0, 1):
+        sites = _CODING_SITES[axis]
+        c, n, llr = (_sites(v, sites) for v in (fg, cnt, dot_llr))
+        f, bgr = ref_fg, ref_bg
+        if axis == 1:
+            c, n, llr = (v.transpose(1, 0, 2) for v in (c, n, llr))
+            f, bgr = f.T, bgr.T
+        args.append((c, n, llr, f, bgr, (g1_min, g2_min)[axis], sync.sign[axis],
+                     sync.corner[axis]))
+    # The centre dot (1, 1) of a cell is drawn when both its lines code 1:
+    # with the chance p that the crossing line codes 1 (from its other
+    # dots), its LLR for this line is log(p exp(llr) + 1 - p).
+    first = [np.where(np.isfinite(a[2]), a[2], 0.0).sum(axis=(1, 2)) for a in args]
+    centre = dot_llr[..., 1, 1]
+    lines = []
+    for axis in (0, 1):
+        crossing = np.clip(first[1 - axis], -CROSSING_LLR_CLIP, CROSSING_LLR_CLIP)
+        p = _sigmoid(crossing)
+        own = centre if axis == 0 else centre.T
+        with np.errstate(invalid="ignore"):
+            extra = np.log(p[None, :] * np.exp(own) + 1.0 - p[None, :])
+        lines.append(_axis_lines(*args[axis], centre=extra))
+    diag = {"sigma": ev.sigma, "typical_contrast": typical,
+            "hidden": float(1.0 - hidden_refs.mean()) if hidden_refs.size else math.nan,
+            "fg": fg, "cnt": cnt, "ref_fg": ref_fg, "ref_bg": ref_bg,
+            "g_min": (g1_min, g2_min), "evidence": ev}
+    return lines[0], lines[1], diag

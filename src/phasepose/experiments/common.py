@@ -148,7 +148,7 @@ def pose_fields() -> tuple[str, ...]:
 def measurement_fields() -> tuple[str, ...]:
     return ("valid", "right", "wrong_valid", "error_x_px", "error_y_px", "error_theta",
             "margin_x", "margin_y", "disagreements_x", "disagreements_y", "decided_x",
-            "decided_y", "reason")
+            "decided_y", "start_x", "start_y", "span_x", "span_y", "reason")
 
 
 def measurement_row(m, pose: Pose) -> dict:
@@ -169,6 +169,10 @@ def measurement_row(m, pose: Pose) -> dict:
         row[f"disagreements_{axis}"] = -1 if c is None or c.disagreements is None \
             else c.disagreements
         row[f"decided_{axis}"] = 0 if c is None else c.decided
+        # The best place of the run (valid or not) and its length: with the
+        # start of a reference image of the same pose, whether it was right.
+        row[f"start_{axis}"] = -1 if c is None or c.start is None else c.start
+        row[f"span_{axis}"] = 0 if c is None else len(c.bits)
     return row
 
 

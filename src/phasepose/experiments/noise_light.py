@@ -46,7 +46,7 @@ TARGETS = {"wrong_bit_rate": 0.001, "wrong_positions": 0}
 FIELDS = ("pose", "case", "step", "read_noise", "illumination", "render_seed", "x_true",
           "y_true", "theta_true", "mirrored", "valid", "right", "wrong_valid", "reason",
           "axis", "line", "code_index", "aligned", "ref_bit", "bit", "ratio", "llr",
-          "contrast")
+          "contrast", "margin", "start", "ref_start")
 
 
 def degradations(case: str, step: int):
@@ -113,7 +113,8 @@ def run_trial(spec) -> list[dict]:
                 "valid": bool(m.valid), "right": right, "wrong_valid": bool(m.valid and not right),
                 "reason": m.reason or ""}
         empty = {"axis": "", "line": -1, "code_index": -1, "aligned": "", "ref_bit": -1,
-                 "bit": -1, "ratio": math.nan, "llr": math.nan, "contrast": math.nan}
+                 "bit": -1, "ratio": math.nan, "llr": math.nan, "contrast": math.nan,
+                 "margin": math.nan, "start": -1, "ref_start": -1}
         lines = []
         for code in m.bits:
             ref = ref_codes[code.axis]
@@ -129,6 +130,9 @@ def run_trial(spec) -> list[dict]:
                     "axis": code.axis, "line": j, "code_index": index, "aligned": aligned,
                     "ref_bit": ref_bits[code.axis].get(index, -1) if index >= 0 else -1,
                     "bit": bit, "ratio": code.coding_ratios[j], "llr": code.llr[j],
+                    "margin": math.nan if code.margin is None else code.margin,
+                    "start": -1 if code.start is None else code.start,
+                    "ref_start": ref.start if len(code.bits) == len(ref.bits) else -1,
                     "contrast": (_line_contrast(pose, cfg.size, code.axis, index,
                                                 masks.illumination, deg.white_level - deg.black)
                                  if index >= 0 else math.nan)})

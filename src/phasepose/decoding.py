@@ -541,11 +541,20 @@ HIDDEN_GIVEN_REFERENCES = ((0.008, 0.015, 0.033, 0.14, 0.18, 0.2),
                            (0.13, 0.13, 0.21, 0.72, 0.75, 0.8),
                            (0.8, 0.8, 0.8, 0.8, 0.92, 0.95),
                            (0.99, 0.99, 0.99, 0.99, 0.99, 0.99))
+#: Below this fraction of the image's lit level, a window's lit level is
+#: taken for dark (an occluded or unlit region): its dots are erasures.
+LIT_FLOOR = 0.25
 #: Above this chance of being hidden, a dark site is an erasure (LLR 0).
 ERASURE_HIDDEN = 0.9
 #: Chance that a drawn dot is cut by an occluder's edge (reads part-lit).
 PARTLY_HIDDEN = 0.05
-#: Chance that an absent dot reads lit or part-lit (a bright defect).
+#: Chance that an absent dot reads up to a quarter of the lit level, as
+#: densely there as a part-hidden drawn dot: an occluder darker than the
+#: background across some cell corners makes an absent dot read a few
+#: percent of the lit level; counted as evidence of a drawn dot, such dots
+#: outvoted a line's others at 95 % occlusion (a wrong best place at 11 nats).
+EDGE_ARTEFACT = PARTLY_HIDDEN / 4
+#: Chance that an absent dot reads up to the lit level (a bright defect).
 ARTEFACT = 1e-3
 
 
@@ -637,26 +646,37 @@ def _contrast_noise(x: np.ndarray, ref: np.ndarray) -> float:
     return 1.4826 * median(np.abs(d)) / math.sqrt(2.0)
 
 
+def _log_flat(x, lo, hi, sigma):
+    """Log density of a flat distribution on ``[lo, hi]`` seen through noise ``sigma``
+    (Gaussian falloff beyond the ends, normalised to the normal's constants)."""
+    span = np.maximum(hi - lo, 0.0) + 2.0 * sigma
+    outside = np.maximum(np.maximum(lo - x, x - hi), 0.0)
+    return -np.log(span) - 0.5 * (outside / sigma) ** 2 + 0.5 * math.log(2 * math.pi)
+
+
 def _presence_llr(x, lit, sigma, eps):
     """LLR of "a dot is drawn" for contrasts ``x``, lit level ``lit``, noise ``sigma``
     and chance ``eps`` that a drawn dot is hidden.
 
     A drawn dot reads ``lit`` (visible), 0 (hidden), or, with chance
-    :data:`PARTLY_HIDDEN`, anything between (an occluder's edge across it);
-    an absent dot reads 0, or with chance :data:`ARTEFACT` anything between
-    0 and ``lit`` (a bright defect: nothing else makes it bright).
+    :data:`PARTLY_HIDDEN`, anything between (an occluder's edge across it).
+    An absent dot reads 0; with chance :data:`EDGE_ARTEFACT` anything up to a
+    quarter of ``lit`` (an occluder darker than the background across some
+    of its cell corners), as densely as a part-hidden drawn dot there, so
+    that such a reading says nothing; and with chance :data:`ARTEFACT`
+    anything up to ``lit`` (a bright defect).  Densities are per
+    ``log sigma``: the normal's constants cancel.
     """
-    span = np.maximum(lit, 0.0) + 2.0 * sigma
-    outside = np.maximum(np.maximum(-x, x - lit), 0.0)
-    log_u = -np.log(span) - 0.5 * (outside / sigma) ** 2
+    lit = np.maximum(lit, 0.0)
     log_n0 = -0.5 * (x / sigma) ** 2 - math.log(sigma)
     log_n1 = -0.5 * ((x - lit) / sigma) ** 2 - math.log(sigma)
-    # Constants of the normal density cancel; the flat part carries its own.
-    log_u = log_u + 0.5 * math.log(2 * math.pi)
+    flat = _log_flat(x, 0.0, lit, sigma)
+    low = _log_flat(x, 0.0, 0.25 * lit, sigma)
     eps = np.clip(eps, 1e-6, 1.0 - PARTLY_HIDDEN - 1e-6)
     one = np.logaddexp(np.logaddexp(np.log1p(-eps - PARTLY_HIDDEN) + log_n1,
-                                    np.log(eps) + log_n0), math.log(PARTLY_HIDDEN) + log_u)
-    zero = np.logaddexp(math.log1p(-ARTEFACT) + log_n0, math.log(ARTEFACT) + log_u)
+                                    np.log(eps) + log_n0), math.log(PARTLY_HIDDEN) + flat)
+    zero = np.logaddexp(np.logaddexp(math.log1p(-ARTEFACT - EDGE_ARTEFACT) + log_n0,
+                                     math.log(EDGE_ARTEFACT) + low), math.log(ARTEFACT) + flat)
     return one - zero
 
 
@@ -708,6 +728,10 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell) -> DotEvidence:
                        / np.maximum(weight, 1e-12), lit)
     lit = np.maximum(lit, 0.0)
     p_lit = np.where(ref, _sigmoid(lit * (xz - 0.5 * lit) / sigma**2), 0.0)
+    # The image's lit level: the references over half their 90th percentile.
+    bright = values[values > 0.5 * top]
+    lit_image = median(bright) if bright.size else 0.0
+    dark_region = lit < LIT_FLOOR * lit_image
 
     counts = {True: [np.zeros(x.shape), np.zeros(x.shape)],
               False: [np.zeros(x.shape), np.zeros(x.shape)]}
@@ -727,6 +751,10 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell) -> DotEvidence:
     # Among mostly dark references a dark site is an erasure: the dots of a
     # line under one occluder are not independent votes.  A lit one still counts.
     llr = np.where(eps >= ERASURE_HIDDEN, np.maximum(llr, 0.0), llr)
+    # Where the window holds no lit reference, its lit level is whatever
+    # the dark reads (an occluder darker than the background, or its edge
+    # across the cell corners, reads a few percent): no evidence at all.
+    llr = np.where(dark_region, 0.0, llr)
     llr = np.where(seen, np.clip(llr, -DOT_LLR_CLIP, DOT_LLR_CLIP), np.nan)
     return DotEvidence(np.where(seen, x, np.nan), lit, p_lit, eps, llr, sigma)
 

@@ -1,0 +1,191 @@
+"""Calibration of the decision margin: does a log-odds of ``m`` mean odds of ``e^m : 1``?
+
+For every axis of every image of the occlusion, defocus and noise-light
+experiments, the decoder reports the best place of the run in the code and
+its margin (:func:`phasepose.sequence.locate_run`; the detector's
+``0.5 * CodeMatch.margin``), valid or not.  Whether that place was right is
+read from a reference image of the same pose (the experiment's first,
+undegraded image: no occlusion, no blur, or the noise-free render), whose
+run covers the same lines and decodes right.
+
+If the margin is a log-odds, the best place is wrong with probability
+``1 / (1 + e^m)``.  :func:`margin_table` bins the axes by margin and sets the
+observed rate of wrong best places beside that claim at the bin's lower edge;
+the margin is calibrated when no bin's observed rate is above it.
+
+From the shell, on the output folders of ``phasepose experiment``::
+
+    python -m phasepose.experiments.calibration runs/paper runs/real-sampling \\
+        --plot docs/images/robustness-calibration.png
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+__all__ = ["EDGES", "placements", "margin_table", "is_calibrated", "claimed_rate",
+           "read_placements", "main"]
+
+#: Lower edges (nats) of the margin bins; the last bin is open.
+EDGES = (0.0, 1.0, 2.0, 4.0, 6.0, 9.0, 12.0, 16.0, 24.0, 48.0)
+
+
+def claimed_rate(margin: float) -> float:
+    """Chance that the best place is wrong, if ``margin`` is its log-odds."""
+    return 1.0 / (1.0 + math.exp(margin))
+
+
+def placements(rows, experiment: str) -> list[tuple[float, bool]]:
+    """``(margin, wrong)`` of the best place of every axis of every image.
+
+    ``rows`` are the rows of one experiment's CSV (:func:`.runner.read_rows`).
+    Axes without a margin (fewer decided lines than the code depth, or no
+    run), and images whose run spans other lines than the reference's, are
+    left out.  The reference image itself is left out too.
+    """
+    if experiment == "noise-light":
+        return _noise_light(rows)
+    first = {"occlusion": lambda r: r["step"] == 0,
+             "defocus": lambda r: r["psf"] == "gauss" and r["blur_periods"] == 0}
+    if experiment not in first:
+        raise ValueError(f"no margin calibration for the {experiment!r} experiment")
+    refs = {r["trial"]: r for r in rows if first[experiment](r) and r["right"]}
+    out = []
+    for r in rows:
+        ref = refs.get(r["trial"])
+        if ref is None or r is ref:
+            continue
+        for axis in ("x", "y"):
+            m, start = r[f"margin_{axis}"], r[f"start_{axis}"]
+            if m is None or not math.isfinite(m) or start is None or start < 0:
+                continue
+            if r[f"span_{axis}"] != ref[f"span_{axis}"]:
+                continue
+            out.append((float(m), start != ref[f"start_{axis}"]))
+    return out
+
+
+def _noise_light(rows) -> list[tuple[float, bool]]:
+    seen = {}
+    for r in rows:
+        key = (r["trial"], r["step"], r["axis"])
+        if not r["axis"] or key in seen:
+            continue
+        m, start, ref = r["margin"], r["start"], r["ref_start"]
+        if m is None or not math.isfinite(m) or start is None or start < 0 or ref is None \
+                or ref < 0:
+            continue
+        seen[key] = (float(m), start != ref)
+    return list(seen.values())
+
+
+def margin_table(samples, edges=EDGES) -> list[dict]:
+    """Per margin bin: axes, wrong best places, the observed and the claimed rate.
+
+    ``claimed`` is :func:`claimed_rate` at the bin's lower edge, the largest
+    rate the margin allows for any axis of the bin.
+    """
+    table = []
+    for k, lo in enumerate(edges):
+        hi = edges[k + 1] if k + 1 < len(edges) else math.inf
+        sel = [w for m, w in samples if lo <= m < hi]
+        wrong = sum(sel)
+        table.append({"lo": lo, "hi": hi, "axes": len(sel), "wrong": wrong,
+                      "rate": wrong / len(sel) if sel else math.nan,
+                      "claimed": claimed_rate(lo)})
+    return table
+
+
+def is_calibrated(table) -> bool:
+    """True when no bin with data has more wrong best places than its margin claims."""
+    return all(b["axes"] == 0 or b["rate"] <= b["claimed"] for b in table)
+
+
+def read_placements(folder) -> dict[str, list[tuple[float, bool]]]:
+    """The placements of every experiment found in an output folder, by name."""
+    from .runner import read_rows
+
+    out = {}
+    for name in ("occlusion", "defocus", "noise-light"):
+        path = Path(folder) / f"{name}.csv"
+        if path.exists():
+            out[name] = placements(read_rows(path), name)
+    return out
+
+
+def markdown(table) -> str:
+    """The table as markdown."""
+    lines = ["| margin (nats) | axes | wrong best place | observed rate | claimed at most |",
+             "|---|---|---|---|---|"]
+    for b in table:
+        hi = "inf" if math.isinf(b["hi"]) else f"{b['hi']:g}"
+        rate = "-" if not b["axes"] else f"{b['rate']:.2g}"
+        lines.append(f"| {b['lo']:g} - {hi} | {b['axes']} | {b['wrong']} | {rate} | "
+                     f"{b['claimed']:.2g} |")
+    return "\n".join(lines)
+
+
+def plot(table, path, *, title: str = "") -> None:
+    """Observed against claimed rate of wrong best places, per margin bin (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    grid = [i * 0.25 for i in range(0, 4 * 48 + 1)]
+    ax.semilogy(grid, [claimed_rate(m) for m in grid], color="0.4",
+                label="claimed: 1 / (1 + e^margin)")
+    for b in table:
+        if not b["axes"]:
+            continue
+        hi = min(b["hi"], 60.0)
+        # A bin with no wrong place: the rule of three's 95 % upper bound.
+        if b["wrong"]:
+            ax.hlines(b["rate"], b["lo"], hi, color="C3", lw=2.5)
+        else:
+            ax.hlines(3.0 / b["axes"], b["lo"], hi, color="C0", lw=1.5, ls="--")
+        ax.annotate(f"{b['wrong']}/{b['axes']}", ((b["lo"] + hi) / 2,
+                    b["rate"] if b["wrong"] else 3.0 / b["axes"]),
+                    textcoords="offset points", xytext=(0, 4), ha="center", fontsize=7)
+    ax.axvline(12.0, color="k", lw=0.8, ls=":")
+    ax.text(12.2, 0.5, "decision rule: 12 nats", fontsize=7, va="top")
+    ax.plot([], [], color="C3", lw=2.5, label="observed rate (wrong / axes)")
+    ax.plot([], [], color="C0", lw=1.5, ls="--", label="no wrong place: 95 % bound 3 / axes")
+    ax.set_xlabel("margin of the best place over the second (nats)")
+    ax.set_ylabel("rate of wrong best places")
+    ax.set_ylim(1e-7, 1.0)
+    ax.set_xlim(0, 60)
+    ax.legend(fontsize=7, loc="lower left")
+    if title:
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m phasepose.experiments.calibration",
+                                description=__doc__.split("\n")[0])
+    p.add_argument("folders", nargs="+", help="output folders of phasepose experiment")
+    p.add_argument("--plot", help="write the plot here (PNG)")
+    args = p.parse_args(argv)
+    samples = []
+    for folder in args.folders:
+        for name, s in read_placements(folder).items():
+            print(f"{folder}: {name}: {len(s)} axes, {sum(w for _, w in s)} wrong best places")
+            samples += s
+    table = margin_table(samples)
+    print(markdown(table))
+    print("calibrated" if is_calibrated(table) else "NOT calibrated")
+    if args.plot:
+        plot(table, args.plot, title=f"{len(samples)} axes of "
+             f"{', '.join(Path(f).name for f in args.folders)}")
+    return 0 if is_calibrated(table) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

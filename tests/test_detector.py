@@ -209,8 +209,14 @@ def test_too_small_images_are_not_valid():
                 assert not m.valid
 
 
+def _right(m, pose) -> bool:
+    return bool(m.valid and abs(m.x - pose.x) < 0.25 * TARGET.period
+                and abs(m.y - pose.y) < 0.25 * TARGET.period)
+
+
 def test_blurred_noisy_images_never_lie():
     rng = np.random.default_rng(22)
+    right = []
     for sigma_periods in (0.3, 0.45, 0.6, 0.8, 1.2):
         ppp = 10.0
         pose = random_pose(rng, TARGET, (512, 512), ppp)
@@ -219,10 +225,17 @@ def test_blurred_noisy_images_never_lie():
         m = Detector(TARGET, mirrored=pose.mirrored).measure(
             render(TARGET, pose, (512, 512), deg, seed=int(rng.integers(1 << 30))))
         _never_wrong(m, pose, f"blur {sigma_periods}")
+        right.append(_right(m, pose))
+    # Not by refusing everything: up to 0.45 period of blur they decode.
+    assert right[:2] == [True, True], right
 
 
 def test_occluded_images_never_lie():
+    """Occluders (0) darker than the background (50): up to 85 % covered the
+    image decodes right (70 % before the local evidence model); at 95 % the
+    dark-occluder edges once gave a wrong best place at 11 nats."""
     rng = np.random.default_rng(23)
+    right = []
     for fraction in (0.3, 0.5, 0.7, 0.85, 0.95):
         pose = random_pose(rng, TARGET, (512, 512), 8.0)
         deg = Degradations(occlusion=fraction, black=50, white=900, bit_depth=12,
@@ -230,6 +243,8 @@ def test_occluded_images_never_lie():
         m = Detector(TARGET, mirrored=pose.mirrored).measure(
             render(TARGET, pose, (512, 512), deg, seed=int(rng.integers(1 << 30))))
         _never_wrong(m, pose, f"occlusion {fraction}")
+        right.append(_right(m, pose))
+    assert right[:4] == [True] * 4, right
 
 
 @pytest.mark.parametrize("bits", [10, 11, 13])

@@ -10,7 +10,8 @@ from phasepose.cli import main
 from phasepose.experiments import NAMES, get, run
 from phasepose.experiments.runner import Experiment, Summary, read_rows
 
-SIZE = 384  # 5.5 px per period: the paper's field of view in a small image
+SIZE = 384  # 9.6 px per period: the paper's field of view (40 periods) in a small image
+PERIOD_PX = 9.6
 
 
 # -- the runner ------------------------------------------------------------------------
@@ -83,7 +84,7 @@ def test_occlusion_small(tmp_path):
     assert rc == 0
     rows = read_rows(tmp_path / "occlusion.csv")
     assert len(rows) == 2 * 21
-    _assert_no_wrong_valid(rows, 5.5)
+    _assert_no_wrong_valid(rows, PERIOD_PX)
     for r in rows:
         # Nested masks: the achieved fraction never falls short of the request.
         assert r["fraction"] >= r["fraction_requested"] - 1e-12
@@ -91,6 +92,8 @@ def test_occlusion_small(tmp_path):
             assert abs(r["error_x_px"]) < 0.05 and abs(r["error_y_px"]) < 0.05
     clean = [r for r in rows if r["fraction_requested"] == 0]
     assert all(r["right"] for r in clean)
+    # Never lying is not enough: up to 40 % covered, both trials decode right.
+    assert all(r["right"] for r in rows if r["fraction_requested"] <= 0.4)
     assert not any(r["valid"] for r in rows if r["fraction_requested"] == 1.0)
     assert (tmp_path / "occlusion.md").read_text().startswith("# Occlusion")
 
@@ -99,7 +102,7 @@ def test_defocus_small(tmp_path):
     s = run("defocus", trials=1, seed=2, size=SIZE, out=tmp_path, workers=1, progress=False)
     rows = read_rows(tmp_path / "defocus.csv")
     assert len(rows) == 82
-    _assert_no_wrong_valid(rows, 5.5)
+    _assert_no_wrong_valid(rows, PERIOD_PX)
     assert s.figures["wrong_valid"] == 0
     sharp = [r for r in rows if r["blur_periods"] == 0]
     assert all(r["right"] for r in sharp)
@@ -117,6 +120,7 @@ def test_noise_light_small(tmp_path):
     images = {r["step"]: r for r in rows}
     assert all(not r["valid"] or r["right"] for r in images.values())
     assert images[0]["right"]
+    assert sum(r["right"] for r in images.values()) >= 95   # not by refusing
     for r in rows:
         if r["axis"] and r["code_index"] >= 0:
             assert 0 < r["contrast"] <= 3754 / 4096 + 1e-9

@@ -11,7 +11,10 @@ run covers the same lines and decodes right.
 If the margin is a log-odds, the best place is wrong with probability
 ``1 / (1 + e^m)``.  :func:`margin_table` bins the axes by margin and sets the
 observed rate of wrong best places beside that claim at the bin's lower edge;
-the margin is calibrated when no bin's observed rate is above it.
+the margin is calibrated when no bin's observed rate is above it, from 1 nat
+up (:data:`FROM`).  Below 1 nat the claim is not one: it is the odds of the
+best place against the second, and with several places near a tie the best
+is wrong more often than half the time.
 
 From the shell, on the output folders of ``phasepose experiment``::
 
@@ -24,11 +27,13 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-__all__ = ["EDGES", "placements", "margin_table", "is_calibrated", "claimed_rate",
+__all__ = ["EDGES", "FROM", "placements", "margin_table", "is_calibrated", "claimed_rate",
            "read_placements", "main"]
 
 #: Lower edges (nats) of the margin bins; the last bin is open.
 EDGES = (0.0, 1.0, 2.0, 4.0, 6.0, 9.0, 12.0, 16.0, 24.0, 48.0)
+#: Least margin (nats) of the bins held to their claim.
+FROM = 1.0
 
 
 def claimed_rate(margin: float) -> float:
@@ -97,9 +102,10 @@ def margin_table(samples, edges=EDGES) -> list[dict]:
     return table
 
 
-def is_calibrated(table) -> bool:
-    """True when no bin with data has more wrong best places than its margin claims."""
-    return all(b["axes"] == 0 or b["rate"] <= b["claimed"] for b in table)
+def is_calibrated(table, least: float = FROM) -> bool:
+    """True when no bin with data from ``least`` nats up has more wrong best
+    places than its margin claims."""
+    return all(b["axes"] == 0 or b["lo"] < least or b["rate"] <= b["claimed"] for b in table)
 
 
 def read_placements(folder) -> dict[str, list[tuple[float, bool]]]:

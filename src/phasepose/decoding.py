@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
+from scipy import ndimage
 
 from .phase import PhasePlane, median
 from .sequence import CodeMatch, locate_run
@@ -516,13 +517,13 @@ def _axis_lines(coding, coding_n, dot_llr, fg_ref, bg_ref, g_min, sign, corner, 
                        line_contrast[keep], dots[keep], pixels[keep].astype(int))
 
 
-# Lattice offsets of the neighbours within sqrt(5) periods of a dot, the
-# inner ring (up to sqrt(2)) apart: the always-present ones among them (3 in
-# the inner ring and 4 or 5 in the outer one around a coding dot) tell
-# whether its place is visible.
-_NEAR = tuple((d1, d2) for d1 in range(-2, 3) for d2 in range(-2, 3)
-              if 0 < d1 * d1 + d2 * d2 <= 5)
+# The always-present dots within sqrt(5) periods of a dot, its inner ring (up
+# to sqrt(2)) apart (3 in the inner ring and 4 or 5 in the outer one around a
+# coding dot), tell whether its place is visible: correlation kernels of both.
 _INNER = 2  # squared radius of the inner ring
+_RINGS = np.add.outer(np.arange(-2, 3) ** 2, np.arange(-2, 3) ** 2)
+_INNER_RING = ((_RINGS > 0) & (_RINGS <= _INNER)).astype(float)
+_OUTER_RING = ((_RINGS > _INNER) & (_RINGS <= 5)).astype(float)
 #: Half side, in lattice steps, of the window over which the lit level of
 #: the always-present dots is taken (9 x 9 dots, 27 of them always present).
 LIT_WINDOW = 4
@@ -733,14 +734,10 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell) -> DotEvidence:
     lit_image = median(bright) if bright.size else 0.0
     dark_region = lit < LIT_FLOOR * lit_image
 
-    counts = {True: [np.zeros(x.shape), np.zeros(x.shape)],
-              False: [np.zeros(x.shape), np.zeros(x.shape)]}
-    for d1, d2 in _NEAR:
-        r = _shifted(ref, d1, d2, False)
-        n, dark = counts[d1 * d1 + d2 * d2 <= _INNER]
-        n += r
-        dark += np.where(r, 1.0 - _shifted(p_lit, d1, d2, 0.0), 0.0)
-    (n_in, dark_in), (n_out, dark_out) = counts[True], counts[False]
+    refs_dark = np.where(ref, 1.0 - p_lit, 0.0)
+    n_in, dark_in, n_out, dark_out = (
+        ndimage.correlate(v, k, mode="constant")
+        for k in (_INNER_RING, _OUTER_RING) for v in (refs, refs_dark))
     # Inner references out of view count as dark; the outer ring is scaled
     # to 5 when 3 or more of its references are in view, else as dark too.
     inner = np.clip(dark_in + 3.0 - n_in, 0.0, 3.0)

@@ -27,8 +27,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-__all__ = ["EDGES", "FROM", "placements", "margin_table", "is_calibrated", "claimed_rate",
-           "read_placements", "main"]
+__all__ = ["EDGES", "FROM", "placements", "threshold_table", "margin_table", "is_calibrated",
+           "claimed_rate", "read_placements", "main"]
 
 #: Lower edges (nats) of the margin bins; the last bin is open.
 EDGES = (0.0, 1.0, 2.0, 4.0, 6.0, 9.0, 12.0, 16.0, 24.0, 48.0)
@@ -106,6 +106,40 @@ def is_calibrated(table, least: float = FROM) -> bool:
     """True when no bin with data from ``least`` nats up has more wrong best
     places than its margin claims."""
     return all(b["axes"] == 0 or b["lo"] < least or b["rate"] <= b["claimed"] for b in table)
+
+
+def threshold_table(rows, thresholds=(4.0, 6.0, 9.0, 12.0, 16.0, 24.0)) -> list[dict]:
+    """What another ``min_margin`` would do to an occlusion run, read from its rows.
+
+    An image is taken as valid at threshold ``t`` when it was valid, or when
+    it was refused only for margins (``code position not conclusive``) and
+    both its margins reach ``t``; below the default (12 nats) that needs
+    nothing else, above it a valid image with a margin under ``t`` is
+    refused.  Returns, per threshold, the images valid, right and wrong,
+    and the per-axis wrong rate the margin allows at most (``e^-t``).
+    """
+    refs = {r["trial"]: r for r in rows if r["step"] == 0 and r["right"]}
+    out = []
+    for t in thresholds:
+        valid = right = wrong = 0
+        for r in rows:
+            ref = refs.get(r["trial"])
+            margins = [r[f"margin_{a}"] for a in ("x", "y")]
+            if any(m is None or not math.isfinite(m) for m in margins):
+                continue
+            only_margin = not r["valid"] and all(
+                "not conclusive" in part for part in (r["reason"] or "").split(";"))
+            if not (r["valid"] or only_margin) or min(margins) < t:
+                continue
+            valid += 1
+            ok = r["right"] if r["valid"] else ref is not None and all(
+                r[f"start_{a}"] == ref[f"start_{a}"] and r[f"span_{a}"] == ref[f"span_{a}"]
+                for a in ("x", "y"))
+            right += bool(ok)
+            wrong += not ok
+        out.append({"min_margin": t, "valid": valid, "right": right, "wrong": wrong,
+                     "images": len(rows), "axis_risk": math.exp(-t)})
+    return out
 
 
 def read_placements(folder) -> dict[str, list[tuple[float, bool]]]:

@@ -108,7 +108,8 @@ def is_calibrated(table, least: float = FROM) -> bool:
     return all(b["axes"] == 0 or b["lo"] < least or b["rate"] <= b["claimed"] for b in table)
 
 
-def threshold_table(rows, thresholds=(4.0, 6.0, 9.0, 12.0, 16.0, 24.0)) -> list[dict]:
+def threshold_table(rows, thresholds=(4.0, 6.0, 9.0, 12.0, 16.0, 24.0), *,
+                    fraction: float | None = None) -> list[dict]:
     """What another ``min_margin`` would do to an occlusion run, read from its rows.
 
     An image is taken as valid at threshold ``t`` when it was valid, or when
@@ -116,9 +117,12 @@ def threshold_table(rows, thresholds=(4.0, 6.0, 9.0, 12.0, 16.0, 24.0)) -> list[
     both its margins reach ``t``; below the default (12 nats) that needs
     nothing else, above it a valid image with a margin under ``t`` is
     refused.  Returns, per threshold, the images valid, right and wrong,
-    and the per-axis wrong rate the margin allows at most (``e^-t``).
+    and the per-axis wrong rate the margin allows at most (``e^-t``).  With
+    ``fraction``, only the images of that requested occlusion are counted.
     """
     refs = {r["trial"]: r for r in rows if r["step"] == 0 and r["right"]}
+    if fraction is not None:
+        rows = [r for r in rows if r["fraction_requested"] == fraction]
     out = []
     for t in thresholds:
         valid = right = wrong = 0

@@ -52,6 +52,12 @@ __all__ = [
     "DOT_LLR_CLIP",
     "HIDDEN_GIVEN_REFERENCES",
     "LIT_WINDOW",
+    "LIT_FLOOR",
+    "ERASURE_HIDDEN",
+    "PARTLY_HIDDEN",
+    "EDGE_ARTEFACT",
+    "ARTEFACT",
+    "CROSSING_LLR_CLIP",
     "UNDECIDED_LLR",
 ]
 
@@ -536,8 +542,9 @@ LIT_WINDOW = 4
 #: to 70 % of an image do, measured on the simulator's masks; discs of the
 #: real-sampling scene (1.4 to 5.1 periods) stay below it.  The entries
 #: under one half are half the envelope: with the envelope itself the
-#: lines' LLRs were under-confident (no wrong line of 3 900 above 2 nats),
-#: and halved they still are (``docs/ROBUSTNESS.md``, "the evidence model").
+#: lines' LLRs were under-confident (no wrong line of 4 300 above 2 nats,
+#: 30 trials at 30 to 80 % occlusion), and halved they still are
+#: (``docs/ROBUSTNESS.md``, "the evidence model").
 HIDDEN_GIVEN_REFERENCES = ((0.008, 0.015, 0.033, 0.14, 0.18, 0.2),
                            (0.13, 0.13, 0.21, 0.72, 0.75, 0.8),
                            (0.8, 0.8, 0.8, 0.8, 0.92, 0.95),

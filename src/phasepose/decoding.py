@@ -651,7 +651,10 @@ def _contrast_noise(x: np.ndarray, ref: np.ndarray) -> float:
     d = np.concatenate(diffs)
     if d.size < 8:
         return 0.0
-    return 1.4826 * median(np.abs(d)) / math.sqrt(2.0)
+    # The quartile of |d|, not its median: under blur two neighbours differ
+    # by the light their own neighbours (coded or not) spill on them, and at
+    # least a quarter of the pairs see the same neighbours.
+    return float(np.percentile(np.abs(d), 25)) / (0.3186 * math.sqrt(2.0))
 
 
 def _log_flat(x, lo, hi, sigma):
@@ -698,7 +701,10 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell) -> DotEvidence:
     probabilistic and local:
 
     1. the contrast ``x`` of each dot site is its centre minus its cell
-       corners (eq. 5's background), so a slow change of light cancels;
+       corners (eq. 5's background), so a slow change of light cancels,
+       less the mean contrast of the always-missing corners (0, 0) of the
+       window, which under blur catch light from the dots around them as
+       an absent coding dot does;
     2. the lit level ``L`` around each site is the mean contrast of the lit
        always-present dots of a window of :data:`LIT_WINDOW`, found by a
        few rounds of a two-level (lit or dark) mixture, which leaves the
@@ -719,6 +725,13 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell) -> DotEvidence:
     with np.errstate(invalid="ignore"):
         x = th.mean_fg - th.mean_bg
     seen = np.isfinite(x)
+    # The dark level: the always-missing corners (0, 0) of the window, which
+    # under blur catch light from the dots around them as an absent coding
+    # dot does (0 on a sharp image).
+    missing = (a == 0) & (b == 0) & seen
+    n_missing = _box_sum(missing.astype(float), LIT_WINDOW)
+    dark = _box_sum(np.where(missing, x, 0.0), LIT_WINDOW) / np.maximum(n_missing, 1.0)
+    x = x - np.maximum(dark, 0.0)
     ref = present & seen
     xz = np.where(seen, x, 0.0)
     values = xz[ref]

@@ -125,7 +125,7 @@ def threshold_table(rows, thresholds=(4.0, 6.0, 9.0, 12.0, 16.0, 24.0), *,
         rows = [r for r in rows if r["fraction_requested"] == fraction]
     out = []
     for t in thresholds:
-        valid = right = wrong = 0
+        valid = right = wrong = unknown = 0
         for r in rows:
             ref = refs.get(r["trial"])
             margins = [r[f"margin_{a}"] for a in ("x", "y")]
@@ -135,14 +135,17 @@ def threshold_table(rows, thresholds=(4.0, 6.0, 9.0, 12.0, 16.0, 24.0), *,
                 "not conclusive" in part for part in (r["reason"] or "").split(";"))
             if not (r["valid"] or only_margin) or min(margins) < t:
                 continue
+            if not r["valid"] and (ref is None or any(
+                    r[f"span_{a}"] != ref[f"span_{a}"] for a in ("x", "y"))):
+                unknown += 1  # no reference run over the same lines: cannot tell
+                continue
             valid += 1
-            ok = r["right"] if r["valid"] else ref is not None and all(
-                r[f"start_{a}"] == ref[f"start_{a}"] and r[f"span_{a}"] == ref[f"span_{a}"]
-                for a in ("x", "y"))
+            ok = r["right"] if r["valid"] else all(
+                r[f"start_{a}"] == ref[f"start_{a}"] for a in ("x", "y"))
             right += bool(ok)
             wrong += not ok
         out.append({"min_margin": t, "valid": valid, "right": right, "wrong": wrong,
-                     "images": len(rows), "axis_risk": math.exp(-t)})
+                     "unknown": unknown, "images": len(rows), "axis_risk": math.exp(-t)})
     return out
 
 

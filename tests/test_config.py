@@ -147,4 +147,4 @@ def test_detector_pickles_with_its_config():
     assert back.config == det.config and back.target == det.target
     image = render(TARGET, POSE, (512, 512))
     m = det.measure(image)
-    assert m.valid and back.measure(image) == m
+    assert m.valid and back.measure(image).to_dict() == m.to_dict()   # NaN ratios: by value

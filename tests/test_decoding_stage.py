@@ -176,7 +176,11 @@ def test_thumbnails_global_cell_and_coding_lines_match_the_pose(case, polarity):
         np.testing.assert_array_equal(ln.bits[ln.decided],
                                       code_bits(TARGET.bits)[code_index[ln.decided]])
         # Coding ratios: 0 or 1 (measured within 0.012).
-        assert np.all(np.abs(ln.ratio[ln.decided] - ln.bits[ln.decided]) < 0.05)
+        # A line decided from its local references may have no coding ratio of the
+        # paper's (eq. 16: NaN where its cell references are cut by the border).
+        ratio_known = ln.decided & np.isfinite(ln.ratio)
+        assert np.count_nonzero(ratio_known) >= TARGET.bits
+        assert np.all(np.abs(ln.ratio[ratio_known] - ln.bits[ratio_known]) < 0.05)
         match = ln.locate(TARGET.bits)
         assert match.start == code_index[0] and match.disagreements == 0
 

@@ -13,7 +13,7 @@ summary, the experiment's own plot).
 ======================  ================================================
 
 From the shell: ``phasepose experiment NAME [--trials N] [--seed S] [--size 1024]
-[--out DIR] [--workers W]``.  Plots need matplotlib and the resolution
+[--scene paper|real-sampling] [--out DIR] [--workers W]``.  Plots need matplotlib and the resolution
 experiment's cross-correlation scikit-image: ``pip install 'phasepose[experiments]'``.
 """
 
@@ -50,7 +50,7 @@ def main(args) -> int:
     from pathlib import Path
 
     summary = run(args.name, trials=args.trials, seed=args.seed, size=args.size,
-                  out=args.out, workers=args.workers)
+                  out=args.out, workers=args.workers, scene=getattr(args, "scene", None))
     out = Path(args.out)
     print(f"wrote {out / (args.name + '.csv')}, {out / (args.name + '.md')}"
           + (f", {out / (args.name + '.png')}" if (out / (args.name + '.png')).exists() else ""))

@@ -343,8 +343,10 @@ def test_dask_address_that_is_not_one(data):
 def test_parquet_interrupted_counts_its_rows_once(data, tmp_path):
     pytest.importorskip("pyarrow")
     path = tmp_path / "t.parquet"
+    # 0.3 s a frame: the run outlasts the journal's sync interval (1 s) even on a
+    # loaded machine, so that rows are in the journal before the signal.
     proc = start_hooked(["measure", str(data["stack"]), *TARGET_ARGS, "--parquet", str(path),
-                         "--jobs", "1"])
+                         "--jobs", "1"], hook="slow:0.3")
     wait_rows(proc, tmp_path / "t.parquet.partial.csv", 3)
     os.killpg(proc.pid, signal.SIGTERM)
     out, err = proc.communicate(timeout=60)

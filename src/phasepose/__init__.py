@@ -11,7 +11,7 @@ IEEE Trans. Instrum. Meas. 70 (2021), doi:10.1109/TIM.2020.3009353.
 The names a user needs are exported here: the target (:class:`Target`,
 :func:`export`), images (:func:`read_image`, :func:`render`,
 :class:`Degradations`, :class:`Pose`), the measurement (:class:`Detector`,
-:class:`DecodingPolicy`, :class:`Measurement`, :class:`Uncertainty`,
+:class:`DetectorConfig`, :class:`IntegrityPolicy`, :class:`Measurement`, :class:`Uncertainty`,
 :class:`AxisCode`) and campaigns (:func:`run_campaign`).  The API reference
 documents the modules behind them.
 

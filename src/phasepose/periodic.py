@@ -27,7 +27,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .target import (MAX_DESCRIPTOR_DEPTH, _descriptor_number, _nesting, _positive, _short,
-                     _text, atomic_write, normalise_unit)
+                     _text, atomic_write, normalise_unit, region_numbers)
 
 __all__ = ["PeriodicTarget", "load_target", "MAX_DOTS_PER_SIDE"]
 
@@ -130,16 +130,7 @@ class PeriodicTarget:
         """``(r0, r1, c0, c1)``: inclusive row and column ranges of a region (default all)."""
         if region is None:
             return 0, self.n_rows - 1, 0, self.n_cols - 1
-        try:
-            if isinstance(region, (str, bytes)):
-                raise TypeError
-            x, y, w, h = (float(v) for v in region)
-        except (TypeError, ValueError):
-            raise ValueError(
-                f"a region must be 4 numbers (x, y, width, height), got {region!r}") from None
-        if not all(map(math.isfinite, (x, y, w, h))) or not (w > 0 and h > 0):
-            raise ValueError("a region must be 4 finite numbers with a positive width and "
-                             "height")
+        x, y, w, h = region_numbers(region)
         c0, c1 = self.line_range(x, x + w)
         r0, r1 = self.line_range(y, y + h)
         c1, r1 = min(c1, self.n_cols - 1), min(r1, self.n_rows - 1)

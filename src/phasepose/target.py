@@ -35,7 +35,7 @@ import numpy as np
 from ._files import atomic_write, open_regular_file  # atomic_write re-exported here
 from .sequence import MAX_DEPTH, MIN_DEPTH, check_depth, code_bits, line_sequence
 
-__all__ = ["Target", "normalise_unit", "UNITS_IN_METRES", "atomic_write"]
+__all__ = ["Target", "normalise_unit", "region_numbers", "UNITS_IN_METRES", "atomic_write"]
 
 #: Accepted length units and their size in metres; "um" is read as "µm".
 UNITS_IN_METRES = {"nm": 1e-9, "µm": 1e-6, "mm": 1e-3, "m": 1.0}
@@ -75,6 +75,46 @@ def normalise_unit(unit: str) -> str:
     if u not in UNITS_IN_METRES:
         raise ValueError(f"unknown unit {unit!r}: use one of nm, µm (or um), mm, m")
     return u
+
+
+def region_numbers(region) -> tuple[float, float, float, float]:
+    """``(x, y, width, height)`` of a region as floats, or a ValueError saying what is wrong.
+
+    Shared by every kind of target (:meth:`Target.region_lines`,
+    :meth:`phasepose.periodic.PeriodicTarget.region_lines`).
+
+    Parameters
+    ----------
+    region : sequence of 4 numbers
+        ``(x, y, width, height)`` in the target unit.
+
+    Returns
+    -------
+    tuple of 4 float
+
+    Raises
+    ------
+    ValueError
+        Unless 4 finite numbers with a positive width and height.
+
+    Examples
+    --------
+    >>> region_numbers([0, 1, 2, 3])
+    (0.0, 1.0, 2.0, 3.0)
+    """
+    try:
+        if isinstance(region, (str, bytes)):
+            raise TypeError
+        x, y, w, h = (float(v) for v in region)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"a region must be 4 numbers (x, y, width, height), got {region!r}"
+        ) from None
+    if not all(map(math.isfinite, (x, y, w, h))):
+        raise ValueError(f"a region must be 4 finite numbers, got {(x, y, w, h)}")
+    if not (w > 0 and h > 0):
+        raise ValueError("a region must have a positive width and height")
+    return x, y, w, h
 
 
 def _positive(name: str, value) -> float:
@@ -340,18 +380,7 @@ class Target:
         region = region if region is not None else self.region_of_interest
         if region is None:
             return 0, self.n_lines - 1, 0, self.n_lines - 1
-        try:
-            if isinstance(region, (str, bytes)):
-                raise TypeError
-            x, y, w, h = (float(v) for v in region)
-        except (TypeError, ValueError):
-            raise ValueError(
-                f"a region must be 4 numbers (x, y, width, height), got {region!r}"
-            ) from None
-        if not all(map(math.isfinite, (x, y, w, h))):
-            raise ValueError(f"a region must be 4 finite numbers, got {(x, y, w, h)}")
-        if not (w > 0 and h > 0):
-            raise ValueError("a region must have a positive width and height")
+        x, y, w, h = region_numbers(region)
         c0, c1 = self.line_range(x, x + w)
         r0, r1 = self.line_range(y, y + h)
         if c0 > c1 or r0 > r1:

@@ -164,20 +164,11 @@ class Detector:
 
         if min(img.shape) < 3 * cfg.period_range[0]:
             return result(f"image {img.shape[1]}x{img.shape[0]} is too small to hold a lattice")
-        coded = not isinstance(target, PeriodicTarget)
-        cam = cfg.camera
-        if cam is None:
-            lattice = stages.find_lattice(img, cfg.period_range, workers=self.workers,
-                                          coded=coded, spectrum=spectrum)
-        else:
-            lattice = stages.find_tilted_lattice(img, cfg.period_range, workers=self.workers,
-                                                 spectrum=spectrum)
-        done["lattice"] = lattice
+        coded, cam = not isinstance(target, PeriodicTarget), cfg.camera
+        done["lattice"] = lattice = self._find_lattice(img, coded, spectrum)
         if lattice.peaks is None:
             return result("no lattice found in the image")
-        done["phase"] = fit = stages.fit_phase(lattice, self._filters, cfg.phase_model)
-        if cam is not None:
-            done["phase"] = fit = stages.fit_projective(img, lattice, fit, self._filters, cam)
+        done["phase"] = fit = self._fit_phase(img, lattice)
         check = stages.lattice_check if cam is None else stages.projective_check
         if why := check(fit, policy):
             return result(why)
@@ -210,6 +201,22 @@ class Detector:
                                              done.get("correction"),
                                              tuple(pl.amplitude for pl in fit.planes))
         return result(None)
+
+    def _find_lattice(self, img, coded: bool, spectrum) -> stages.Lattice:
+        """The lattice stage: of a plain or encoded lattice, or a tilted one with a camera."""
+        cfg = self.config
+        if cfg.camera is None:
+            return stages.find_lattice(img, cfg.period_range, workers=self.workers,
+                                       coded=coded, spectrum=spectrum)
+        return stages.find_tilted_lattice(img, cfg.period_range, workers=self.workers,
+                                          spectrum=spectrum)
+
+    def _fit_phase(self, img, lattice: stages.Lattice) -> stages.PhaseFit:
+        """The phase-model stage: planes, then the projective model with a camera."""
+        fit = stages.fit_phase(lattice, self._filters, self.config.phase_model)
+        if self.config.camera is not None:
+            fit = stages.fit_projective(img, lattice, fit, self._filters, self.config.camera)
+        return fit
 
     def _measure_3d(self, img, done: dict, fit, codes, result) -> Measurement:
         """The end of :meth:`measure` with a camera: the 6-DoF pose (SPEC section 6).

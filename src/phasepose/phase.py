@@ -936,13 +936,16 @@ def _transfer(fu, fv, f, dot_fraction):
                     MIN_TRANSFER * np.sign(t0 * t + 1e-300))
 
 
-def start_gradient(lb: Lobe) -> tuple[float, float]:
+def start_gradient(lb: Lobe, reach: float | None = None) -> tuple[float, float]:
     """Phase gradient (rad/pixel) of a lobe from its neighbouring samples.
 
     Parameters
     ----------
     lb : Lobe
         A lobe of :func:`lobe`.
+    reach : float, optional
+        Use only the samples within this fraction of the half diagonal of
+        the image centre (default: all of them).
 
     Returns
     -------
@@ -975,6 +978,10 @@ def start_gradient(lb: Lobe) -> tuple[float, float]:
     z = lb.field
     h, w = lb.shape
     mag = np.abs(z)
+    if reach is not None:
+        du = lb.u_grid - (w - 1) / 2.0
+        dv = lb.v_grid - (h - 1) / 2.0
+        mag = mag * ((du[None, :] ** 2 + dv[:, None] ** 2) <= reach**2 * (w * w + h * h) / 4.0)
     su = np.sum(z[:, 1:] * np.conj(z[:, :-1]) * np.sqrt(mag[:, 1:] * mag[:, :-1]))
     sv = np.sum(z[1:, :] * np.conj(z[:-1, :]) * np.sqrt(mag[1:, :] * mag[:-1, :]))
     a = 2 * np.pi * lb.ku / w

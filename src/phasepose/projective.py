@@ -29,7 +29,7 @@ import numpy as np
 
 from . import phase
 from .camera import Camera, rotation_from_rvec, rvec_from_rotation, tilt_of
-from .phase import Lobe, PhasePlane, median
+from .phase import Lobe, PhasePlane, median, start_gradient
 
 __all__ = ["ProjectivePhase", "find_tilted_peaks", "fit_projective", "Pose3D",
            "pose_from_phases", "MAX_TILT", "AMBIGUITY_Z"]
@@ -450,21 +450,7 @@ def central_gradient(lb: Lobe, reach: float = 0.25) -> tuple[float, float]:
     """:func:`phasepose.phase.start_gradient` over the samples within ``reach`` of the
     half diagonal: under a strong perspective the frequency of the whole
     field's lobe is not that of its centre."""
-    h, w = lb.shape
-    z = lb.field
-    du = lb.u_grid - (w - 1) / 2.0
-    dv = lb.v_grid - (h - 1) / 2.0
-    near = (du[None, :] ** 2 + dv[:, None] ** 2) <= reach**2 * (w * w + h * h) / 4.0
-    mag = np.abs(z) * near
-    su = np.sum(z[:, 1:] * np.conj(z[:, :-1]) * np.sqrt(mag[:, 1:] * mag[:, :-1]))
-    sv = np.sum(z[1:, :] * np.conj(z[:-1, :]) * np.sqrt(mag[1:, :] * mag[:-1, :]))
-    a = 2 * np.pi * lb.ku / w
-    b = 2 * np.pi * lb.kv / h
-    if lb.u_grid.size > 1 and abs(su) > 0:
-        a += float(np.angle(su)) / (lb.u_grid[1] - lb.u_grid[0])
-    if lb.v_grid.size > 1 and abs(sv) > 0:
-        b += float(np.angle(sv)) / (lb.v_grid[1] - lb.v_grid[0])
-    return a, b
+    return start_gradient(lb, reach)
 
 
 def dechirped_samples(image: np.ndarray, model: ProjectivePhase, sigma_f: float) -> dict:

@@ -86,18 +86,8 @@ def atomic_write(path, data: bytes | str) -> None:
     """
     if isinstance(data, str):
         data = data.encode("utf-8")
-    path = Path(path)
-    tmp = _temporary_name(path)
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    fsync_dir(path.parent)
+    with temporary_beside(path) as tmp, open(tmp, "wb") as fh:
+        fh.write(data)
 
 
 def _kind(mode: int) -> str:

@@ -136,7 +136,22 @@ def refuse_in_bootstrap(what: str) -> None:
 
 
 # -- this process --------------------------------------------------------------------
-class InlineRunner:
+class _Unpooled:
+    """What a runner without processes of its own to end has: nothing to close."""
+
+    def close(self) -> None:
+        pass
+
+    terminate = close
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class InlineRunner(_Unpooled):
     """Run every item in this process, one after the other."""
 
     jobs = 1
@@ -151,16 +166,6 @@ class InlineRunner:
             except Exception as exc:  # noqa: BLE001 - the outcome says what happened
                 yield Outcome(item, error=exc, array=array)
 
-    def close(self) -> None:
-        pass
-
-    terminate = close
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 # -- worker processes -------------------------------------------------------------------
@@ -618,7 +623,7 @@ class _Pending:
         self.item, self.array, self.future, self.tries = item, array, future, 0
 
 
-class DaskRunner:
+class DaskRunner(_Unpooled):
     """Run items on an existing Dask distributed cluster.
 
     Parameters
@@ -650,16 +655,6 @@ class DaskRunner:
         if isinstance(address, str):
             _check_address(address)
 
-    def close(self) -> None:
-        pass
-
-    terminate = close
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
     def map(self, pairs: Iterable[tuple]) -> Iterator[Outcome]:
         client, own = self._connect()

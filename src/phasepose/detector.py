@@ -151,7 +151,7 @@ class Detector:
         >>> m.valid, m.reason
         (False, 'no lattice found in the image')
         """
-        return self._measure(_as_image(image), keep_steps=keep_steps)
+        return self._measure(stages.as_image(image), keep_steps=keep_steps)
 
     def _measure(self, img: np.ndarray, *, keep_steps: bool = False,
                  spectrum: np.ndarray | None = None) -> Measurement:
@@ -336,7 +336,7 @@ class Detector:
         >>> m.tracked, round(m.x, 4), round(m.y, 4)
         (True, 20014.2, 30007.0)
         """
-        return self._track(_as_image(image), previous)
+        return self._track(stages.as_image(image), previous)
 
     def _track(self, img: np.ndarray, previous: Measurement | None, *,
                spectrum: np.ndarray | None = None) -> Measurement:
@@ -392,6 +392,3 @@ def _pose_3d_fields(p3) -> dict:
                 tvec_alt=vec(p3.tvec_alt), u_rvec=vec(p3.u_rvec), u_tvec=vec(p3.u_tvec),
                 u_tilt=float(p3.u_tilt))
 
-
-# The image check is stage 0 of a measurement; its old name stays for the callers.
-_as_image = stages.as_image

@@ -39,7 +39,7 @@ import numpy as np
 import scipy.fft as sfft
 
 from . import phase
-from .stages import as_image as _as_image
+from .stages import as_image
 
 if TYPE_CHECKING:  # the detector calls this module: no import at run time
     from .detector import Detector
@@ -221,7 +221,7 @@ def _batches(frames, batch: int | None) -> Iterator[np.ndarray]:
         for i in range(0, frames.shape[0], batch):
             chunk = frames[i:i + batch]
             # One frame at a time through the image checks (dtype, finite values).
-            yield np.stack([_as_image(f) for f in chunk])
+            yield np.stack([as_image(f) for f in chunk])
         return
     if isinstance(frames, np.ndarray):
         raise ValueError(f"a stack must be a 3-D array (frames, height, width) or an "
@@ -232,7 +232,7 @@ def _batches(frames, batch: int | None) -> Iterator[np.ndarray]:
     pending: list = []
     size = None
     for f in frames:
-        img = _as_image(f)
+        img = as_image(f)
         if pending and (img.shape != pending[0].shape or img.dtype != pending[0].dtype):
             yield np.stack(pending)
             pending = []

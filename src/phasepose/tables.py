@@ -31,6 +31,7 @@ from ._files import atomic_write, fsync_dir, temporary_beside
 
 __all__ = [
     "COLUMNS",
+    "POSE_COLUMNS",
     "measurement_row",
     "fault_row",
     "row_status",
@@ -60,7 +61,29 @@ COLUMNS = ("file", "found", "valid", "x", "y", "theta", "pixel_size", "unit",
 _KINDS = {"file": "str", "unit": "str", "reason": "str", "found": "bool", "valid": "bool",
           "tracked": "bool", "absolute": "bool", "unwrapped": "bool", "frame": "int",
           "bit_errors_x": "int", "bit_errors_y": "int"}
-_KIND = {c: _KINDS.get(c, "float") for c in COLUMNS}
+
+# -- the 6-DoF columns (SPEC section 6) ---------------------------------------------
+#: The 6-DoF keys of SPEC section 6 (and of ``measure --json``) whose value is a
+#: vector, flattened in a table into one column per component: ``rvec`` is
+#: ``rvec_x, rvec_y, rvec_z``.
+_POSE_VECTORS = ("rvec", "tvec", "rvec_alt", "tvec_alt", "u_rvec", "u_tvec")
+#: Where each 6-DoF column comes from: (key of the row, component or None).
+_POSE_SOURCES = {f"{k}_{a}": (k, i) for k in _POSE_VECTORS[:4] for i, a in enumerate("xyz")}
+_POSE_SOURCES.update({"tilt": ("tilt", None), "ambiguous": ("ambiguous", None)})
+_POSE_SOURCES.update({f"{k}_{a}": (k, i) for k in _POSE_VECTORS[4:] for i, a in enumerate("xyz")})
+_POSE_SOURCES["u_tilt"] = ("u_tilt", None)
+#: Columns a table measured with a camera (``measure --focal-px``) has after
+#: :data:`COLUMNS`: the 6-DoF keys of SPEC section 6 with their vectors
+#: flattened (``rvec_x, rvec_y, rvec_z`` for ``rvec``).  ``rvec*`` and
+#: ``u_rvec_*`` are in rad, ``tvec*`` and ``u_tvec_*`` in the table's unit
+#: (``tvec_z``, ``tvec_alt_z`` and ``u_tvec_z`` empty for a telecentric camera),
+#: ``tilt`` and ``u_tilt`` in rad; all empty where the frame is not valid.  A
+#: table measured without a camera has none of these columns: it is the table
+#: of :data:`COLUMNS` alone, as before.
+POSE_COLUMNS = tuple(_POSE_SOURCES)
+_POSE_TABLE = COLUMNS + POSE_COLUMNS
+_KIND = {c: _KINDS.get(c, "float") for c in _POSE_TABLE}
+_KIND["ambiguous"] = "bool"
 
 # Why a frame has no measurement: the first word(s) of its reason.
 UNREADABLE = "unreadable"
@@ -118,6 +141,11 @@ def measurement_row(file: str, frame: int, time_s: float | None, m) -> dict:
     return row
 
 
+#: The 6-DoF keys of a row (SPEC section 6, ``measure --json``): vectors as lists.
+POSE_KEYS = ("rvec", "tvec", "tilt", "ambiguous", "rvec_alt", "tvec_alt", "u_rvec", "u_tvec",
+             "u_tilt")
+
+
 def _pose_3d_keys(m) -> dict:
     """``rvec``, ``tvec`` (z None telecentric), ``tilt``, ``ambiguous``, ``rvec_alt`` and
     their uncertainties; None where the measurement has none (not valid)."""
@@ -130,12 +158,30 @@ def _pose_3d_keys(m) -> dict:
             "u_rvec": vec(m.u_rvec), "u_tvec": vec(m.u_tvec), "u_tilt": _num(m.u_tilt)}
 
 
-def fault_row(file: str, frame: int, time_s: float | None, reason: str, unit: str) -> dict:
-    """The row of a frame that was not measured, and why."""
-    row = dict.fromkeys(COLUMNS)
+def fault_row(file: str, frame: int, time_s: float | None, reason: str, unit: str, *,
+              pose_3d: bool = False) -> dict:
+    """The row of a frame that was not measured, and why (with ``pose_3d``, a frame of
+    a measurement with a camera: its 6-DoF keys are there, empty)."""
+    row = dict.fromkeys(COLUMNS + (POSE_KEYS if pose_3d else ()))
     row.update(file=file, frame=int(frame), time=_time(time_s), found=False, valid=False,
                unit=unit, tracked=False, reason=_one_line(reason))
     return row
+
+
+def has_pose_3d(row: dict) -> bool:
+    """The row is of a measurement with a camera: it has the 6-DoF keys (nested, as
+    :func:`measurement_row` makes them, or flattened, as a table holds them)."""
+    return "tilt" in row
+
+
+def _cell(row: dict, column: str):
+    """The value of ``column`` in ``row``: its own, or a 6-DoF column's component of
+    the row's vector (``rvec_x`` of ``rvec``)."""
+    if column in row or column not in _POSE_SOURCES:
+        return row.get(column)
+    key, i = _POSE_SOURCES[column]
+    value = row.get(key)
+    return value if i is None or value is None else value[i]
 
 
 def row_status(row: dict) -> int:
@@ -325,15 +371,29 @@ def read_csv(path, columns, kinds: dict, *, check=None,
     return [r for r, _ in scan.rows]
 
 
-def _encode_rows(rows: list[dict]) -> bytes:
+def _encode_rows(rows: list[dict], columns=COLUMNS) -> bytes:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     for row in rows:
-        w.writerow([_format(row.get(c)) for c in COLUMNS])
+        w.writerow([_format(_cell(row, c)) for c in columns])
     return buf.getvalue().encode("utf-8")
 
 
-_HEADER = (",".join(COLUMNS) + "\n").encode()
+def _header(columns) -> bytes:
+    return (",".join(columns) + "\n").encode()
+
+
+_HEADER = _header(COLUMNS)
+_POSE_HEADER = _header(_POSE_TABLE)
+
+
+def _columns_of(data: bytes):
+    """The columns of a table file whose bytes start with ``data``: with the 6-DoF
+    columns when its header has them, else :data:`COLUMNS` (whose header check
+    then says what is wrong, if anything)."""
+    if data.startswith(_POSE_HEADER) or data.startswith(_POSE_HEADER[:-1] + b"\r\n"):
+        return _POSE_TABLE
+    return COLUMNS
 
 
 def _lock(path: Path):
@@ -378,16 +438,26 @@ class CsvTable:
     overwrite : bool
         Start a new table even if the file exists.
 
+    A table has the columns :data:`COLUMNS`, and :data:`POSE_COLUMNS` after
+    them once it holds a row of a measurement with a camera (SPEC section 6):
+    a table without them (new, or written before, or by a run without a
+    camera) gains them, rewritten atomically with its rows' 6-DoF cells
+    empty, when the first such row is synced.  Tables without a camera keep
+    the columns they always had.
+
     Attributes
     ----------
     done : dict
         ``(file, frame)`` -> status of the rows held.
     dropped : list of str
         One line per kind of damage found on opening (empty when none).
+    columns : tuple of str
+        The table's columns.
     """
 
     def __init__(self, path, *, overwrite: bool = False):
         self.path = Path(path)
+        self.columns = COLUMNS
         self.done: dict[tuple[str, int], int] = {}
         self.dropped: list[str] = []
         self._pending: list[dict] = []
@@ -430,16 +500,20 @@ class CsvTable:
         with open(self._fd, "rb", closefd=False) as fh:
             fh.seek(0)
             data = fh.read()
-        if _HEADER.startswith(data):  # a crash while the header was being written
+        self.columns = _columns_of(data)
+        header = _header(self.columns)
+        if _HEADER.startswith(data) or _POSE_HEADER.startswith(data):
+            # A crash while the header was being written.
+            self.columns = COLUMNS
             os.ftruncate(self._fd, 0)
             os.lseek(self._fd, 0, os.SEEK_SET)
             self._write_all(_HEADER)
             os.fsync(self._fd)
             return len(_HEADER)
-        if not data.startswith(_HEADER):
+        if not data.startswith(header):
             raise TableError(f"{self.path} exists but is not a phasepose campaign table "
                              "with these columns; give another file, or --overwrite")
-        scan = _scan(data, len(_HEADER), COLUMNS, _KIND, _check_campaign_row)
+        scan = _scan(data, len(header), self.columns, _KIND, _check_campaign_row)
         kept = []
         for row, raw in scan.rows:
             key = (row["file"], row["frame"])
@@ -460,7 +534,7 @@ class CsvTable:
 
     def _rewrite(self, records: list) -> int:
         """The table again, with only ``records`` (atomically: a crash leaves the old one)."""
-        data = _HEADER + b"".join(records)
+        data = _header(self.columns) + b"".join(records)
         try:
             atomic_write(self.path, data)
             fd = os.open(self.path, os.O_RDWR)
@@ -505,7 +579,9 @@ class CsvTable:
             raise TableError(self._broken_message())
         if not self._pending:
             return
-        data = _encode_rows(self._pending)
+        if self.columns is COLUMNS and any(has_pose_3d(r) for r in self._pending):
+            self._widen()
+        data = _encode_rows(self._pending, self.columns)
         try:
             os.lseek(self._fd, self._size, os.SEEK_SET)
             self._write_all(data)
@@ -522,6 +598,20 @@ class CsvTable:
         self._size += len(data)
         self.rows_written += len(self._pending)
         self._pending.clear()
+
+    def _widen(self) -> None:
+        """Give the table the 6-DoF columns (:data:`POSE_COLUMNS`), its rows' cells
+        empty there: rewritten atomically, so that a crash leaves the old table."""
+        with open(self._fd, "rb", closefd=False) as fh:
+            fh.seek(0)
+            data = fh.read(self._size)
+        rows = [r for r, _ in _scan(data, len(_HEADER), COLUMNS, _KIND).rows]
+        self.columns = _POSE_TABLE
+        try:
+            self._size = self._rewrite([_encode_rows(rows, self.columns)])
+        except TableError:
+            self.columns = COLUMNS
+            raise
 
     def _undo(self) -> None:
         try:
@@ -551,10 +641,21 @@ class CsvTable:
 _ARROW_TYPES = {"str": "string", "bool": "bool_", "int": "int64", "float": "float64"}
 
 
-def _arrow_schema():
+def _arrow_schema(columns=COLUMNS):
     import pyarrow as pa
 
-    return pa.schema([(c, getattr(pa, _ARROW_TYPES[_KIND[c]])()) for c in COLUMNS])
+    return pa.schema([(c, getattr(pa, _ARROW_TYPES[_KIND[c]])()) for c in columns])
+
+
+def _with_columns(table, schema):
+    """A Parquet table with the columns of ``schema``: those it lacks (the 6-DoF
+    columns of a table written without a camera) added, empty."""
+    import pyarrow as pa
+
+    for f in schema:
+        if f.name not in table.column_names:
+            table = table.append_column(f.name, pa.nulls(len(table), f.type))
+    return table.select(schema.names).cast(schema)
 
 
 def _require_pyarrow():
@@ -576,7 +677,8 @@ class ParquetTable:
     unless some of its rows could not be read: it is then kept, and the next
     run resumes from it.  After a crash the journal is still there and the
     next run carries on from both; a frame found in both is kept once.  The
-    table is locked as a :class:`CsvTable` is.
+    table is locked as a :class:`CsvTable` is, and has the 6-DoF columns
+    (:data:`POSE_COLUMNS`) when the file or its journal has them.
     """
 
     def __init__(self, path, *, overwrite: bool = False):
@@ -650,14 +752,15 @@ class ParquetTable:
         import pyarrow.parquet as pq
 
         lost: list[str] = []
-        new = [r for r in read_csv(self.journal_path, COLUMNS, _KIND, check=_check_campaign_row,
-                                   on_drop=lost.append)
+        new = [r for r in read_csv(self.journal_path, _journal_columns(self.journal_path),
+                                   _KIND, check=_check_campaign_row, on_drop=lost.append)
                if (r["file"], r["frame"]) not in self._stored]
         if new or not self.path.exists():
-            schema = _arrow_schema()
-            parts = []
-            if self.path.exists():
-                parts.append(pq.read_table(self.path).cast(schema))
+            old = pq.read_table(self.path) if self.path.exists() else None
+            wide = any(has_pose_3d(r) for r in new) or (
+                old is not None and "tilt" in old.column_names)
+            schema = _arrow_schema(_POSE_TABLE if wide else COLUMNS)
+            parts = [] if old is None else [_with_columns(old, schema)]
             parts.append(pa.Table.from_pylist(new, schema=schema))
             table = pa.concat_tables(parts)
             try:
@@ -677,6 +780,15 @@ class ParquetTable:
         fsync_dir(self.path.parent)
 
 
+def _journal_columns(path) -> tuple:
+    """The columns of a CSV table file, from its header (see :func:`_columns_of`)."""
+    try:
+        with open(path, "rb") as fh:
+            return _columns_of(fh.readline())
+    except OSError:
+        return COLUMNS
+
+
 def open_table(path, *, overwrite: bool = False):
     """A :class:`ParquetTable` for ``.parquet``, else a :class:`CsvTable`."""
     if Path(path).suffix.lower() in (".parquet", ".pq"):
@@ -688,7 +800,9 @@ def read_table(path, *, on_drop: Callable[[str], None] | None = None) -> list[di
     """The rows of a campaign table (CSV or Parquet, with its journal), typed.
 
     Floats are ``float`` (None where empty), ``found``/``valid``/``tracked``
-    ``bool``, ``frame`` and ``bit_errors_*`` ``int``.  Every field is
+    (and ``ambiguous``) ``bool``, ``frame`` and ``bit_errors_*`` ``int``.  A
+    table measured with a camera has the 6-DoF columns (:data:`POSE_COLUMNS`)
+    too, one without has none of them.  Every field is
     checked: a damaged row is left out (``on_drop`` is called with one line
     saying so) and the rows after it are kept.  A Parquet table whose run
     crashed before its first merge is read from its journal alone.
@@ -703,7 +817,8 @@ def read_table(path, *, on_drop: Callable[[str], None] | None = None) -> list[di
 
     def csv_rows(p):
         try:
-            return read_csv(p, COLUMNS, _KIND, check=_check_campaign_row, on_drop=on_drop)
+            return read_csv(p, _journal_columns(p), _KIND, check=_check_campaign_row,
+                            on_drop=on_drop)
         except TableError as exc:
             raise TableError(f"{exc}: not a phasepose campaign table") from None
 

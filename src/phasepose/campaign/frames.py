@@ -47,8 +47,12 @@ def measure_frame(work: FrameWork, task, image=None) -> tuple:
     """
     detector = work.detector
     unit = detector.target.unit
+    # With a camera every row has the 6-DoF keys (SPEC section 6), empty when the
+    # frame was not measured: the table's columns are those of the campaign.
+    pose_3d = getattr(getattr(detector, "config", None), "camera", None) is not None
     if task.fault is not None:
-        return fault_row(task.file, task.frame, task.time, task.fault, unit), None
+        return fault_row(task.file, task.frame, task.time, task.fault, unit,
+                         pose_3d=pose_3d), None
     if image is None:
         image = task.image
     if image is None:
@@ -56,15 +60,15 @@ def measure_frame(work: FrameWork, task, image=None) -> tuple:
             image = read_image(task.path)
         except ImageReadError as exc:
             return fault_row(task.file, task.frame, task.time, f"{UNREADABLE}: {exc}",
-                             unit), None
+                             unit, pose_3d=pose_3d), None
     try:
         m = work.measure(detector, task, image)
     except ValueError as exc:  # not an image of finite grey levels
         return fault_row(task.file, task.frame, task.time, f"{UNREADABLE}: {task.file}: {exc}",
-                         unit), None
+                         unit, pose_3d=pose_3d), None
     except Exception as exc:  # a bug must not stop a campaign: the row says what happened
         return fault_row(task.file, task.frame, task.time,
-                         f"{ERROR}: {type(exc).__name__}: {exc}", unit), None
+                         f"{ERROR}: {type(exc).__name__}: {exc}", unit, pose_3d=pose_3d), None
     row = measurement_row(task.file, task.frame, task.time, m)
     if not (work.keep and m.valid):
         return row, None

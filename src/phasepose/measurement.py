@@ -22,6 +22,26 @@ POSE_3D_FIELDS = ("rvec", "tvec", "tilt", "ambiguous", "rvec_alt", "tvec_alt", "
                   "u_tvec", "u_tilt")
 
 
+#: The 6-DoF fields that are vectors of 3 components.
+_POSE_3D_VECTORS = ("rvec", "tvec", "rvec_alt", "tvec_alt", "u_rvec", "u_tvec")
+
+
+def _vector(name: str, value) -> tuple[float, float, float]:
+    """A 6-DoF vector field as a tuple of 3 floats (from a list, a tuple or an array)."""
+    import numpy as np
+
+    v = np.asarray(value, dtype=float).reshape(-1)
+    if v.size != 3:
+        raise ValueError(f"{name} must have 3 components, got {v.size}")
+    return tuple(float(x) for x in v)
+
+
+def _rotation(rvec):
+    from .camera import rotation_from_rvec
+
+    return rotation_from_rvec(rvec)
+
+
 @dataclass(frozen=True)
 class Uncertainty:
     """Estimated standard uncertainties (k = 1) for one image.
@@ -181,6 +201,15 @@ class Measurement:
         The camera the image was measured with (None: the in-plane pose of
         SPEC section 2, and no 6-DoF fields); not written.
 
+    Notes
+    -----
+    The 6-DoF fields are tuples of Python floats, so that measurements
+    compare, hash and write as JSON; they may be given as numpy arrays (any
+    shape of 3 elements, such as OpenCV's ``(3, 1)``) and are stored as
+    such tuples.  ``np.asarray(m.rvec)`` gives them back as arrays, and
+    :attr:`rotation` (:attr:`rotation_alt`) the 3 x 3 matrix ``R`` of
+    ``rvec`` (``rvec_alt``): ``X_cam = m.rotation @ (X, Y, 0) + m.tvec``.
+
     See Also
     --------
     phasepose.Detector.measure : makes one from an image.
@@ -236,6 +265,36 @@ class Measurement:
     u_tvec: tuple[float, float, float] | None = None
     u_tilt: float | None = None
     camera: object = field(default=None, compare=False, repr=False)
+
+    def __post_init__(self):
+        for name in _POSE_3D_VECTORS:  # numpy in: stored as tuples of 3 floats
+            v = getattr(self, name)
+            if v is not None and not (type(v) is tuple and len(v) == 3
+                                      and all(type(x) is float for x in v)):
+                object.__setattr__(self, name, _vector(name, v))
+        for name in ("tilt", "u_tilt"):
+            v = getattr(self, name)
+            if v is not None and type(v) is not float:
+                object.__setattr__(self, name, float(v))
+        if self.ambiguous is not None and type(self.ambiguous) is not bool:
+            object.__setattr__(self, "ambiguous", bool(self.ambiguous))
+
+    @property
+    def rotation(self):
+        """``R`` (ndarray 3 x 3) of :attr:`rvec`, or None without a 6-DoF pose.
+
+        Examples
+        --------
+        >>> m = Measurement(found=True, valid=True, rvec=(0.0, 0.0, math.pi / 2))
+        >>> m.rotation.round(12).tolist()[0]
+        [0.0, -1.0, 0.0]
+        """
+        return None if self.rvec is None else _rotation(self.rvec)
+
+    @property
+    def rotation_alt(self):
+        """``R`` (ndarray 3 x 3) of :attr:`rvec_alt`, or None."""
+        return None if self.rvec_alt is None else _rotation(self.rvec_alt)
 
     def to_dict(self) -> dict:
         """A JSON-ready dict of the measurement.

@@ -28,6 +28,7 @@ from typing import Callable
 import numpy as np
 
 from ._files import atomic_write, fsync_dir, temporary_beside
+from .measurement import POSE_3D_FIELDS as POSE_KEYS  # the 6-DoF keys of a row
 
 __all__ = [
     "COLUMNS",
@@ -139,11 +140,6 @@ def measurement_row(file: str, frame: int, time_s: float | None, m) -> dict:
     if getattr(m, "camera", None) is not None:  # the 6-DoF keys of SPEC section 6
         row.update(_pose_3d_keys(m))
     return row
-
-
-#: The 6-DoF keys of a row (SPEC section 6, ``measure --json``): vectors as lists.
-POSE_KEYS = ("rvec", "tvec", "tilt", "ambiguous", "rvec_alt", "tvec_alt", "u_rvec", "u_tvec",
-             "u_tilt")
 
 
 def _pose_3d_keys(m) -> dict:

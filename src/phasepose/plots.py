@@ -2,6 +2,9 @@
 
 * :func:`campaign_figure`: the trajectory (x-y) and x, y, θ against time of
   a campaign table; for a static run, their histograms and Allan deviations.
+* :func:`tilt_figure`: the tilt and the rotation vector's components, with
+  their uncertainties, against time, of a table measured with a camera
+  (its 6-DoF columns, SPEC section 6).
 * :func:`inspection_figure`: one frame explained the way the paper's Figures 2
   to 5 explain the method, from :func:`phasepose.explain.explain`.
 
@@ -16,7 +19,8 @@ import math
 
 import numpy as np
 
-__all__ = ["campaign_figure", "inspection_figure", "save_figure", "campaign_series"]
+__all__ = ["campaign_figure", "tilt_figure", "inspection_figure", "save_figure",
+           "campaign_series", "tilt_series"]
 
 _LENGTHS = (("m", 1.0), ("mm", 1e-3), ("µm", 1e-6), ("nm", 1e-9), ("pm", 1e-12))
 _ANGLES = (("rad", 1.0), ("mrad", 1e-3), ("µrad", 1e-6), ("nrad", 1e-9))
@@ -122,8 +126,10 @@ def offset_label(name: str, offset: float, unit: str, shown: str, digits: int = 
     when the deviations are in another unit than the offset (never the unit twice)."""
     if not offset:
         return f"{name} ({shown})"
-    text = f"{offset:.{digits}f}".rstrip("0").rstrip(".")
-    return f"{name} − {text} ({shown})" if shown == unit else f"{name} − {text} {unit} ({shown})"
+    text = f"{abs(offset):.{digits}f}".rstrip("0").rstrip(".")
+    sign = "−" if offset > 0 else "+"  # "θ + 0.3", not "θ − -0.3"
+    return (f"{name} {sign} {text} ({shown})" if shown == unit
+            else f"{name} {sign} {text} {unit} ({shown})")
 
 
 def _mark_invalid(ax, s):
@@ -207,6 +213,99 @@ def campaign_figure(rows, *, static: bool | None = None, frame_interval: float |
     return fig
 
 
+def tilt_series(rows, *, frame_interval: float | None = None) -> dict:
+    """The 6-DoF time series of a campaign table measured with a camera, as arrays
+    (NaN where not valid): ``tilt``, ``u_tilt``, ``rvec`` and ``u_rvec`` (3, n)
+    in rad, ``ambiguous`` (bool), and the time of :func:`campaign_series`.
+
+    Raises
+    ------
+    ValueError
+        If the table has no 6-DoF columns (measured without a camera).
+    """
+    if not rows or "tilt" not in rows[0]:
+        raise ValueError("the table has no 6-DoF columns (tilt, rvec_x, ...): it was measured "
+                         "without a camera; measure with --focal-px F to have them")
+    s = campaign_series(rows, frame_interval=frame_interval)
+
+    def col(name):
+        return np.array([r[name] if r["valid"] and r.get(name) is not None else np.nan
+                         for r in rows], dtype=float)
+
+    s.update(tilt=col("tilt"), u_tilt=col("u_tilt"),
+             rvec=np.array([col(f"rvec_{a}") for a in "xyz"]),
+             u_rvec=np.array([col(f"u_rvec_{a}") for a in "xyz"]),
+             ambiguous=np.array([bool(r["valid"] and r.get("ambiguous")) for r in rows]))
+    return s
+
+
+def tilt_figure(rows, *, frame_interval: float | None = None, title: str | None = None):
+    """The tilt and the rotation of a table measured with a camera, against time.
+
+    Four panels: the tilt (the angle between the optical axis and the
+    target's normal) and the three components of the rotation vector
+    ``rvec`` (rad), each with its standard uncertainty shaded (k = 1; too
+    thin to see on a clean image) and the frames reported ``ambiguous``
+    (whose ``rvec_alt`` may be the true rotation) ringed.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of a campaign table with the 6-DoF columns
+        (:func:`phasepose.tables.read_table` of ``measure --focal-px F --csv``).
+    frame_interval : float, optional
+        Seconds between rows, when the table's times are not to be used.
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+
+    Raises
+    ------
+    ValueError
+        If the table has no rows, no 6-DoF columns or no valid 6-DoF measurement.
+    """
+    if not rows:
+        raise ValueError("the table has no rows to draw")
+    s = tilt_series(rows, frame_interval=frame_interval)
+    if not np.isfinite(s["tilt"]).any():
+        raise ValueError("the table has no valid 6-DoF measurement to draw")
+    fig = _figure((12, 8.5))
+    axes = fig.subplots(2, 2)
+    n_valid = int(np.isfinite(s["tilt"]).sum())
+    n_amb = int(s["ambiguous"].sum())
+    fig.suptitle(f"{title or 'campaign'}: {len(rows)} frames, {n_valid} with a 6-DoF pose"
+                 + (f", {n_amb} ambiguous" if n_amb else ""))
+    t = s["t"]
+    series = [("tilt", s["tilt"], s["u_tilt"])] + [
+        (f"rvec {a}", s["rvec"][i], s["u_rvec"][i]) for i, a in enumerate("xyz")]
+    for ax, (name, v, u) in zip(axes.ravel(), series, strict=True):
+        dev, ref, shown, scale = _offset_series(v, "rad", _ANGLES)
+        ax.plot(t, dev, ".-", ms=2.5, lw=0.6)
+        band = np.isfinite(dev) & np.isfinite(u)
+        if band.any():
+            ax.fill_between(t, np.where(band, dev - u * scale, np.nan),
+                            np.where(band, dev + u * scale, np.nan), color="C0", alpha=0.25,
+                            lw=0, label="± standard uncertainty")
+        amb = s["ambiguous"] & np.isfinite(dev)
+        if amb.any():
+            ax.plot(t[amb], dev[amb], "o", mfc="none", mec="C1", ms=6,
+                    label=f"{int(amb.sum())} ambiguous (rvec_alt possible)")
+        if name == "tilt":
+            ax.set_ylabel(offset_label("tilt", ref, "rad", shown, 6)
+                          + (f" [{math.degrees(ref):.3f}°]" if ref else ""))
+        else:
+            ax.set_ylabel(offset_label(name, ref, "rad", shown, 6))
+        ax.set_xlabel(s["t_label"])
+        ax.set_title(f"{name} against {s['t_label'].split(' ')[0]}")
+        ax.grid(alpha=0.3)
+        _mark_invalid(ax, {"t": t, "valid": np.isfinite(v)})
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="upper right", fontsize=8)
+    return fig
+
+
 def _static_panels(fig, axes, s, unit):
     from .allan import allan_deviation
 
@@ -279,6 +378,9 @@ def inspection_figure(ex, *, title: str | None = None):
                    f"θ = {m.theta:.6f} rad, pixel size {m.pixel_size:.5f} {m.unit}/px")
     else:
         verdict = f"not valid: {m.reason}"
+    if m.valid and m.tilt is not None:
+        verdict += (f", tilt {math.degrees(m.tilt):.3f}°"
+                    + (" (ambiguous: rvec_alt possible)" if m.ambiguous else ""))
     fig.suptitle(f"{title + ': ' if title else ''}{verdict}", fontsize=11)
     _image_panel(axes[0, 0], ex)
     _spectrum_panel(axes[0, 1], ex)
@@ -342,12 +444,21 @@ def _image_panel(ax, ex):
                 ax.contour(uu, vv, t, levels=sorted(levels), colors="white", linewidths=0.7,
                            linestyles="solid")
         _target_axes(ax, ex, cu, cv)
+        if ex.perspective is not None:
+            _perspective_overlay(ax, ex.perspective, size)
+            ax.set_title("(a) image, lattice, coding cells, centre; cyan: the fitted pose")
         # Below the picture, not on it: the legend must not hide the dots it explains.
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=2, fontsize=7,
                   markerscale=2, frameon=False)
     ax.plot([cu], [cv], "+", color="red", ms=14, mew=2)
     if _crop(ax, ex):
         ax.set_title("(a) image (central part): lattice, coding cells, centre")
+
+
+def _perspective_overlay(ax, pl, size):
+    """The target's dots imaged through the measured pose (explain.PerspectiveLattice)."""
+    ax.scatter(pl.u[pl.present], pl.v[pl.present], s=3 * size, facecolors="none",
+               edgecolors="cyan", lw=0.6, label="dots through the fitted homography")
 
 
 def _target_axes(ax, ex, cu, cv):
@@ -442,8 +553,10 @@ def _thumbnail_panel(fig, ax, ex):
         _empty(ax, "no phase planes")
         return
     r, label = th.ratio, "T_f / T_b"
-    if not np.isfinite(r).any() and np.isfinite(th.mean_fg).any():
-        # A black background (an exact rendered image): every ratio is infinite.
+    seen = th.n_fg > 0
+    if np.isfinite(th.mean_fg).any() and not np.isfinite(r[seen]).mean() >= 0.5:
+        # A black background (an exact rendered image): most ratios are infinite
+        # (a tilted view's antialiased edges leave a few finite and huge).
         r, label = th.mean_fg, "T_f (the background is 0)"
     finite = r[np.isfinite(r)]
     if finite.size == 0:

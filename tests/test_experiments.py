@@ -64,7 +64,7 @@ def run_toy(out, trials, seed=0):
 
 
 def test_unknown_experiment():
-    assert NAMES == ("occlusion", "noise-light", "defocus", "resolution")
+    assert NAMES == ("occlusion", "noise-light", "defocus", "resolution", "tilt")
     with pytest.raises(ValueError, match="unknown experiment"):
         get("fog")
 

@@ -458,9 +458,21 @@ def _cmd_plot(args) -> int:
                 or fnmatch.fnmatchcase(Path(r["file"]).name, args.file)]
         if not rows:
             raise UsageError(f"no row of {args.table} comes from a file matching {args.file!r}")
-    static = {"static": True, "moving": False}.get(args.kind)
-    fig = campaign_figure(rows, static=static, frame_interval=args.frame_interval,
-                          title=args.title or table.name)
+    if args.tilt:
+        from .plots import tilt_figure
+
+        if args.kind:
+            raise UsageError(f"--tilt draws the tilt and the rotation, not a --{args.kind} "
+                             "study: give one of them")
+        try:
+            fig = tilt_figure(rows, frame_interval=args.frame_interval,
+                              title=args.title or table.name)
+        except ValueError as exc:
+            raise UsageError(f"cannot draw the tilt of {table}: {exc}") from None
+    else:
+        static = {"static": True, "moving": False}.get(args.kind)
+        fig = campaign_figure(rows, static=static, frame_interval=args.frame_interval,
+                              title=args.title or table.name)
     save_figure(fig, out)
     print(f"wrote {out}")
     return 0
@@ -645,8 +657,10 @@ def _parser() -> argparse.ArgumentParser:
     g.set_defaults(func=_cmd_generate)
 
     e = sub.add_parser("experiment", help="run (or resume) a robustness experiment of the "
-                       "paper's Section IV: CSV of every trial, PNG plot, markdown summary")
-    e.add_argument("name", choices=("occlusion", "noise-light", "defocus", "resolution"))
+                       "paper's Section IV, or the tilt's (docs/TILT.md): CSV of every "
+                       "trial, PNG plot, markdown summary")
+    e.add_argument("name", choices=("occlusion", "noise-light", "defocus", "resolution",
+                                    "tilt"))
     e.add_argument("--trials", type=int, default=None, help="trials (default: the protocol's)")
     e.add_argument("--seed", type=int, default=0, help="seed of the run (default 0)")
     e.add_argument("--size", type=int, default=1024,
@@ -668,6 +682,10 @@ def _parser() -> argparse.ArgumentParser:
                       help="a stability study: add histograms and Allan deviations")
     kind.add_argument("--moving", dest="kind", action="store_const", const="moving",
                       help="a motion: trajectory and time series only")
+    pl.add_argument("--tilt", action="store_true",
+                    help="draw the tilt and the rotation vector (with their uncertainties) "
+                    "against time instead, from a table measured with --focal-px "
+                    "(docs/TILT.md)")
     pl.add_argument("--file", metavar="PATTERN", help="only the rows of files matching this")
     pl.add_argument("--frame-interval", type=float, metavar="SECONDS",
                     help="time between rows, instead of the table's times")

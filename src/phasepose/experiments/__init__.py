@@ -10,6 +10,7 @@ summary, the experiment's own plot).
 ``noise-light``         :mod:`phasepose.experiments.noise_light` (IV-D, Fig. 9)
 ``defocus``             :mod:`phasepose.experiments.defocus` (IV-C, Fig. 8)
 ``resolution``          :mod:`phasepose.experiments.resolution` (IV-A/B, Table I)
+``tilt``                :mod:`phasepose.experiments.tilt` (issue 13, the 6-DoF pose)
 ======================  ================================================
 
 From the shell: ``phasepose experiment NAME [--trials N] [--seed S] [--size 1024]
@@ -26,8 +27,8 @@ from .runner import Experiment, Summary, run as _run
 __all__ = ["NAMES", "get", "run", "main"]
 
 _MODULES = {"occlusion": "occlusion", "noise-light": "noise_light", "defocus": "defocus",
-            "resolution": "resolution"}
-#: Experiment names, in the paper's order of Section IV's figures.
+            "resolution": "resolution", "tilt": "tilt"}
+#: Experiment names, in the paper's order of Section IV's figures (then the tilt's).
 NAMES = tuple(_MODULES)
 
 

@@ -28,7 +28,8 @@ from multiprocessing import Pool
 import numpy as np
 
 from phasepose import Detector, Target
-from phasepose.camera import Camera, TiltedPose, rotation_from_rvec
+from phasepose.camera import Camera, TiltedPose
+from phasepose.experiments.tilt import rotation_error, tilts_for  # shared with the experiment
 from phasepose.simulator import Degradations, render
 
 TARGET = Target(bits=8, period=9.0)
@@ -38,13 +39,6 @@ SHAPES = ((512, 512), (480, 640))
 #: uncertainty test's frames.
 NOISE = 0.005
 UNCERTAINTY_NOISE = (0.005, 0.02, 0.1)
-
-
-def tilts_for(tilt: float, azimuth: float) -> tuple[float, float]:
-    """``(A, B)`` of ``Rx(A) Ry(B)`` whose normal is tilted by ``tilt`` towards ``azimuth``."""
-    b = math.asin(math.sin(tilt) * math.cos(azimuth))
-    a = math.acos(min(1.0, math.cos(tilt) / math.cos(b))) * (1 if math.sin(azimuth) >= 0 else -1)
-    return a, b
 
 
 def random_views(n: int, seed: int, *, focal=(1500.0, 5000.0), tilt=(10.0, 40.0),
@@ -62,11 +56,6 @@ def random_views(n: int, seed: int, *, focal=(1500.0, 5000.0), tilt=(10.0, 40.0)
                           mirrored=bool(rng.integers(2)), shape=shapes[i % len(shapes)],
                           seed=int(rng.integers(2**31))))
     return views
-
-
-def rotation_error(rvec, rot) -> float:
-    rel = rotation_from_rvec(rvec) @ rot.T
-    return math.acos(max(-1.0, min(1.0, (np.trace(rel) - 1) / 2)))
 
 
 def measure_view(job) -> dict:

@@ -446,13 +446,15 @@ def _image_panel(ax, ex):
         _target_axes(ax, ex, cu, cv)
         if ex.perspective is not None:
             _perspective_overlay(ax, ex.perspective, size)
-            ax.set_title("(a) image, lattice, coding cells, centre; cyan: the fitted pose")
         # Below the picture, not on it: the legend must not hide the dots it explains.
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=2, fontsize=7,
                   markerscale=2, frameon=False)
     ax.plot([cu], [cv], "+", color="red", ms=14, mew=2)
     if _crop(ax, ex):
         ax.set_title("(a) image (central part): lattice, coding cells, centre")
+    if ex.perspective is not None:
+        ax.set_title(ax.get_title() + "\ncyan rings: the dots through the fitted pose",
+                     fontsize=10)
 
 
 def _perspective_overlay(ax, pl, size):

@@ -102,6 +102,12 @@ def test_telecentric_table_has_no_depth(tilted, tmp_path, capsys):
     best = min(_rotation_error([row[f"{k}_{c}"] for c in "xyz"], POSE.rotation)
                for k in ("rvec", "rvec_alt"))
     assert best < 1e-3
+    # The line measure prints says the tilt and the ambiguity too.
+    assert main(["measure", str(path), *TARGET_OPTIONS, "--focal-px", "inf", "--jobs",
+                 "1"]) == 0
+    line = capsys.readouterr().out.strip()
+    assert f"tilt = {row['tilt']:.6f} rad" in line and ", -) µm" in line
+    assert line.endswith("ambiguous (see rvec_alt in --json)")
 
 
 def test_tables_without_a_camera_keep_their_columns(tilted, tmp_path, capsys):

@@ -433,8 +433,20 @@ def _human(row: dict, name: str | None = None) -> str:
         return (f"{name}: x = {row['x']:.4f} {row['unit']}, y = {row['y']:.4f} {row['unit']}, "
                 f"theta = {row['theta']:.6f} rad, pixel size = {row['pixel_size']:.6f} "
                 f"{row['unit']}/px (u(x) = {row['u_x']:.2g}, u(y) = {row['u_y']:.2g} "
-                f"{row['unit']})" + (", tracked" if row["tracked"] else ""))
+                f"{row['unit']})" + (", tracked" if row["tracked"] else "")
+                + _human_3d(row))
     return f"{name}: not valid: {row['reason']}"
+
+
+def _human_3d(row: dict) -> str:
+    """The 6-DoF part of a valid row's line (measured with --focal-px), else ''."""
+    if row.get("tilt") is None or row.get("rvec") is None:
+        return ""
+    rvec = ", ".join(f"{v:.6f}" for v in row["rvec"])
+    tvec = ", ".join("-" if v is None else f"{v:.4f}" for v in row["tvec"])
+    return (f", tilt = {row['tilt']:.6f} rad ({math.degrees(row['tilt']):.3f} deg), "
+            f"rvec = ({rvec}) rad, tvec = ({tvec}) {row['unit']}"
+            + (", ambiguous (see rvec_alt in --json)" if row["ambiguous"] else ""))
 
 
 def _cmd_plot(args) -> int:

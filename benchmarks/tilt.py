@@ -11,7 +11,12 @@ the projected dots) and measured back with the camera given:
 * the stated uncertainties of rvec and tvec against their scatter over noisy frames
   of one tilted pose.
 
-    python benchmarks/tilt.py [--poses 200] [--frames 50] [--jobs 2] [--json OUT]
+With ``--periodic`` the same views of a plain periodic lattice (SPEC section 7) of the
+same period: its pose is relative, so rotations are compared modulo a quarter turn
+about the target's normal, (x, y) modulo one period, and tvec with the lattice node
+that the measurement's origin is (its error over that node's distance).
+
+    python benchmarks/tilt.py [--poses 200] [--frames 50] [--jobs 2] [--json OUT] [--periodic]
 
 Prints a markdown summary (docs/TILT.md holds the figures of a run).
 """
@@ -29,9 +34,12 @@ import numpy as np
 
 from phasepose import Detector, Target
 from phasepose.camera import Camera, TiltedPose, rotation_from_rvec
+from phasepose.periodic import PeriodicTarget
 from phasepose.simulator import Degradations, render
 
 TARGET = Target(bits=8, period=9.0)
+#: The plain lattice of --periodic: the same period, large enough for every view.
+GRID = PeriodicTarget(9.0, n_rows=1000, n_cols=1000)
 PIXEL = 0.9  # 10 px per period at the principal point
 SHAPES = ((512, 512), (480, 640))
 #: Read noise (fraction of the dot contrast) of the noisy views, and of the
@@ -69,15 +77,39 @@ def rotation_error(rvec, rot) -> float:
     return math.acos(max(-1.0, min(1.0, (np.trace(rel) - 1) / 2)))
 
 
+def _rz(k: int) -> np.ndarray:
+    c, s = round(math.cos(k * math.pi / 2)), round(math.sin(k * math.pi / 2))
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def lattice_error(rvec, rot) -> tuple[float, int]:
+    """Rotation error modulo a quarter turn about the target's normal (a plain
+    lattice's symmetry), and the quarter turns ``k``: ``R_meas ~ R Rz(k pi / 2)``."""
+    errs = [rotation_error(rvec, rot @ _rz(k)) for k in range(4)]
+    k = int(np.argmin(errs))
+    return errs[k], k
+
+
+def node_error(t_meas, t_true, rot, period: float, keep) -> float:
+    """Relative error of a periodic target's tvec: against the lattice node nearest
+    to it (``t_true + R (n period)``), over that node's distance."""
+    n, *_ = np.linalg.lstsq(rot[keep][:, :2], (t_meas - t_true)[keep], rcond=None)
+    node = t_true + rot[:, :2] @ (np.rint(n / period) * period)
+    return float(np.linalg.norm((t_meas - node)[keep]) / np.linalg.norm(node[keep]))
+
+
 def measure_view(job) -> dict:
-    view, telecentric, noise = job
+    view, telecentric, noise = job[:3]
+    periodic = len(job) > 3 and job[3]
+    target = GRID if periodic else TARGET
     cam = Camera(math.inf if telecentric else view["focal"])
     pose = TiltedPose(view["x"], view["y"], view["theta"], PIXEL, view["a"], view["b"],
                       view["mirrored"])
-    image = render(TARGET, pose, view["shape"], degraded(noise) if noise else None,
+    image = render(target, pose, view["shape"], degraded(noise) if noise else None,
                    seed=view["seed"], camera=cam)
+    options = dict(polarity="bright") if periodic else {}
     t0 = time.perf_counter()
-    m = Detector(TARGET, mirrored=view["mirrored"], camera=cam).measure(image)
+    m = Detector(target, mirrored=view["mirrored"], camera=cam, **options).measure(image)
     out = dict(index=view["index"], shape=list(view["shape"]), focal=view["focal"],
                tilt=pose.tilt, valid=m.valid, reason=m.reason,
                seconds=time.perf_counter() - t0)
@@ -85,15 +117,26 @@ def measure_view(job) -> dict:
         return out
     rot = pose.rotation
     t_true = pose.translation(cam)
-    err = rotation_error(m.rvec, rot)
-    err_alt = rotation_error(m.rvec_alt, rot)
-    right_alt = err_alt < err
-    t_meas = np.array(m.tvec_alt if right_alt else m.tvec)
     keep = np.isfinite(t_true)
+    if periodic:
+        (err, k), (err_alt, k_alt) = lattice_error(m.rvec, rot), lattice_error(m.rvec_alt, rot)
+        right_alt = err_alt < err
+        t_meas = np.array(m.tvec_alt if right_alt else m.tvec)
+        t_rel = node_error(t_meas, t_true, rot, target.period, keep)
+        # (x, y) in the measurement's axes: the truth turned by the quarter turns.
+        truth = _rz(k_alt if right_alt else k)[:2, :2].T @ [pose.x, pose.y]
+        xy = max(abs(math.remainder(m.x - truth[0], target.period)),
+                 abs(math.remainder(m.y - truth[1], target.period)))
+    else:
+        err = rotation_error(m.rvec, rot)
+        err_alt = rotation_error(m.rvec_alt, rot)
+        right_alt = err_alt < err
+        t_meas = np.array(m.tvec_alt if right_alt else m.tvec)
+        t_rel = float(np.linalg.norm((t_meas - t_true)[keep]) / np.linalg.norm(t_true[keep]))
+        xy = max(abs(m.x - pose.x), abs(m.y - pose.y))
     out.update(ambiguous=m.ambiguous, rot_err=err, rot_err_alt=err_alt,
-               rot_err_best=min(err, err_alt),
-               t_rel=float(np.linalg.norm((t_meas - t_true)[keep]) / np.linalg.norm(t_true[keep])),
-               xy_err_periods=max(abs(m.x - pose.x), abs(m.y - pose.y)) / TARGET.period,
+               rot_err_best=min(err, err_alt), t_rel=t_rel,
+               xy_err_periods=xy / target.period,
                tilt_err=m.tilt - pose.tilt, z=m.diagnostics.get("perspective_z"))
     return out
 
@@ -112,16 +155,20 @@ def degraded(noise: float) -> Degradations:
 
 
 def measure_frame(job) -> dict:
-    view, noise = job
+    view, noise = job[:2]
+    periodic = len(job) > 2 and job[2]
+    target = GRID if periodic else TARGET
     cam = Camera(view["focal"])
     pose = TiltedPose(view["x"], view["y"], view["theta"], PIXEL, view["a"], view["b"])
-    image = render(TARGET, pose, view["shape"], degraded(noise), seed=view["seed"], camera=cam)
-    m = Detector(TARGET, camera=cam).measure(image)
+    image = render(target, pose, view["shape"], degraded(noise), seed=view["seed"], camera=cam)
+    options = dict(polarity="bright") if periodic else {}
+    m = Detector(target, camera=cam, **options).measure(image)
     if not m.valid:
         return dict(valid=False, reason=m.reason)
+    err = lattice_error(m.rvec, pose.rotation)[0] if periodic \
+        else rotation_error(m.rvec, pose.rotation)
     return dict(valid=True, rvec=list(m.rvec), tvec=list(m.tvec), u_rvec=list(m.u_rvec),
-                u_tvec=list(m.u_tvec), ambiguous=m.ambiguous,
-                rot_err=rotation_error(m.rvec, pose.rotation))
+                u_tvec=list(m.u_tvec), ambiguous=m.ambiguous, rot_err=err)
 
 
 def uncertainty_summary(frames: list[dict], noise: float) -> dict:
@@ -200,7 +247,10 @@ def main(argv=None) -> int:
     p.add_argument("--plot", help="draw the errors against the tilt here (PNG)")
     p.add_argument("--weak", type=int, default=0, metavar="N",
                    help="also N views of weak perspective, where the tilt's sign is in doubt")
+    p.add_argument("--periodic", action="store_true",
+                   help="a plain periodic lattice (SPEC section 7) instead of the coded target")
     args = p.parse_args(argv)
+    per = args.periodic
     if args.poses < 1 or args.frames < 2 or args.jobs < 1:
         p.error("--poses >= 1, --frames >= 2 and --jobs >= 1 are needed")
     views = random_views(args.poses, args.seed)
@@ -209,7 +259,7 @@ def main(argv=None) -> int:
         for name, tele, noise in (("pinhole, noise-free", False, 0.0),
                                   ("pinhole, 0.5 % noise and 0.5 px blur", False, NOISE),
                                   ("telecentric, noise-free", True, 0.0)):
-            rows = pool.map(measure_view, [(v, tele, noise) for v in views], chunksize=4)
+            rows = pool.map(measure_view, [(v, tele, noise, per) for v in views], chunksize=4)
             results[name] = rows
             summaries.append(summarise(name, rows, telecentric=tele))
             print(json.dumps(summaries[-1]), file=sys.stderr)
@@ -218,13 +268,13 @@ def main(argv=None) -> int:
             # Weak perspectives: where the ambiguity must be flagged, never decided wrong.
             wviews = random_views(args.weak, args.seed + 2000, focal=(20000.0, 200000.0),
                                   tilt=(3.0, 15.0), shapes=((320, 320),))
-            weak = pool.map(measure_view, [(v, False, 0.1) for v in wviews], chunksize=4)
+            weak = pool.map(measure_view, [(v, False, 0.1, per) for v in wviews], chunksize=4)
             results["weak perspective, 10 % noise"] = weak
             summaries.append(summarise("weak perspective (f 20 000 to 200 000 px, tilt 3 to "
                                        "15 deg, 320 x 320), 10 % noise", weak))
         uncs = []
         for noise in UNCERTAINTY_NOISE:
-            jobs = [(v, noise) for v in uncertainty_frames(args.frames, args.seed + 1000)]
+            jobs = [(v, noise, per) for v in uncertainty_frames(args.frames, args.seed + 1000)]
             uncs.append(uncertainty_summary(pool.map(measure_frame, jobs), noise))
     print("| views | valid | ambiguous | wrong unambiguous | max rotation error (rad) | "
           "max translation error (of distance) | max (x, y) error (period) | "

@@ -313,14 +313,6 @@ def test_tilted_peaks_are_the_two_fundamentals():
     assert abs(cross) > 0.5 * np.linalg.norm(peaks.f1) ** 2  # two axes, not one twice
 
 
-def test_a_camera_with_a_periodic_target_is_refused():
-    from phasepose import Detector
-    from phasepose.periodic import PeriodicTarget
-
-    with pytest.raises(ValueError, match="coded targets only"):
-        Detector(PeriodicTarget(period=9.0), camera=Camera(2000.0))
-
-
 def test_pixel_noise_is_read_off_the_model_image():
     from phasepose.projective import pixel_noise
 

@@ -54,7 +54,9 @@ class Detector:
     ------
     ValueError
         If ``target`` is not a :class:`~phasepose.Target`, an option is
-        unknown or out of its range.
+        unknown or out of its range, or ``profile`` is asked with a camera
+        (the dot-profile fit models a fronto-parallel image; the bias
+        refinement, on by default, is not applied with a camera).
 
     Notes
     -----
@@ -99,9 +101,9 @@ class Detector:
         if isinstance(target, PeriodicTarget) and config.polarity == "auto":
             raise ValueError("a periodic target has no global cell to tell its polarity: "
                              "give polarity 'bright' or 'dark'")
-        if isinstance(target, PeriodicTarget) and config.camera is not None:
-            raise ValueError("the 6-DoF pose (a camera) is measured on coded targets only, "
-                             "not yet on periodic ones")
+        if config.camera is not None and config.profile:
+            raise ValueError("the dot-profile fit (profile) models a fronto-parallel image: "
+                             "it is not available with a camera (focal length)")
         self.target = target
         self.config = config
         self.workers = workers
@@ -172,6 +174,9 @@ class Detector:
         check = stages.lattice_check if cam is None else stages.projective_check
         if why := check(fit, policy):
             return result(why)
+        if not coded and cam is not None:
+            done["pose"], done["pose_3d"] = stages.periodic_pose_3d(img, fit, target, cfg)
+            return result(None)
         if not coded:
             done["pose"], done["correction"] = stages.periodic_pose(
                 fit, lattice, target, cfg, self._filters, workers=self.workers)
@@ -209,7 +214,7 @@ class Detector:
             return stages.find_lattice(img, cfg.period_range, workers=self.workers,
                                        coded=coded, spectrum=spectrum)
         return stages.find_tilted_lattice(img, cfg.period_range, workers=self.workers,
-                                          spectrum=spectrum)
+                                          coded=coded, spectrum=spectrum)
 
     def _fit_phase(self, img, lattice: stages.Lattice) -> stages.PhaseFit:
         """The phase-model stage: planes, then the projective model with a camera."""
@@ -231,6 +236,9 @@ class Detector:
             return result("; ".join(codes.reasons))
         done["pose"], done["pose_3d"] = stages.estimate_pose_3d(
             img, fit, codes.frame, target, codes.offsets, self.config.camera)
+        done["track"] = stages.ProjectiveTrackState.of_pair(
+            img.shape, fit.planes, codes.frame, codes.offsets, [lb.sigma_f for lb in fit.lobes],
+            done["pose_3d"])
         return result(None)
 
     def measure_stack(self, frames, *, track: bool = True, batch: int | None = None,
@@ -324,6 +332,15 @@ class Detector:
         caller vouches that frames are close enough in time, and every frame
         measured cold re-anchors the absolute position to the code.
 
+        With a camera (a tilted view, SPEC section 6) the previous frame's
+        projective phase model is refitted on the new frame instead
+        (:func:`phasepose.stages.track_projective`), with the same bounds;
+        the model residual and pixel noise of the last full measurement are
+        kept.  A tracked tilted view agrees with a full measurement to
+        within a few 1e-5 of a pixel in position and 1e-5 rad in rotation
+        (``docs/TILT.md``).  A periodic target (SPEC section 7) has no code to
+        carry over and is always measured in full.
+
         Examples
         --------
         >>> import phasepose
@@ -341,9 +358,11 @@ class Detector:
     def _track(self, img: np.ndarray, previous: Measurement | None, *,
                spectrum: np.ndarray | None = None) -> Measurement:
         """:meth:`track` of a validated image; ``spectrum``: its prepared spectrum."""
+        if self.config.camera is not None:
+            return self._track_3d(img, previous, spectrum=spectrum)
         state = previous.track_state if previous is not None and previous.valid else None
-        if state is None or state.shape != img.shape or self.config.camera is not None:
-            return self._measure(img, spectrum=spectrum)  # a tilted view is measured cold
+        if state is None or state.shape != img.shape:
+            return self._measure(img, spectrum=spectrum)
         cfg, target = self.config, self.target
         if spectrum is None:
             prepared, _ = phase.prepare(img)
@@ -380,6 +399,35 @@ class Detector:
                            image_shape=img.shape, tracked=True, diagnostics=diag,
                            track_state=stages.TrackState.of(img.shape, planes, state.frame,
                                                             state.offsets, state.correction))
+
+
+    def _track_3d(self, img: np.ndarray, previous: Measurement | None, *,
+                  spectrum: np.ndarray | None = None) -> Measurement:
+        """:meth:`track` with a camera: the projective model refitted along the previous
+        frame's (:func:`phasepose.stages.track_projective`), with the bounds of
+        the planes' tracking; else a full :meth:`measure`.  A periodic target
+        keeps no state to track (it is measured cold, as without a camera)."""
+        state = previous.track_state if previous is not None and previous.valid else None
+        if not isinstance(state, stages.ProjectiveTrackState) or state.shape != img.shape:
+            return self._measure(img, spectrum=spectrum)
+        cfg, target = self.config, self.target
+        step = stages.track_projective(img, state, cfg.camera, target, cfg.policy,
+                                       cfg.max_step, TRACK_MAX_DRIFT, TRACK_MIN_AMPLITUDE,
+                                       filters=self._filters, spectrum=spectrum)
+        if step is None:
+            return self._measure(img, spectrum=spectrum)
+        fit, pose, p3 = step
+        diag = {"fit_rms": tuple(pl.rms for pl in fit.planes), "perspective_z": p3.z,
+                "perspective_chi2": p3.chi2}
+        return Measurement(True, True, x=pose.x, y=pose.y, theta=pose.theta,
+                           pixel_size=pose.pixel_size, unit=target.unit,
+                           mirrored=cfg.mirrored, uncertainty=pose.uncertainty,
+                           bits=previous.bits, fine=pose.fine, period_px=fit.period_px,
+                           image_shape=img.shape, tracked=True, diagnostics=diag,
+                           camera=cfg.camera, **_pose_3d_fields(p3),
+                           track_state=stages.ProjectiveTrackState.of_pair(
+                               img.shape, fit.planes, state.frame, state.offsets,
+                               state.sigma_f, p3))
 
 
 def _pose_3d_fields(p3) -> dict:

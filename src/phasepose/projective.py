@@ -31,7 +31,7 @@ from . import phase
 from .camera import Camera, rotation_from_rvec, rvec_from_rotation, tilt_of
 from .phase import Lobe, PhasePlane, median, start_gradient
 
-__all__ = ["ProjectivePhase", "find_tilted_peaks", "fit_projective", "Pose3D",
+__all__ = ["ProjectivePhase", "find_tilted_peaks", "fit_projective", "refit_along", "Pose3D",
            "pose_from_phases", "MAX_TILT", "AMBIGUITY_Z"]
 
 #: Largest tilt (rad) the peak search allows for: the two fundamentals may
@@ -329,8 +329,8 @@ def pair_from_params(params, cov, planes, *, rms=(0.0, 0.0), amplitude=None, sam
 
 # -- the peak search ---------------------------------------------------------------
 def find_tilted_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
-                      max_period: float = 40.0,
-                      candidates: int = 20) -> phase.LatticePeaks | None:
+                      max_period: float = 40.0, candidates: int = 20,
+                      coded: bool = True) -> phase.LatticePeaks | None:
     """The two fundamental peaks of a lattice seen tilted (not square in the image).
 
     As :func:`phasepose.phase.find_lattice_peaks`, whose grid and helpers it
@@ -343,6 +343,9 @@ def find_tilted_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     code's comb ``(i f1 + j f2) / 3``; a pair of diagonal harmonics sees the
     true fundamentals at its half sum and difference and scores nothing.
     The winner is reduced (Lagrange) to the shortest basis of its lattice.
+    A plain lattice (``coded`` False, a periodic target of SPEC section 7)
+    has no comb: its maxima are tried as fundamentals only, and a pair is
+    scored by its amplitude.
     """
     h, w = shape
     grid = phase._search_grid(h, w, spec.shape[1], min_period, max_period)
@@ -381,8 +384,8 @@ def find_tilted_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
         return ring_level[np.clip(np.digitize(rad, grid.ring_edges) - 1, 0, 31)]
 
     n = g.shape[0]
-    i, j, s, m = np.meshgrid(np.arange(n), np.arange(n), [1.0, -1.0], [1.0, 1.5, 3.0],
-                             indexing="ij")
+    i, j, s, m = np.meshgrid(np.arange(n), np.arange(n), [1.0, -1.0],
+                             [1.0, 1.5, 3.0] if coded else [1.0], indexing="ij")
     i, j, s, m = i.ravel(), j.ravel(), s.ravel(), m.ravel()
     f1 = g[i] * m[:, None]
     f2 = g[j] * (s * m)[:, None]
@@ -404,7 +407,7 @@ def find_tilted_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     comb = np.concatenate([vals[:, 2:6], vals[:, 8:12]], axis=1)
     floor = np.maximum(phase.COMB_OVER_CLUTTER * clutter_at(comb_pts),
                        phase.COMB_OVER_PAIR * pair[:, None])
-    presence = np.prod(np.minimum(1.0, comb / floor), axis=1)
+    presence = np.prod(np.minimum(1.0, comb / floor), axis=1) if coded else 1.0
     finer = np.minimum(vals[:, 6], vals[:, 7]) > phase.DIAGONAL_HARMONIC * pair
     score = np.where(finer, 0.0, pair * presence)
     best = int(np.argmax(score))
@@ -630,6 +633,48 @@ def fit_projective(lobes, planes, *, perspective: bool = True, iterations: int =
     return _finish(params, axes, free, r2, radial, planes, (h, w))
 
 
+def refit_along(image: np.ndarray, pair, sigma_f, *, passes: int = 2):
+    """The projective model refitted on samples dechirped along ``pair`` (a model
+    fitted before: the previous frame's, when tracking a stream).
+
+    ``image`` is prepared (:func:`phasepose.phase.prepare`), ``sigma_f`` the
+    lobes' band-pass widths (cycles / pixel, per axis).  Each pass samples
+    the image along the current model (:func:`dechirped_samples`) and takes
+    two Gauss-Newton steps over the whole field, with the free parameters
+    of ``pair``'s fit: the last passes of :func:`fit_projective`.  The
+    phases' turns are those of ``pair``'s, so a target that moved by less
+    than half a period keeps its phase by continuity.  None when the normal
+    equations are singular.
+    """
+    h, w = image.shape
+    r2 = (w * w + h * h) / 4.0
+    params = np.asarray(pair[0].params, dtype=float)
+    free = pair[0].stats.free
+    radial = params.size > 8
+    axes = None
+    for _ in range(passes):
+        current = pair_from_params(params, None, pair)
+        axes = [dechirped_samples(image, pl, sf) for pl, sf in zip(current, sigma_f,
+                                                                   strict=True)]
+        for ax in axes:
+            ax["robust"] = np.ones(ax["du"].size)
+            ax["radius"] = np.sqrt((ax["du"] ** 2 + ax["dv"] ** 2) / r2)
+        params = _gauss_newton(params, axes, free, r2, radial, (1.0,), 2)
+        if params is None:
+            return None
+    return _finish(params, axes, free, r2, radial, pair, (h, w))
+
+
+def nearest_turns(pair, previous):
+    """``pair`` with each phase moved by whole turns to lie nearest ``previous``'s
+    at the image centre (its constant ``c``)."""
+    params = np.asarray(pair[0].params, dtype=float).copy()
+    for i, (pl, prev) in enumerate(zip(pair, previous, strict=True)):
+        params[3 * i + 2] += 2 * np.pi * round((prev.c - pl.c) / (2 * np.pi))
+    kept = tuple(float(v) for v in params)
+    return tuple(replace(pl, c=kept[3 * i + 2], params=kept) for i, pl in enumerate(pair))
+
+
 def _gauss_newton(params, axes, free, r2, radial, reach, iterations):
     """Robust weighted Gauss-Newton iterations over growing reaches (None: singular)."""
     schedule = list(reach) + [reach[-1]] * max(0, iterations - len(reach))
@@ -743,6 +788,13 @@ class Pose3D:
         ``R`` of ``rvec``.
     scale : float
         ``sigma_1(J)``: ``f / d``, or ``1 / s`` telecentric (pixels per unit).
+    floor : (float, float) or None
+        The residual (rad^2, per axis) that the fit leaves on the exact
+        model image, taken out of the covariance that decides the ambiguity
+        (:func:`phasepose.stages.estimate_pose_3d`); None: not measured.
+    noise_var : float or None
+        The pixel noise's variance (grey levels^2) that the stated
+        uncertainties propagate; None: they are the fit's own.
     """
 
     rvec: np.ndarray
@@ -760,6 +812,8 @@ class Pose3D:
     cov: np.ndarray
     rotation: np.ndarray
     scale: float
+    floor: tuple | None = None
+    noise_var: float | None = None
 
     def _std(self, sl) -> np.ndarray:
         return np.sqrt(np.maximum(np.diag(self.cov)[sl], 0.0))
@@ -815,6 +869,16 @@ def _geometry(params, shape, principal, frame_m):
     hw = float(hom[2] @ np.array([x, y, 1.0]))
     jac = (hom[:2, :2] - np.outer(pp[:2], hom[2, :2])) / hw
     return x, y, jac, np.array([g[2, 0], g[2, 1]]) / gw
+
+
+def target_point(pair, frame, offsets: dict, period: float, camera: Camera,
+                 shape) -> tuple[float, float]:
+    """``(x, y)``: the target point (unit) at the principal point, of the fitted phases
+    read in ``frame`` with ``offsets`` (as :func:`pose_from_phases` takes them)."""
+    params = np.asarray(pair[0].params, dtype=float)
+    x, y, _, _ = _geometry(params, shape, camera.principal_point(shape),
+                           _frame_matrix(frame, offsets, period))
+    return x, y
 
 
 def _rotations(jac):

@@ -66,7 +66,8 @@ __all__ = ["Lattice", "LobeFilters", "PhaseFit", "Synchronisation", "AxisFrame",
            "synchronise", "cell_check", "read_codes", "estimate_pose", "periodic_frame",
            "periodic_pose", "profile_planes",
            "bias_correction", "MAX_BIAS_CORRECTION", "ANALYTIC_MIN_PIXELS",
-           "find_tilted_lattice", "fit_projective", "projective_check", "estimate_pose_3d"]
+           "find_tilted_lattice", "fit_projective", "projective_check", "estimate_pose_3d",
+           "periodic_pose_3d", "ProjectiveTrackState", "track_projective"]
 
 #: Least number of pixels of an image whose bias refinement computes the
 #: model's spectrum at the lobes' bins (:mod:`phasepose.bias`) rather than
@@ -552,16 +553,30 @@ def estimate_pose(planes, frame: AxisFrame, period: float, offsets: dict, *,
                                     pixel_size=pixel_size_uncertainty))
 
 
-def periodic_frame(planes, polarity: int, mirrored: bool, period: float) -> AxisFrame:
+def periodic_frame(planes, polarity: int, mirrored: bool, period: float, *,
+                   at: tuple[float, float] | None = None) -> AxisFrame:
     """The axes of a plain lattice (SPEC section 7), which no code synchronises.
 
     The target's x axis is taken as the lattice axis (a plane and its sign)
     whose direction in the image makes θ fall in ``(-π/4, π/4]``, and its y
     axis as the one a quarter turn from it (clockwise in the image when
     mirrored).
+
+    With ``at``, the offsets ``(du, dv)`` of the principal point from the
+    image centre (a camera, SPEC section 6), θ is the angle in the image of
+    the target's x axis at that point, the one a measurement reports.  A
+    tilt makes the two axes other than a quarter turn apart in the image,
+    so that zero or two of the four candidates may fall in the range: the
+    one nearest 0 is taken (θ then exceeds π/4 by at most half the axes'
+    departure from a right angle).
     """
     turn = math.pi / 2 if mirrored else -math.pi / 2
-    angles = [math.atan2(pl.b, pl.a) for pl in planes]
+    if at is None:
+        grads = [np.array([pl.a, pl.b]) for pl in planes]
+    else:
+        grads = [_phase_gradient(pl, *at) for pl in planes]
+        to_image = np.linalg.inv(np.array(grads))  # columns: d(u, v) / d(Phi_i)
+    angles = [math.atan2(g[1], g[0]) for g in grads]
     best = None
     for x_axis in (0, 1):
         for sx in (1, -1):
@@ -572,13 +587,24 @@ def periodic_frame(planes, polarity: int, mirrored: bool, period: float) -> Axis
                 < math.pi / 2 else -1
             sign = (sx, sy) if x_axis == 0 else (sy, sx)
             frame = AxisFrame(x_axis, y_axis, sign, (0, 0), polarity, mirrored)
-            theta = estimate_pose(planes, frame, period, _LATTICE_MIDDLE).theta
+            if at is None:
+                theta = estimate_pose(planes, frame, period, _LATTICE_MIDDLE).theta
+            else:
+                d = sx * to_image[:, x_axis]
+                theta = math.atan2(d[1], d[0])
             # Exactly one candidate falls in the range, but for round-off at
-            # its ends: then the one nearest its middle.
+            # its ends (or a tilt, above): then the one nearest its middle.
             key = (-math.pi / 4 < theta <= math.pi / 4, -abs(theta))
             if best is None or key > best[0]:
                 best = (key, frame)
     return best[1]
+
+
+def _phase_gradient(plane, du: float, dv: float, step: float = 0.5) -> np.ndarray:
+    """The gradient (rad / pixel) of a phase model at offsets ``(du, dv)`` (central
+    differences: the models are smooth on the scale of a pixel)."""
+    return np.array([plane(du + step, dv) - plane(du - step, dv),
+                     plane(du, dv + step) - plane(du, dv - step)], dtype=float) / (2 * step)
 
 
 #: Lines of the unbounded lattice that stands for a periodic target in its model
@@ -608,6 +634,56 @@ def periodic_pose(fit: PhaseFit, lattice: Lattice, target, config: DetectorConfi
             pose = pose.corrected(corr, target.period)
     x, y = pose.x % target.period, pose.y % target.period
     return replace(pose, x=x, y=y, fine=(x, y)), corr
+
+
+def periodic_pose_3d(image: np.ndarray, fit: PhaseFit, target, config: DetectorConfig):
+    """The 6-DoF pose of a plain lattice seen through ``config.camera``, relative
+    (SPEC sections 6 and 7): ``(PoseEstimate, Pose3D)``.
+
+    As for an encoded target (:func:`estimate_pose_3d`), but the target's
+    origin is the lattice node nearest below the target point at the
+    principal point, so that ``x, y`` fall in ``[0, period)``, and the axes
+    are those of :func:`periodic_frame` (θ modulo a quarter turn): ``tvec``
+    is the position of that node in the camera frame, ``rvec`` the rotation
+    of the lattice's axes so chosen.  Both are known modulo the lattice's
+    symmetries: a translation by a period along either axis, a quarter turn
+    about its normal.
+    """
+    from .camera import rotation_from_rvec
+
+    cam = config.camera
+    h, w = image.shape
+    cu, cv = cam.principal_point(image.shape)
+    polarity = 1 if config.polarity == "bright" else -1
+    frame = periodic_frame(fit.planes, polarity, config.mirrored, target.period,
+                           at=(cu - (w - 1) / 2.0, cv - (h - 1) / 2.0))
+    zero = {"x": 0, "y": 0}
+    x, y = projective.target_point(fit.planes, frame, zero, target.period, cam, image.shape)
+    # A node k periods along an axis is the origin when that axis's corner is
+    # sign * k (AxisFrame: the line index is sign (Phi / 2 pi - shift - corner)).
+    node = {"x": math.floor(x / target.period), "y": math.floor(y / target.period)}
+    corner = [0, 0]
+    for name, ax in frame.axes():
+        corner[ax] = frame.sign[ax] * node[name]
+    frame = replace(frame, corner=tuple(corner))
+    # The model image: an unbounded lattice stands in for the target, the
+    # node far inside it.
+    model = replace(target, n_rows=6 * _MIDDLE_CELLS, n_cols=6 * _MIDDLE_CELLS)
+    pose, p3 = estimate_pose_3d(image, fit, frame, model, zero, cam,
+                                model_shift=3 * _MIDDLE_CELLS * target.period)
+    # The fitted pose's point may fall just outside the period (round-off, or
+    # the fit moving it): then the neighbouring node is the origin.
+    period = target.period
+    step = np.array([math.floor(pose.x / period), math.floor(pose.y / period)]) * period
+    if step.any():
+        alt = rotation_from_rvec(p3.rvec_alt)
+        p3 = replace(p3, x=p3.x - step[0], y=p3.y - step[1],
+                     tvec=p3.tvec + p3.rotation[:, :2] @ step,
+                     tvec_alt=p3.tvec_alt + alt[:, :2] @ step)
+        pose = replace(pose, x=pose.x - step[0], y=pose.y - step[1])
+    px, py = min(max(pose.x, 0.0), math.nextafter(period, 0.0)), \
+        min(max(pose.y, 0.0), math.nextafter(period, 0.0))
+    return replace(pose, x=px, y=py, fine=(px, py)), p3
 
 
 def _theta_uncertainty(planes) -> float:
@@ -796,16 +872,17 @@ def _pose_bias(target, pose, model_pose, m_planes, planes, frame, offsets) -> di
 
 # -- tilted views (SPEC section 6) ----------------------------------------------
 def find_tilted_lattice(image: np.ndarray, period_range: tuple[float, float], *,
-                        workers: int | None = None,
+                        workers: int | None = None, coded: bool = True,
                         spectrum: np.ndarray | None = None) -> Lattice:
     """:func:`find_lattice` for a lattice that a tilt makes non-square in the image
-    (:func:`phasepose.projective.find_tilted_peaks`)."""
+    (:func:`phasepose.projective.find_tilted_peaks`; ``coded`` False: a plain one)."""
     if spectrum is None:
         spectrum = phase.spectrum(phase.prepare(image)[0], workers=workers)
     spec = spectrum
     lo, hi = period_range
     return Lattice(image.shape, spec,
-                   projective.find_tilted_peaks(spec, image.shape, min_period=lo, max_period=hi))
+                   projective.find_tilted_peaks(spec, image.shape, min_period=lo, max_period=hi,
+                                                coded=coded))
 
 
 def fit_projective(image: np.ndarray, lattice: Lattice, fit: PhaseFit, filters: LobeFilters,
@@ -855,7 +932,8 @@ def projective_check(fit: PhaseFit, policy: IntegrityPolicy) -> str | None:
 
 
 def estimate_pose_3d(image: np.ndarray, fit: PhaseFit, frame: AxisFrame, target: Target,
-                     offsets: dict, camera) -> tuple[PoseEstimate, projective.Pose3D]:
+                     offsets: dict, camera, *, model_shift: float = 0.0,
+                     sigma_f=None) -> tuple[PoseEstimate, projective.Pose3D]:
     """The 6-DoF pose (SPEC section 6) and the pose of the measurement at the principal point.
 
     ``x, y`` are the target point at the principal point, ``theta`` the
@@ -874,6 +952,11 @@ def estimate_pose_3d(image: np.ndarray, fit: PhaseFit, frame: AxisFrame, target:
     residual alone they overstated the scatter of rvec and tvec 15 to 30
     times at 0.5 % noise, and 7 to 10 times with the model's residual taken
     out (``docs/TILT.md``).
+
+    ``model_shift`` (target unit): the model image is rendered with the
+    measured target coordinates moved by it along both axes (a periodic
+    target's model lattice, :func:`periodic_pose_3d`).  ``sigma_f``: the
+    lobes' band-pass widths, when ``fit`` has no lobes (a tracked frame).
     """
     from .camera import TiltedPose
     from .model import coverage
@@ -882,27 +965,42 @@ def estimate_pose_3d(image: np.ndarray, fit: PhaseFit, frame: AxisFrame, target:
     shape = image.shape
     p3 = projective.pose_from_phases(fit.planes, frame, offsets, period, camera, shape)
     try:
-        at = TiltedPose.from_rt(p3.rotation, p3.tvec, camera, pixel_size=1.0 / p3.scale)
+        tvec = p3.tvec - p3.rotation[:, :2] @ np.array([model_shift, model_shift])
+        at = TiltedPose.from_rt(p3.rotation, tvec, camera, pixel_size=1.0 / p3.scale)
         model = coverage(target, at, shape, camera).astype(np.float32)
     except ValueError:  # a pose that cannot be rendered (horizon in view): keep the fit's
         model = None
+    floor = noise_var = None
     if model is not None:
         if frame.polarity < 0:
             model = 1.0 - model
-        floor = projective.model_residual(phase.prepare(model)[0], fit.planes,
-                                          [lb.sigma_f for lb in fit.lobes])
-        pair = projective.with_residual_floor(fit.planes, floor)
+        if sigma_f is None:
+            sigma_f = [lb.sigma_f for lb in fit.lobes]
+        floor = projective.model_residual(phase.prepare(model)[0], fit.planes, sigma_f)
         noise = projective.pixel_noise(image, model)
-        report = None
-        if noise is not None and noise > 0:
-            report = projective.with_noise(fit.planes, noise * noise)[0].params_cov
-        p3 = projective.pose_from_phases(pair, frame, offsets, period, camera, shape,
-                                         report_cov=report)
+        noise_var = None if noise is None else noise * noise
+        p3 = _pose_3d(fit.planes, frame, offsets, period, camera, shape, floor, noise_var)
+    return _pose_estimate(p3, period), replace(p3, floor=floor, noise_var=noise_var)
+
+
+def _pose_3d(pair, frame, offsets, period, camera, shape, floor, noise_var):
+    """The Pose3D of ``pair`` deciding its ambiguity with the model's residual ``floor``
+    taken out of the covariance, and stating the uncertainties of pixel noise of
+    variance ``noise_var`` (either None: the fit's own covariance)."""
+    decide = pair if floor is None else projective.with_residual_floor(pair, floor)
+    report = None
+    if noise_var is not None and noise_var > 0:
+        report = projective.with_noise(pair, noise_var)[0].params_cov
+    return projective.pose_from_phases(decide, frame, offsets, period, camera, shape,
+                                       report_cov=report)
+
+
+def _pose_estimate(p3: projective.Pose3D, period: float) -> PoseEstimate:
+    """The pose of SPEC section 6 at the principal point, with its uncertainties."""
     ux, uy, ut, us = (float(v) for v in p3.u_xy_theta_size)
     fine = (p3.x % (3 * period), p3.y % (3 * period))
-    pose = PoseEstimate(p3.x, p3.y, wrap_angle(p3.theta), p3.pixel_size, fine,
+    return PoseEstimate(p3.x, p3.y, wrap_angle(p3.theta), p3.pixel_size, fine,
                         Uncertainty(x=ux, y=uy, theta=ut, pixel_size=us))
-    return pose, p3
 
 
 @functools.lru_cache(maxsize=1)
@@ -933,6 +1031,88 @@ class TrackState:
             amplitude = tuple(pl.amplitude for pl in planes)
         return cls(shape, tuple(pl.frequency for pl in planes), tuple(pl.c for pl in planes),
                    frame, offsets, correction, tuple(amplitude))
+
+
+@dataclass(frozen=True)
+class ProjectiveTrackState(TrackState):
+    """What :meth:`phasepose.Detector.track` reuses from a valid measurement with a
+    camera: :class:`TrackState` (its planes' frequencies and phases at the
+    image centre, for the stream's continuity rule), the projective pair
+    itself with its lobes' band-pass widths ``sigma_f``, and what the last
+    full measurement read off its model image (:func:`estimate_pose_3d`):
+    the model's own residual ``floor`` and the pixel noise's variance."""
+
+    pair: tuple = ()
+    sigma_f: tuple = ()
+    floor: tuple | None = None
+    noise_var: float | None = None
+
+    @classmethod
+    def of_pair(cls, shape, pair, frame, offsets, sigma_f, p3) -> "ProjectiveTrackState":
+        """The state of ``pair``, carrying the model residual and pixel noise of ``p3``."""
+        return cls(shape, tuple(pl.frequency for pl in pair), tuple(pl.c for pl in pair),
+                   frame, offsets, None, tuple(pl.amplitude for pl in pair), tuple(pair),
+                   tuple(float(v) for v in sigma_f), p3.floor, p3.noise_var)
+
+
+def track_projective(image: np.ndarray, state: ProjectiveTrackState, camera, target,
+                     policy: IntegrityPolicy, max_step: float, max_drift: float,
+                     min_amplitude: float, *, filters: LobeFilters,
+                     spectrum: np.ndarray | None = None):
+    """The next frame of a tilted view from the previous one's projective model.
+
+    Returns ``(PhaseFit, PoseEstimate, Pose3D)``, or None when the frame must
+    be measured cold: the refit failed or left more than
+    :func:`projective_check` allows, or some axis's phase at the image centre
+    stepped by more than ``max_step`` of a period, its frequency there
+    changed by more than ``max_drift`` (relative), or its amplitude fell
+    under ``min_amplitude`` of the previous one (the bounds of the planes'
+    tracking).  The model is refitted along the previous one
+    (:func:`phasepose.projective.refit_along`, four passes: within about
+    1e-5 rad of phase of where the cold fit ends), so the phases keep their
+    turns and the decoded frame and code offsets hold.  The pose is that of
+    :func:`estimate_pose_3d` without its model image: the model's residual
+    and the pixel noise are those of the last full measurement, which
+    change slowly along a stream (rendering the model and reading the noise
+    off it are most of the cost of a tilted view).  A telecentric view has
+    no perspective to follow, and its cold fit is that of the lobes: so its
+    lobes are filtered as :func:`fit_phase` does, from the previous frame's
+    frequencies rather than the spectral peaks (from
+    ``spectrum``, the prepared image's, when given) and fitted as the cold
+    fit does, each phase taken on the turn nearest the previous one.
+    """
+    if camera.telecentric:
+        if spectrum is None:
+            spectrum = phase.spectrum(phase.prepare(image)[0])
+        lobes = []
+        for pl in state.pair:
+            # As fit_phase filters them: a first lobe measures the frequency, the
+            # second is filtered there (off centre, a lobe is biased).
+            first = filters.lobe(spectrum, image.shape, pl.mean_gradient() / (2 * np.pi),
+                                 dot_fraction=None, cut=2.0)
+            f = np.array(phase.start_gradient(first)) / (2 * np.pi)
+            lobes.append(filters.lobe(spectrum, image.shape, f))
+        pair = projective.fit_projective(lobes, state.pair, perspective=False)
+        if pair is not None:
+            pair = projective.nearest_turns(pair, state.pair)
+    else:
+        pair = projective.refit_along(phase.prepare(image)[0], state.pair, state.sigma_f,
+                                      passes=4)
+    if pair is None:
+        return None
+    fit = PhaseFit((), pair)
+    if projective_check(fit, policy) is not None:
+        return None
+    for pl, prev in zip(pair, state.pair, strict=True):
+        g, g0 = pl.mean_gradient(), prev.mean_gradient()
+        if (abs(pl.c - prev.c) > 2 * math.pi * max_step
+                or np.linalg.norm(g - g0) > max_drift * np.linalg.norm(g0)
+                or pl.amplitude < min_amplitude * prev.amplitude):
+            return None
+    p3 = _pose_3d(pair, state.frame, state.offsets, target.period, camera, image.shape,
+                  state.floor, state.noise_var)
+    p3 = replace(p3, floor=state.floor, noise_var=state.noise_var)
+    return fit, _pose_estimate(p3, target.period), p3
 
 
 @dataclass(frozen=True)

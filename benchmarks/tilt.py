@@ -17,6 +17,7 @@ about the target's normal, (x, y) modulo one period, and tvec with the lattice n
 that the measurement's origin is (its error over that node's distance).
 
     python benchmarks/tilt.py [--poses 200] [--frames 50] [--jobs 2] [--json OUT] [--periodic]
+    python benchmarks/tilt.py --track 30     # Detector.track of a tilted stream against measure
 
 Prints a markdown summary (docs/TILT.md holds the figures of a run).
 """
@@ -187,6 +188,47 @@ def uncertainty_summary(frames: list[dict], noise: float) -> dict:
     return unc
 
 
+def track_stream(job) -> dict:
+    """A slow tilted sequence tracked (Detector.track) and measured in full, frame by frame."""
+    frames, telecentric, seed = job
+    a, b = tilts_for(math.radians(25.0), 0.7)
+    cam = Camera(math.inf if telecentric else 2500.0)
+    det = Detector(TARGET, camera=cam)
+    prev, rows = None, []
+    for k in range(frames):
+        # 0.05 period, 0.5 mrad of rotation and of tilt a frame.
+        pose = TiltedPose(3210.0 + 0.45 * k, 2875.0 - 0.2 * k, 0.4 + 5e-4 * k, PIXEL,
+                          a + 5e-4 * k, b - 3e-4 * k)
+        image = render(TARGET, pose, (512, 512), degraded(NOISE), seed=seed + k, camera=cam)
+        t0 = time.process_time()
+        m = det.track(image, prev)
+        t1 = time.process_time()
+        full = det.measure(image)
+        t2 = time.process_time()
+        row = dict(tracked=m.tracked, valid=m.valid and full.valid, track_s=t1 - t0,
+                   full_s=t2 - t1)
+        if row["valid"]:
+            keep = np.isfinite(full.tvec)
+            row.update(dxy=max(abs(m.x - full.x), abs(m.y - full.y)),
+                       dxy_u=max(abs(m.x - full.x) / full.uncertainty.x,
+                                 abs(m.y - full.y) / full.uncertainty.y),
+                       drot=rotation_error(m.rvec, rotation_from_rvec(full.rvec)),
+                       dt_rel=float(np.linalg.norm(np.subtract(m.tvec, full.tvec)[keep])
+                                    / np.linalg.norm(np.array(full.tvec)[keep])),
+                       err_xy=max(abs(m.x - pose.x), abs(m.y - pose.y)))
+        rows.append(row)
+        prev = m
+    tracked = [r for r in rows if r["tracked"] and r["valid"]]
+    out = dict(name="telecentric" if telecentric else "pinhole f = 2500 px", frames=frames,
+               valid=sum(r["valid"] for r in rows), tracked=len(tracked),
+               median_full_s=float(np.median([r["full_s"] for r in rows])),
+               median_track_s=float(np.median([r["track_s"] for r in tracked]))
+               if tracked else math.nan)
+    for key in ("dxy", "dxy_u", "drot", "dt_rel", "err_xy"):
+        out["max_" + key] = max((r[key] for r in tracked), default=math.nan)
+    return out
+
+
 def summarise(name: str, rows: list[dict], *, telecentric: bool = False) -> dict:
     valid = [r for r in rows if r["valid"]]
     s = dict(name=name, views=len(rows), valid=len(valid))
@@ -247,10 +289,14 @@ def main(argv=None) -> int:
     p.add_argument("--plot", help="draw the errors against the tilt here (PNG)")
     p.add_argument("--weak", type=int, default=0, metavar="N",
                    help="also N views of weak perspective, where the tilt's sign is in doubt")
+    p.add_argument("--track", type=int, default=0, metavar="N",
+                   help="only: a slow tilted sequence of N frames tracked and measured in full")
     p.add_argument("--periodic", action="store_true",
                    help="a plain periodic lattice (SPEC section 7) instead of the coded target")
     args = p.parse_args(argv)
     per = args.periodic
+    if args.track:
+        return track_main(args)
     if args.poses < 1 or args.frames < 2 or args.jobs < 1:
         p.error("--poses >= 1, --frames >= 2 and --jobs >= 1 are needed")
     views = random_views(args.poses, args.seed)
@@ -317,6 +363,26 @@ def main(argv=None) -> int:
         plot({k: v for k, v in results.items() if not k.startswith("weak")}, args.plot)
     failed = any(s["valid"] < s["views"] for s in summaries)
     return 1 if failed else 0
+
+
+def track_main(args) -> int:
+    """``--track N``: tracked against full measurements, pinhole and telecentric."""
+    with Pool(min(args.jobs, 2)) as pool:
+        streams = pool.map(track_stream, [(args.track, tele, args.seed + 3000)
+                                          for tele in (False, True)])
+    print("| stream | frames valid | tracked | max (x, y) difference (unit) | "
+          "same, of u(x, y) | max rotation difference (rad) | max tvec difference "
+          "(of distance) | max (x, y) error (unit) | median CPU time full / tracked (s) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for s in streams:
+        print(f"| {s['name']} | {s['valid']} of {s['frames']} | {s['tracked']} | "
+              f"{s['max_dxy']:.1e} | {s['max_dxy_u']:.2f} | {s['max_drot']:.1e} | "
+              f"{s['max_dt_rel']:.1e} | {s['max_err_xy']:.1e} | "
+              f"{s['median_full_s']:.3f} / {s['median_track_s']:.3f} |")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(dict(track=streams), fh, indent=1)
+    return 0 if all(s["tracked"] == s["frames"] - 1 for s in streams) else 1
 
 
 if __name__ == "__main__":

@@ -105,18 +105,23 @@ def test_fronto_parallel_periodic_view_with_a_camera_is_the_planar_pose():
     assert abs(m.theta - plain.theta) < 1e-4
 
 
-def test_noisy_tilted_periodic_frames_scatter_as_their_uncertainty():
-    # 16 noisy frames of one tilted pose: the stated uncertainties of rvec and tvec
-    # against the scatter (the benchmark's 50 frames hold them within 30 %; with 16
-    # a standard deviation is itself known to 18 %, so the band is wider here).
+@pytest.mark.parametrize("coded", [False, True])
+def test_noisy_tilted_frames_scatter_as_their_uncertainty(coded):
+    # 12 noisy frames of one tilted pose: the stated uncertainties of rvec and tvec
+    # against the scatter, per component.  The benchmark's 50 frames hold them within
+    # 30 % (docs/TILT.md); with 12 a standard deviation is itself known to about 21 %,
+    # so the band is wider here.
+    from phasepose import Target
+
+    target = Target(bits=6, period=PERIOD) if coded else GRID
     cam = Camera(2500.0)
     pose = TiltedPose(800.3, 700.9, 0.4, 0.9, 0.3, -0.25)
     deg = Degradations(blur_sigma=0.5, black=200.0, white=3800.0, bit_depth=12,
                        read_noise=72.0)  # 2 % of the contrast
-    det = Detector(GRID, camera=cam)
+    det = Detector(target, camera=cam)
     rows = []
-    for seed in range(16):
-        m = det.measure(render(GRID, pose, SHAPE, deg, seed=seed, camera=cam))
+    for seed in range(12):
+        m = det.measure(render(target, pose, SHAPE, deg, seed=seed, camera=cam))
         assert m.valid, m.reason
         rows.append((m.rvec, m.tvec, m.u_rvec, m.u_tvec))
     rv, tv, urv, utv = (np.array(c) for c in zip(*rows, strict=True))

@@ -109,3 +109,15 @@ def test_stack_with_a_camera_tracks_and_agrees():
     for m, image in zip(stacked, frames, strict=True):
         full = det.measure(image)
         assert abs(m.x - full.x) < 1e-4 and _angle(m.rvec, full.rvec) < 1e-5
+
+
+def test_a_pickled_tilted_measurement_is_tracked_from():
+    # Campaign workers send measurements back pickled; the tracker tracks from them.
+    import pickle
+
+    cam = Camera(2000.0)
+    det = Detector(TARGET, camera=cam)
+    first = pickle.loads(pickle.dumps(det.measure(render(TARGET, _pose(0), SHAPE, camera=cam))))
+    m = det.track(render(TARGET, _pose(1), SHAPE, camera=cam), first)
+    assert m.valid and m.tracked
+    assert abs(m.x - _pose(1).x) < 0.01 and _angle(m.rvec, _pose(1).rvec) < 1e-3

@@ -157,8 +157,8 @@ class DetectorConfig:
         tilted target (SPEC section 6).  None (default): the in-plane pose of
         section 2, as measured without it.  With a camera the lattice is
         searched and fitted as a projective image of the target plane
-        (:mod:`phasepose.projective`), and the profile and bias refinements,
-        which model a fronto-parallel image, are not applied.
+        (:mod:`phasepose.projective`); the bias refinement, which models a
+        fronto-parallel image, is not applied, and ``profile`` is refused.
 
     Raises
     ------

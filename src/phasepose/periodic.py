@@ -8,7 +8,11 @@ side ``dot_size`` (default half the period), dot ``(r, c)`` centred at
 :class:`~phasepose.Detector` built on it measures the pose of SPEC section 2
 with ``x`` and ``y`` known modulo one period, in ``[0, period)``, and ``θ``
 modulo a quarter turn, in ``(-π/4, π/4]``: such a measurement is
-``absolute = False``.
+``absolute = False``.  With a camera (SPEC section 6) it also gives the
+6-DoF pose, relative too: ``tvec`` is the position of the lattice node at
+``(x, y) = (0, 0)`` of the measurement, and ``rvec`` the rotation of the axes
+it chose, known modulo a quarter turn about the normal
+(:func:`phasepose.stages.periodic_pose_3d`, ``docs/TILT.md``).
 
 Descriptor (the reference tools' key names)::
 

@@ -336,10 +336,10 @@ class Detector:
         projective phase model is refitted on the new frame instead
         (:func:`phasepose.stages.track_projective`), with the same bounds;
         the model residual and pixel noise of the last full measurement are
-        kept.  A tracked tilted view agrees with a full measurement to
-        within a few 1e-5 of a pixel in position and 1e-5 rad in rotation
-        (``docs/TILT.md``).  A periodic target (SPEC section 7) has no code to
-        carry over and is always measured in full.
+        kept.  A tracked tilted view agrees with a full measurement to a
+        fraction of its stated uncertainty (``docs/TILT.md``).  A periodic
+        target (SPEC section 7) has no code to carry over and is always
+        measured in full.
 
         Examples
         --------

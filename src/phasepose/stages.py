@@ -1077,9 +1077,9 @@ def track_projective(image: np.ndarray, state: ProjectiveTrackState, camera, tar
     off it are most of the cost of a tilted view).  A telecentric view has
     no perspective to follow, and its cold fit is that of the lobes: so its
     lobes are filtered as :func:`fit_phase` does, from the previous frame's
-    frequencies rather than the spectral peaks (from
-    ``spectrum``, the prepared image's, when given) and fitted as the cold
-    fit does, each phase taken on the turn nearest the previous one.
+    frequencies rather than the spectral peaks (in ``spectrum``, the
+    prepared image's, when given), and fitted as the cold fit does, each
+    phase taken on the turn nearest the previous one.
     """
     if camera.telecentric:
         if spectrum is None:

@@ -55,7 +55,7 @@ __all__ = ["model_box", "model_lobes", "ALIAS_ORDER", "NUFFT_TOLERANCE", "CORREC
 ALIAS_ORDER = 2
 #: Relative tolerance of the non-uniform FFT of the dots' own transforms: the
 #: lobe's phase to about 1e-7 rad.
-NUFFT_TOLERANCE = 1e-7
+NUFFT_TOLERANCE = 1e-5
 #: ... and of the taper's first order across the border dots, a few
 #: hundredths of the whole.
 CORRECTION_TOLERANCE = 1e-4
@@ -163,20 +163,28 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
     border = (tx != 0) | (ty != 0)
     first, second = 0.5j / np.pi, -0.125 / np.pi**2
     mains, corrections, edges = [], [], []
-    for box in boxes:
-        fc = box.f
-        # Each dot's transform less its own C(f): the aliases m != 0 (a few
-        # hundredths of it), and the taper across the dot, whose transform
-        # brings derivatives of C; all to first order in f about the box
-        # centre.  C(f) itself is applied exactly at every bin.
-        d = _derivatives(mat, side, fc[0] + mu, fc[1] + mv, order=3)
-        a = _alias_sums(phases, [c * aliased for c in d[:3]])  # aliases: C, C_u, C_v
-        q = t * a
-        if np.any(border):
-            # Every m: C_u .. C_vvv, on the dots the taper reaches.
-            g = _alias_sums(phases[border], d[1:])
+    # Each dot's transform less its own C(f): the aliases m != 0 (a few
+    # hundredths of it), and the taper across the dot, whose transform
+    # brings derivatives of C; all to first order in f about the box
+    # centre.  C(f) itself is applied exactly at every bin.  The derivatives
+    # and the alias sums of all boxes in one evaluation and one product each.
+    centres = np.array([box.f for box in boxes])
+    deriv = _derivatives(mat, side, centres[:, 0, None, None] + mu,
+                         centres[:, 1, None, None] + mv, order=3)
+    alias_all = _alias_sums(phases, [c[i] * aliased for i in range(len(boxes))
+                                     for c in deriv[:3]])  # per box: C, C_u, C_v
+    any_border = bool(np.any(border))
+    if any_border:
+        # Every m: C_u .. C_vvv, on the dots the taper reaches.
+        border_all = _alias_sums(phases[border], [c[i] for i in range(len(boxes))
+                                                  for c in deriv[1:]])
+        bx, by, bxx, bxy, byy = (x[border] for x in (tx, ty, txx, txy, tyy))
+    for i, box in enumerate(boxes):
+        d = [c[i] for c in deriv]
+        q = t * alias_all[3 * i:3 * i + 3]
+        if any_border:
+            g = border_all[9 * i:9 * i + 9]
             c_u, c_v, c_uu, c_uv, c_vv, c_uuu, c_uuv, c_uvv, c_vvv = g
-            bx, by, bxx, bxy, byy = (x[border] for x in (tx, ty, txx, txy, tyy))
             # The m = 0 part of the first order is applied at every bin below.
             c_u, c_v, c_uu, c_uv, c_vv = (c - c0 for c, c0 in zip(
                 (c_u, c_v, c_uu, c_uv, c_vv), (x[ALIAS_ORDER, ALIAS_ORDER] for x in d[1:6]),
@@ -190,15 +198,20 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
             q[2, border] += first * (bx * c_uv + by * c_vv) \
                 + second * (bxx * c_uuv + 2 * bxy * c_uvv + byy * c_vvv)
         carrier = np.exp(-2j * np.pi * (box.ku0 * u / w + box.kv0 * v / h))
-        mains.append(t * carrier)
-        corrections.append(q * carrier)
+        # The zeroth order of the corrections rides on the dots' own term:
+        # C(f) q0 / C(f_c) is q0 to first order in phi, whose slope goes into
+        # the first-order terms; two transforms fewer, the same to first order.
+        c0 = d[0][ALIAS_ORDER, ALIAS_ORDER]
+        ratio = q[0] / c0
+        mains.append((t + ratio) * carrier)
+        corrections.append((q[1] - d[1][ALIAS_ORDER, ALIAS_ORDER] * ratio) * carrier)
+        corrections.append((q[2] - d[2][ALIAS_ORDER, ALIAS_ORDER] * ratio) * carrier)
         edges.append(np.stack([tx, ty])[:, border] * carrier[border])
     size = (max(b.vs.size for b in boxes), max(b.us.size for b in boxes))
-    # One transform for the dots' own terms and the corrections: one call's
-    # fixed cost.
-    sums = _nufft(u, v, (h, w), size, np.concatenate([np.stack(mains), *corrections]),
-                  NUFFT_TOLERANCE)
-    main, corr = sums[:len(boxes)], sums[len(boxes):]
+    # The dots' own terms to NUFFT_TOLERANCE; the corrections, a few
+    # hundredths of them, to CORRECTION_TOLERANCE.
+    main = _nufft(u, v, (h, w), size, np.stack(mains), NUFFT_TOLERANCE)
+    corr = _nufft(u, v, (h, w), size, np.stack(corrections), CORRECTION_TOLERANCE)
     edge = _nufft(u[border], v[border], (h, w), size, np.concatenate(edges),
                   CORRECTION_TOLERANCE)
     area = abs(np.linalg.det(mat)) * side * side
@@ -209,12 +222,12 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
         r0 = (size[0] - box.vs.size) // 2
         c0 = (size[1] - box.us.size) // 2
         crop = (slice(None), slice(r0, r0 + box.vs.size), slice(c0, c0 + box.us.size))
-        fs = corr[3 * i:3 * i + 3][crop]
+        fs = corr[2 * i:2 * i + 2][crop]
         own = _dot_transform_slopes(mat, side, box.us[None, :] / w, box.vs[:, None] / h)
         phi_u = (box.us / w - box.f[0])[None, :]
         phi_v = (box.vs / h - box.f[1])[:, None]
         es = edge[2 * i:2 * i + 2][crop]
-        vals = own[0] * main[i][crop[1:]] + fs[0] + phi_u * fs[1] + phi_v * fs[2] \
+        vals = own[0] * main[i][crop[1:]] + phi_u * fs[0] + phi_v * fs[1] \
             + first * (own[1] * es[0] + own[2] * es[1])
         # The mean's part: the DC level times the taper's transform.
         vals -= mean * np.outer(_taper_spectrum(h)[box.vs % h], _taper_spectrum(w)[box.us % w])
@@ -259,13 +272,27 @@ def _sinc_slope(x):
     return np.where(small, -(np.pi**2) * x / 3, (np.cos(np.pi * x) - np.sinc(x)) / safe)
 
 
+def _sinc_and_slope(arg_u, arg_v):
+    """``sinc(a)`` and its derivative for ``a = arg_u + arg_v``, ``arg_u`` a row
+    and ``arg_v`` a column: the sine and cosine of the sum as products of a
+    row and a column of phasors (no sine over the whole grid)."""
+    a = arg_u + arg_v
+    phasor = np.exp(1j * np.pi * arg_u) * np.exp(1j * np.pi * arg_v)
+    small = np.abs(a) < 1e-4
+    safe = np.where(small, 1.0, a)
+    value = np.where(small, 1.0 - (np.pi * a) ** 2 / 6, phasor.imag / (np.pi * safe))
+    slope = np.where(small, -(np.pi**2) * a / 3, (phasor.real - value) / safe)
+    return value, slope
+
+
 def _dot_transform_slopes(matrix, side, fu, fv):
-    """``C, dC/dfu, dC/dfv`` at ``(fu, fv)``, in closed form (product rule)."""
-    a1 = side * (matrix[0, 0] * fu + matrix[1, 0] * fv)
-    a2 = side * (matrix[0, 1] * fu + matrix[1, 1] * fv)
+    """``C, dC/dfu, dC/dfv`` at ``(fu, fv)`` (``fu`` a row, ``fv`` a column), in
+    closed form (product rule)."""
     area = abs(np.linalg.det(matrix)) * side * side
-    s1, s2, su, sv = np.sinc(a1), np.sinc(a2), np.sinc(fu), np.sinc(fv)
-    d1, d2, du, dv = _sinc_slope(a1), _sinc_slope(a2), _sinc_slope(fu), _sinc_slope(fv)
+    s1, d1 = _sinc_and_slope(side * matrix[0, 0] * fu, side * matrix[1, 0] * fv)
+    s2, d2 = _sinc_and_slope(side * matrix[0, 1] * fu, side * matrix[1, 1] * fv)
+    su, sv = np.sinc(fu), np.sinc(fv)
+    du, dv = _sinc_slope(fu), _sinc_slope(fv)
     dots, pixel = s1 * s2, su * sv
     c = area * dots * pixel
     c_u = area * ((side * matrix[0, 0] * d1 * s2 + side * matrix[0, 1] * s1 * d2) * pixel

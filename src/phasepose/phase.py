@@ -891,20 +891,34 @@ def lobe_from_values(box: LobeBox, vals: np.ndarray,
     True
     """
     h, w = box.shape
-    f, sigma_f, us, vs = box.f, box.sigma_f, box.us, box.vs
+    us, vs = box.us, box.vs
     du, dv = us - box.ku0, vs - box.kv0
     mu = sfft.next_fast_len(us.size)
     mv = sfft.next_fast_len(vs.size)
-    gv = np.exp(-((vs / h - f[1]) ** 2) / (2 * sigma_f**2))
-    gu = np.exp(-((us / w - f[0]) ** 2) / (2 * sigma_f**2))
-    vals = vals * (gv[:, None] * gu[None, :])
-    if dot_fraction is not None:
-        vals /= _transfer(us[None, :] / w, vs[:, None] / h, f, dot_fraction)
+    vals = vals * _box_filter(h, w, float(box.f[0]), float(box.f[1]), box.sigma_f,
+                              int(us[0]), us.size, int(vs[0]), vs.size, dot_fraction)
     grid = np.zeros((mv, mu), dtype=np.complex128)
     grid[np.ix_(dv % mv, du % mu)] = vals
     field = sfft.ifft2(grid) * (mu * mv / (w * h))
     return Lobe(field, np.arange(mu) * (w / mu), np.arange(mv) * (h / mv), box.ku0, box.kv0,
-                (h, w), sigma_f)
+                (h, w), box.sigma_f)
+
+
+@functools.lru_cache(maxsize=8)
+def _box_filter(h: int, w: int, fu: float, fv: float, sigma_f: float, u0: int, nu: int,
+                v0: int, nv: int, dot_fraction: float | None) -> np.ndarray:
+    """The weights :func:`lobe_from_values` multiplies a box's values by: the
+    Gaussian, divided by the dot's transfer.  Cached: the bias refinement
+    filters its model's lobes with the image's own filters."""
+    f = np.array([fu, fv])
+    us, vs = np.arange(u0, u0 + nu), np.arange(v0, v0 + nv)
+    gv = np.exp(-((vs / h - f[1]) ** 2) / (2 * sigma_f**2))
+    gu = np.exp(-((us / w - f[0]) ** 2) / (2 * sigma_f**2))
+    weights = gv[:, None] * gu[None, :]
+    if dot_fraction is not None:
+        weights = weights / _transfer(us[None, :] / w, vs[:, None] / h, f, dot_fraction)
+    weights.flags.writeable = False
+    return weights
 
 
 def _transfer(fu, fv, f, dot_fraction):

@@ -13,7 +13,12 @@ before, ``bias_correction(analytic=False)``), the fast mode
 stream with continuity (``phasepose.stack.measure_stack``, per frame).
 Medians of CPU time (process time: the load of a shared machine weighs
 less) over ``--passes`` passes of ``--frames`` poses; the modes in turn
-within each pass.  Threads are pinned to one per process.
+within each pass.  Threads are pinned to one per process.  With
+``--before DIR`` (a copy of the package's ``phasepose`` directory at another
+commit, e.g. ``git archive BASE src/phasepose | tar -x -C /tmp/base``, then
+``--before /tmp/base/src/phasepose``), that copy's default and fast modes are
+timed too, in turn with the others within each pass: before and after in one
+run.
 """
 
 import os
@@ -30,7 +35,26 @@ import numpy as np  # noqa: E402
 import scipy.fft as sfft  # noqa: E402
 
 
-def rates(sizes, frames: int, passes: int, seed: int) -> None:
+def load_before(path: str):
+    """A second copy of the package, from its ``phasepose`` directory ``path``
+    (e.g. ``git archive BASE src/phasepose``), imported as ``phasepose_before``."""
+    import importlib.util
+
+    init = os.path.join(path, "__init__.py")
+    if not os.path.isfile(init):
+        raise SystemExit(f"--before: no package at {path} (no __init__.py)")
+    spec = importlib.util.spec_from_file_location("phasepose_before", init,
+                                                  submodule_search_locations=[path])
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["phasepose_before"] = mod
+    spec.loader.exec_module(mod)
+    import phasepose_before.bench  # noqa: F401  (the submodules the benchmarks read)
+    import phasepose_before.simulator  # noqa: F401
+    import phasepose_before.stages  # noqa: F401
+    return mod
+
+
+def rates(sizes, frames: int, passes: int, seed: int, before=None) -> None:
     """Print the table of issue 14 (module docstring)."""
     from phasepose import Detector, stages
     from phasepose.bench import machine_description
@@ -50,14 +74,15 @@ def rates(sizes, frames: int, passes: int, seed: int) -> None:
     print(f"machine: {machine_description()}; load average {os.getloadavg()[0]:.1f}")
     print(f"{frames} poses per size, {passes} passes, one thread, CPU time; ratios to one "
           f"rfft2 of the same run\n")
-    print("| size | rfft2 | default | default, rendered model (before) | fast "
-          "(`refine=False`) | `track` | stream with continuity |")
-    print("|---|---|---|---|---|---|---|")
+    extra = " default at base | fast at base |" if before else ""
+    print("| size | rfft2 | default | default, rendered model | fast "
+          f"(`refine=False`) | `track` | stream with continuity |{extra}")
+    print("|---|---|---|---|---|---|---|" + ("---|---|" if before else ""))
     for size in sizes:
-        _row(size, frames, passes, rng, Rendered)
+        _row(size, frames, passes, rng, Rendered, before)
 
 
-def _row(size, frames, passes, rng, Rendered):
+def _row(size, frames, passes, rng, Rendered, before=None):
     """Measure and print one size's row of :func:`rates`."""
     from phasepose import Detector, Pose
     from phasepose.bench import CAMERA, TARGET, _poses
@@ -77,10 +102,12 @@ def _row(size, frames, passes, rng, Rendered):
     f32 = images[0].astype(np.float32)
     dets = {"default": Detector(TARGET), "before": Rendered(TARGET),
             "fast": Detector(TARGET, refine=False)}
+    if before is not None:
+        dets["base default"] = before.Detector(before.bench.TARGET)
+        dets["base fast"] = before.Detector(before.bench.TARGET, refine=False)
     for d in dets.values():
         d.measure(images[0])
     first = dets["default"].measure(sequence[0])
-    times = {k: [] for k in ("rfft2", "default", "before", "fast", "track", "stream")}
 
     def track():
         prev = first
@@ -95,6 +122,10 @@ def _row(size, frames, passes, rng, Rendered):
         "track": track,
         "stream": lambda: list(measure_stack(dets["default"], sequence[1:])),
     }
+    if before is not None:
+        work["base default"] = lambda: [dets["base default"].measure(im) for im in images]
+        work["base fast"] = lambda: [dets["base fast"].measure(im) for im in images]
+    times = {k: [] for k in work}
     for _ in range(passes):
         for name, fn in work.items():
             t0 = time.process_time()
@@ -107,7 +138,8 @@ def _row(size, frames, passes, rng, Rendered):
         return f"{med[k] * 1e3:.2f} ms ({med[k] / unit:.1f}x)"
 
     print(f"| {size} | {unit * 1e3:.3f} ms | {cell('default')} | {cell('before')} | "
-          f"{cell('fast')} | {cell('track')} | {cell('stream')} |", flush=True)
+          f"{cell('fast')} | {cell('track')} | {cell('stream')} |"
+          + (f" {cell('base default')} | {cell('base fast')} |" if before else ""), flush=True)
 
 
 def main(argv=None):
@@ -117,6 +149,9 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=8)
     ap.add_argument("--passes", type=int, default=3)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--before", metavar="DIR",
+                    help="with --rates: also time this copy of the package (its "
+                         "phasepose directory), default and fast modes, in the same run")
     args = ap.parse_args(argv)
     if not args.rates:
         from phasepose.bench import run_benchmark
@@ -125,7 +160,8 @@ def main(argv=None):
         return
     if min(args.sizes) < 256 or args.frames < 1 or args.passes < 1:
         ap.error("sizes of 256 pixels and more, at least one frame and one pass")
-    rates(args.sizes, args.frames, args.passes, args.seed)
+    rates(args.sizes, args.frames, args.passes, args.seed,
+          load_before(args.before) if args.before else None)
 
 
 if __name__ == "__main__":

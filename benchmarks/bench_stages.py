@@ -1,8 +1,9 @@
-"""Where a fast-mode measurement spends its time, stage by stage, without a profiler.
+"""Where a measurement spends its time, stage by stage, without a profiler.
 
 Run from the repository root:
 
     python benchmarks/bench_stages.py [sizes...]      (default: 256 512 1024 2048)
+    python benchmarks/bench_stages.py 1024 --before /tmp/base/phasepose
 
 For each size it renders the benchmark's images (``phasepose.bench``: a 12-bit
 target, 10 pixels per period, 6.5 at 256), runs the stages of
@@ -10,7 +11,13 @@ target, 10 pixels per period, 6.5 at 256), runs the stages of
 them, and prints each stage's median wall time in milliseconds and in units
 of one ``scipy.fft.rfft2`` of a float32 image of the same size.  A profiler
 adds 10 to 50 % to the small steps; this does not.  "rest" is the whole
-``measure`` less the stages: the checks and the result.
+fast-mode ``measure`` less the stages (the checks and the result); "bias
+refinement" is the default mode's :func:`~phasepose.stages.bias_correction`,
+and "measure, default" the whole default-mode measurement.
+
+``--before DIR`` times, in the same process and in turn within each pass, a
+second copy of the package (``DIR`` is its ``phasepose`` directory, e.g. from
+``git archive BASE src/phasepose``), and prints its column beside each size's.
 """
 
 import os
@@ -25,74 +32,99 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy.fft as sfft  # noqa: E402
 
-from phasepose import stages  # noqa: E402
-from phasepose.bench import CAMERA, TARGET, _poses  # noqa: E402
-from phasepose.detector import Detector  # noqa: E402
-from phasepose.simulator import render  # noqa: E402
+import phasepose  # noqa: E402
+import phasepose.bench  # noqa: E402, F401  (the submodules read below)
+import phasepose.stages  # noqa: E402, F401
+from bench_measure import load_before  # noqa: E402
 
 STEPS = ("lattice", "phase model", "synchronisation", "codes", "pose")
+ROWS = STEPS + ("rest", "measure", "bias refinement", "measure, default", "rfft2")
 
 
-def stage_times(size: int, n_images: int = 12, passes: int = 3, seed: int = 5):
-    """Median time (s) of each stage, of the whole measurement, and of one rfft2."""
+def _run(pkg, images, times):
+    """One pass of the stages of ``pkg`` (a copy of the package) over ``images``."""
+    stages = pkg.stages
+    target = pkg.bench.TARGET
+    det = pkg.Detector(target, refine=False)
+    full = pkg.Detector(target)
+    cfg = det.config
+    filters = stages.LobeFilters(cfg.bandwidth, target.dot_size / target.period)
+    for img in images:
+        t0 = time.perf_counter()
+        if not det.measure(img).valid:
+            raise RuntimeError(f"a benchmark image of {img.shape} px did not decode")
+        times["measure"].append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        full.measure(img)
+        times["measure, default"].append(time.perf_counter() - t0)
+        marks = [time.perf_counter()]
+        lattice = stages.find_lattice(img, cfg.period_range)
+        marks.append(time.perf_counter())
+        fit = stages.fit_phase(lattice, filters, cfg.phase_model)
+        marks.append(time.perf_counter())
+        sync = stages.synchronise(img, fit, cfg.polarity)
+        marks.append(time.perf_counter())
+        codes = stages.read_codes(sync, fit, target, cfg.mirrored, cfg.policy)
+        marks.append(time.perf_counter())
+        pose = stages.estimate_pose(fit.planes, codes.frame, target.period, codes.offsets)
+        marks.append(time.perf_counter())
+        stages.bias_correction(target, cfg, filters, pose, fit.planes, lattice, codes.frame,
+                               codes.offsets, centres=fit.centres)
+        marks.append(time.perf_counter())
+        for name, t_start, t_end in zip(STEPS + ("bias refinement",), marks[:-1], marks[1:],
+                                        strict=True):
+            times[name].append(t_end - t_start)
+
+
+def stage_times(size: int, pkgs, n_images: int = 12, passes: int = 3, seed: int = 5):
+    """Median time (s) of each stage and of one rfft2, for each package of ``pkgs``."""
+    from phasepose.bench import CAMERA, TARGET, _poses
+    from phasepose.simulator import render
+
     rng = np.random.default_rng(seed)
     ppp = 6.5 if size <= 256 else 10.0
     images = [render(TARGET, p, (size, size), CAMERA, seed=int(rng.integers(1 << 31)))
               for p in _poses(rng, size, ppp, n_images)]
-    det = Detector(TARGET, refine=False)
-    cfg = det.config
-    filters = stages.LobeFilters(cfg.bandwidth, TARGET.dot_size / TARGET.period)
-    times = {name: [] for name in ("measure",) + STEPS}
-    for _ in range(passes):
-        for img in images:
-            t0 = time.perf_counter()
-            if not det.measure(img).valid:
-                raise RuntimeError(f"a benchmark image of {size} px did not decode")
-            times["measure"].append(time.perf_counter() - t0)
-            marks = [time.perf_counter()]
-            lattice = stages.find_lattice(img, cfg.period_range)
-            marks.append(time.perf_counter())
-            fit = stages.fit_phase(lattice, filters, cfg.phase_model)
-            marks.append(time.perf_counter())
-            sync = stages.synchronise(img, fit, cfg.polarity)
-            marks.append(time.perf_counter())
-            codes = stages.read_codes(sync, fit, TARGET, cfg.mirrored, cfg.policy)
-            marks.append(time.perf_counter())
-            stages.estimate_pose(fit.planes, codes.frame, TARGET.period, codes.offsets)
-            marks.append(time.perf_counter())
-            for name, t_start, t_end in zip(STEPS, marks[:-1], marks[1:], strict=True):
-                times[name].append(t_end - t_start)
+    times = [{name: [] for name in ROWS if name != "rest"} for _ in pkgs]
     f32 = images[0].astype(np.float32)
-    fft = []
-    for _ in range(30):
-        t0 = time.perf_counter()
-        sfft.rfft2(f32)
-        fft.append(time.perf_counter() - t0)
-    return {k: statistics.median(v) for k, v in times.items()}, statistics.median(fft)
+    for _ in range(passes):
+        for pkg, tm in zip(pkgs, times, strict=True):
+            _run(pkg, images, tm)
+            for _ in range(10):
+                t0 = time.perf_counter()
+                sfft.rfft2(f32)
+                tm["rfft2"].append(time.perf_counter() - t0)
+    out = []
+    for tm in times:
+        med = {k: statistics.median(v) for k, v in tm.items()}
+        med["rest"] = med["measure"] - sum(med[s] for s in STEPS)
+        out.append(med)
+    return out
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description="Time the stages of a fast-mode measurement.")
+    parser = argparse.ArgumentParser(description="Time the stages of a measurement.")
     parser.add_argument("sizes", type=int, nargs="*", default=[256, 512, 1024, 2048],
                         help="square image sizes, pixels (at least 64)")
-    sizes = parser.parse_args(argv).sizes
+    parser.add_argument("--before", metavar="DIR",
+                        help="a copy of the package to time beside this one")
+    args = parser.parse_args(argv)
+    sizes = args.sizes
     if any(v < 64 for v in sizes):
         parser.error(f"sizes must be at least 64 pixels, got {sizes}")
-    results = {size: stage_times(size) for size in sizes}
-    head = " | ".join(f"{s} px" for s in sizes)
+    pkgs = [phasepose] + ([load_before(args.before)] if args.before else [])
+    print(f"load average {os.getloadavg()[0]:.1f}")
+    results = {size: stage_times(size, pkgs) for size in sizes}
+    labels = ["", " (before)"]
+    head = " | ".join(f"{s} px{labels[i]}" for s in sizes for i in range(len(pkgs)))
     print(f"| step | {head} |")
-    print("|---|" + "---|" * len(sizes))
-    for name in STEPS + ("rest", "measure", "rfft2"):
+    print("|---|" + "---|" * (len(sizes) * len(pkgs)))
+    for name in ROWS:
         cells = []
         for size in sizes:
-            med, fft = results[size]
-            if name == "rest":
-                value = med["measure"] - sum(med[s] for s in STEPS)
-            elif name == "rfft2":
-                value = fft
-            else:
+            for med in results[size]:
                 value = med[name]
-            cells.append(f"{value * 1e3:.3f} ms ({value / fft:.2f})")
+                cells.append(f"{value * 1e3:.3f} ms ({value / med['rfft2']:.2f})")
         print(f"| {name} | " + " | ".join(cells) + " |")
 
 

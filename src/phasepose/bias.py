@@ -72,9 +72,11 @@ def _dots(target: Target, pose: Pose, shape):
     r0, r1 = target.line_range(float(Y.min()), float(Y.max()))
     if c0 > c1 or r0 > r1:
         return np.empty(0), np.empty(0)
-    rr, cc = np.meshgrid(np.arange(r0, r1 + 1), np.arange(c0, c1 + 1), indexing="ij")
-    present = target.dot_present(rr, cc)
-    u, v = pose.to_image(cc[present] * target.period, rr[present] * target.period, shape)
+    # Presence of the grid of lines x columns by broadcasting a column of
+    # lines against a row of columns, then the present ones' indices.
+    present = target.dot_present(np.arange(r0, r1 + 1)[:, None], np.arange(c0, c1 + 1)[None, :])
+    rr, cc = np.nonzero(present)
+    u, v = pose.to_image((cc + c0) * target.period, (rr + r0) * target.period, shape)
     seen = (u > -0.5 - reach) & (u < w - 0.5 + reach) & (v > -0.5 - reach) \
         & (v < h - 0.5 + reach)
     return u[seen], v[seen]
@@ -159,7 +161,6 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
     aliased = (mu != 0) | (mv != 0)
     # exp(-2 pi i m x_d) = (exp(-2 pi i u_d))^m_u (exp(-2 pi i v_d))^m_v.
     pu, pv = _powers(u, orders), _powers(v, orders)  # (D, orders)
-    phases = (pu[:, :, None] * pv[:, None, :]).reshape(u.size, -1)  # [d, (m_u, m_v)]
     border = (tx != 0) | (ty != 0)
     first, second = 0.5j / np.pi, -0.125 / np.pi**2
     mains, corrections, edges = [], [], []
@@ -171,13 +172,13 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
     centres = np.array([box.f for box in boxes])
     deriv = _derivatives(mat, side, centres[:, 0, None, None] + mu,
                          centres[:, 1, None, None] + mv, order=3)
-    alias_all = _alias_sums(phases, [c[i] * aliased for i in range(len(boxes))
+    alias_all = _alias_sums(pu, pv, [c[i] * aliased for i in range(len(boxes))
                                      for c in deriv[:3]])  # per box: C, C_u, C_v
     any_border = bool(np.any(border))
     if any_border:
         # Every m: C_u .. C_vvv, on the dots the taper reaches.
-        border_all = _alias_sums(phases[border], [c[i] for i in range(len(boxes))
-                                                  for c in deriv[1:]])
+        border_all = _alias_sums(pu[border], pv[border], [c[i] for i in range(len(boxes))
+                                                          for c in deriv[1:]])
         bx, by, bxx, bxy, byy = (x[border] for x in (tx, ty, txx, txy, tyy))
     for i, box in enumerate(boxes):
         d = [c[i] for c in deriv]
@@ -252,16 +253,15 @@ def _derivatives(matrix, side, fu, fv, order: int = 2, step: float = 1e-3):
     grid = _dot_transform(matrix, side, fu[None, None] + k.reshape((4, 1) + extra),
                           fv[None, None] + k.reshape((1, 4) + extra))
 
-    def d(i, j):
-        return np.tensordot(weights[:, i], np.tensordot(weights[:, j], grid, axes=(0, 1)),
-                            axes=(0, 0))
-
-    out = [d(0, 0), d(1, 0), d(0, 1)]
+    # Every (i, j) derivative at once: [i, j] = sum_ab weights[a, i] weights[b, j] grid[a, b].
+    every = np.tensordot(weights.T, np.tensordot(weights.T, grid, axes=(1, 1)), axes=(1, 1))
+    # every[j, i]: the second product's axis is the first stencil axis (u).
+    pairs = [(0, 0), (1, 0), (0, 1)]
     if order >= 2:
-        out += [d(2, 0), d(1, 1), d(0, 2)]
+        pairs += [(2, 0), (1, 1), (0, 2)]
     if order >= 3:
-        out += [d(3, 0), d(2, 1), d(1, 2), d(0, 3)]
-    return out
+        pairs += [(3, 0), (2, 1), (1, 2), (0, 3)]
+    return [every[i, j] for i, j in pairs]
 
 
 def _sinc_slope(x):
@@ -315,12 +315,19 @@ def _powers(x: np.ndarray, orders: np.ndarray) -> np.ndarray:
     return out
 
 
-def _alias_sums(phases: np.ndarray, coefficients) -> np.ndarray:
+def _alias_sums(pu: np.ndarray, pv: np.ndarray, coefficients) -> np.ndarray:
     """``sum_m c[m] exp(-2 pi i m x_d)`` for each coefficient array ``c`` (indexed
-    ``[m_u, m_v]``) and dot ``d``, from ``phases`` (D, orders**2), the products
-    ``exp(-2 pi i m_u u_d) exp(-2 pi i m_v v_d)``: shape (len, D)."""
-    stack = np.stack([np.asarray(c, dtype=complex).ravel() for c in coefficients], axis=1)
-    return (phases @ stack).T
+    ``[m_u, m_v]``) and dot ``d``, from the powers ``pu``, ``pv`` (D, orders) of
+    :func:`_powers` of the dots' ``u`` and ``v``: shape (len, D).
+
+    As ``sum_mv pv[:, mv] (pu @ c[:, mv])``: a few products of (D, orders)
+    arrays, not the (D, orders**2) array of every ``exp(-2 pi i m x_d)``.
+    """
+    stack = np.stack([np.asarray(c, dtype=complex) for c in coefficients], axis=2)
+    out = (pu @ stack[:, 0, :]) * pv[:, 0, None]
+    for mv in range(1, stack.shape[1]):
+        out += (pu @ stack[:, mv, :]) * pv[:, mv, None]
+    return out.T
 
 
 def _nufft(u, v, shape, size, strengths: np.ndarray, tolerance: float) -> np.ndarray:

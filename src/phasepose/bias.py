@@ -320,14 +320,14 @@ def _alias_sums(pu: np.ndarray, pv: np.ndarray, coefficients) -> np.ndarray:
     ``[m_u, m_v]``) and dot ``d``, from the powers ``pu``, ``pv`` (D, orders) of
     :func:`_powers` of the dots' ``u`` and ``v``: shape (len, D).
 
-    As ``sum_mv pv[:, mv] (pu @ c[:, mv])``: a few products of (D, orders)
-    arrays, not the (D, orders**2) array of every ``exp(-2 pi i m x_d)``.
+    As ``sum_mv (pu @ c)[d, mv] pv[d, mv]``: one product by the coefficients,
+    then one batched product by ``pv``, not the (D, orders**2) array of every
+    ``exp(-2 pi i m x_d)``.
     """
-    stack = np.stack([np.asarray(c, dtype=complex) for c in coefficients], axis=2)
-    out = (pu @ stack[:, 0, :]) * pv[:, 0, None]
-    for mv in range(1, stack.shape[1]):
-        out += (pu @ stack[:, mv, :]) * pv[:, mv, None]
-    return out.T
+    n, k = pu.shape[1], len(coefficients)
+    stack = np.stack([np.asarray(c, dtype=complex) for c in coefficients])  # [c, m_u, m_v]
+    by_u = (pu @ stack.transpose(1, 0, 2).reshape(n, k * n)).reshape(-1, k, n)
+    return (by_u @ pv[:, :, None])[:, :, 0].T
 
 
 def _nufft(u, v, shape, size, strengths: np.ndarray, tolerance: float) -> np.ndarray:

@@ -59,6 +59,8 @@ NUFFT_TOLERANCE = 1e-5
 #: ... and of the taper's first order across the border dots, a few
 #: hundredths of the whole.
 CORRECTION_TOLERANCE = 1e-4
+#: Tolerances from this one up are met in single precision.
+SINGLE_PRECISION_TOLERANCE = 1e-4
 
 
 def _dots(target: Target, pose: Pose, shape):
@@ -342,6 +344,11 @@ def _nufft(u, v, shape, size, strengths: np.ndarray, tolerance: float) -> np.nda
         return out
     xs = np.mod(2 * np.pi * v / shape[0], 2 * np.pi)
     ys = np.mod(2 * np.pi * u / shape[1], 2 * np.pi)
-    res = finufft.nufft2d1(xs, ys, np.ascontiguousarray(strengths, dtype=np.complex128),
+    # Single precision where the tolerance is that coarse (the corrections,
+    # a few hundredths of the dots' own terms): about a fifth less time.
+    single = tolerance >= SINGLE_PRECISION_TOLERANCE
+    real, cplx = (np.float32, np.complex64) if single else (np.float64, np.complex128)
+    res = finufft.nufft2d1(xs.astype(real), ys.astype(real),
+                           np.ascontiguousarray(strengths, dtype=cplx),
                            size, eps=tolerance, isign=-1, nthreads=1)
-    return res.reshape(out.shape)
+    return res.reshape(out.shape).astype(np.complex128, copy=False)

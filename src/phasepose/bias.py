@@ -30,9 +30,13 @@ taper, smooth across a dot, is taken to first order about the dot's centre:
 cycle) ``A_d`` is taken to first order in ``phi``, so ``X`` is three sums of
 the form ``sum_d s_d exp(-2 pi i f x_d)`` over the dots in view, each a
 type-1 non-uniform FFT (FINUFFT) to the box, and the taper's own transform
-``T^`` (separable: two 1-D DFTs).  Measured against the rendered model's
-spectrum, the bias so computed agrees to about 1e-5 pixel
-(``tests/test_bias.py``).
+``T^`` (separable: two 1-D DFTs).  The zeroth order of the aliases and of
+the taper's second-order terms is carried by the dots' own sum, as
+``C(f) / C(f_c)`` times it, which is it to first order in ``phi``; so per
+box one sum to :data:`NUFFT_TOLERANCE` and two first-order ones to
+:data:`CORRECTION_TOLERANCE` over all the dots, and two over the border
+dots.  Measured against the rendered model's spectrum, the bias so computed
+agrees to about 1e-5 pixel (``tests/test_bias.py``).
 """
 
 from __future__ import annotations
@@ -53,11 +57,13 @@ __all__ = ["model_box", "model_lobes", "ALIAS_ORDER", "NUFFT_TOLERANCE", "CORREC
 #: model's at 6 pixels per period; with 2, about 1e-5; 3 changed it by less
 #: than 1e-6 pixel, and 5 left the spectrum's error as it was.
 ALIAS_ORDER = 2
-#: Relative tolerance of the non-uniform FFT of the dots' own transforms: the
-#: lobe's phase to about 1e-7 rad.
+#: Relative tolerance of the non-uniform FFT of the dots' own transforms.
+#: From 1e-7 to 1e-4 the bias of 36 poses (512 to 2048 pixels, 6 to 30
+#: pixels per period) moved by less than 1e-7 pixel (the median of its
+#: difference to the rendered model's, 1.2e-6 pixel, by 5e-8 at 1e-4 in
+#: single precision); 1e-5 costs 2 to 3 times less than 1e-7 at 2048 pixels.
 NUFFT_TOLERANCE = 1e-5
-#: ... and of the taper's first order across the border dots, a few
-#: hundredths of the whole.
+#: ... and of the corrections (aliases, taper), a few hundredths of the whole.
 CORRECTION_TOLERANCE = 1e-4
 #: Tolerances from this one up are met in single precision.
 SINGLE_PRECISION_TOLERANCE = 1e-4

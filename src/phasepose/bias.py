@@ -61,7 +61,8 @@ ALIAS_ORDER = 2
 #: From 1e-7 to 1e-4 the bias of 36 poses (512 to 2048 pixels, 6 to 30
 #: pixels per period) moved by less than 1e-7 pixel (the median of its
 #: difference to the rendered model's, 1.2e-6 pixel, by 5e-8 at 1e-4 in
-#: single precision); 1e-5 costs 2 to 3 times less than 1e-7 at 2048 pixels.
+#: single precision); 1e-5 takes about half the time of 1e-7 at 2048 pixels
+#: (25 against 46 ms for eight transforms of 24 000 dots).
 NUFFT_TOLERANCE = 1e-5
 #: ... and of the corrections (aliases, taper), a few hundredths of the whole.
 CORRECTION_TOLERANCE = 1e-4

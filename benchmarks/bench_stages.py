@@ -35,7 +35,6 @@ import scipy.fft as sfft  # noqa: E402
 import phasepose  # noqa: E402
 import phasepose.bench  # noqa: E402, F401  (the submodules read below)
 import phasepose.stages  # noqa: E402, F401
-from bench_measure import load_before  # noqa: E402
 
 STEPS = ("lattice", "phase model", "synchronisation", "codes", "pose")
 ROWS = STEPS + ("rest", "measure", "bias refinement", "measure, default", "rfft2")
@@ -76,8 +75,27 @@ def _run(pkg, images, times):
             times[name].append(t_end - t_start)
 
 
-def stage_times(size: int, pkgs, n_images: int = 12, passes: int = 3, seed: int = 5):
-    """Median time (s) of each stage and of one rfft2, for each package of ``pkgs``."""
+def _load_before(path: str):
+    """The copy of the package at ``path`` (``bench_measure.load_before``)."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "bench_measure", Path(__file__).resolve().with_name("bench_measure.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.load_before(path)
+
+
+def stage_times(size: int, n_images: int = 12, passes: int = 3, seed: int = 5):
+    """Median time (s) of each fast-mode stage and of the whole fast-mode
+    ``measure``, and of one rfft2 (s), for this package."""
+    med = stage_table(size, [phasepose], n_images, passes, seed)[0]
+    return {k: med[k] for k in ("measure",) + STEPS}, med["rfft2"]
+
+
+def stage_table(size: int, pkgs, n_images: int = 12, passes: int = 3, seed: int = 5):
+    """Median time (s) of each row of :data:`ROWS`, for each package of ``pkgs``."""
     from phasepose.bench import CAMERA, TARGET, _poses
     from phasepose.simulator import render
 
@@ -112,9 +130,9 @@ def main(argv=None):
     sizes = args.sizes
     if any(v < 64 for v in sizes):
         parser.error(f"sizes must be at least 64 pixels, got {sizes}")
-    pkgs = [phasepose] + ([load_before(args.before)] if args.before else [])
+    pkgs = [phasepose] + ([_load_before(args.before)] if args.before else [])
     print(f"load average {os.getloadavg()[0]:.1f}")
-    results = {size: stage_times(size, pkgs) for size in sizes}
+    results = {size: stage_table(size, pkgs) for size in sizes}
     labels = ["", " (before)"]
     head = " | ".join(f"{s} px{labels[i]}" for s in sizes for i in range(len(pkgs)))
     print(f"| step | {head} |")

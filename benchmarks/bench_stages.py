@@ -112,10 +112,14 @@ def stage_table(size: int, pkgs, n_images: int = 12, passes: int = 3, seed: int 
                 t0 = time.perf_counter()
                 sfft.rfft2(f32)
                 tm["rfft2"].append(time.perf_counter() - t0)
+    # One unit for every package: the rfft2 of the same image, whichever
+    # pass timed it.
+    unit = statistics.median([t for tm in times for t in tm["rfft2"]])
     out = []
     for tm in times:
         med = {k: statistics.median(v) for k, v in tm.items()}
         med["rest"] = med["measure"] - sum(med[s] for s in STEPS)
+        med["rfft2"] = unit
         out.append(med)
     return out
 

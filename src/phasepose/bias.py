@@ -30,9 +30,13 @@ taper, smooth across a dot, is taken to first order about the dot's centre:
 cycle) ``A_d`` is taken to first order in ``phi``, so ``X`` is three sums of
 the form ``sum_d s_d exp(-2 pi i f x_d)`` over the dots in view, each a
 type-1 non-uniform FFT (FINUFFT) to the box, and the taper's own transform
-``T^`` (separable: two 1-D DFTs).  Measured against the rendered model's
-spectrum, the bias so computed agrees to about 1e-5 pixel
-(``tests/test_bias.py``).
+``T^`` (separable: two 1-D DFTs).  The zeroth order of the aliases and of
+the taper's second-order terms is carried by the dots' own sum, as
+``C(f) / C(f_c)`` times it, which is it to first order in ``phi``; so per
+box one sum to :data:`NUFFT_TOLERANCE` and two first-order ones to
+:data:`CORRECTION_TOLERANCE` over all the dots, and two over the border
+dots.  Measured against the rendered model's spectrum, the bias so computed
+agrees to about 1e-5 pixel (``tests/test_bias.py``).
 """
 
 from __future__ import annotations
@@ -53,12 +57,17 @@ __all__ = ["model_box", "model_lobes", "ALIAS_ORDER", "NUFFT_TOLERANCE", "CORREC
 #: model's at 6 pixels per period; with 2, about 1e-5; 3 changed it by less
 #: than 1e-6 pixel, and 5 left the spectrum's error as it was.
 ALIAS_ORDER = 2
-#: Relative tolerance of the non-uniform FFT of the dots' own transforms: the
-#: lobe's phase to about 1e-7 rad.
-NUFFT_TOLERANCE = 1e-7
-#: ... and of the taper's first order across the border dots, a few
-#: hundredths of the whole.
+#: Relative tolerance of the non-uniform FFT of the dots' own transforms.
+#: From 1e-7 to 1e-4 the bias of 36 poses (512 to 2048 pixels, 6 to 30
+#: pixels per period) moved by less than 1e-7 pixel (the median of its
+#: difference to the rendered model's, 1.2e-6 pixel, by 5e-8 at 1e-4 in
+#: single precision); 1e-5 takes about half the time of 1e-7 at 2048 pixels
+#: (25 against 46 ms for eight transforms of 24 000 dots).
+NUFFT_TOLERANCE = 1e-5
+#: ... and of the corrections (aliases, taper), a few hundredths of the whole.
 CORRECTION_TOLERANCE = 1e-4
+#: Tolerances from this one up are met in single precision.
+SINGLE_PRECISION_TOLERANCE = 1e-4
 
 
 def _dots(target: Target, pose: Pose, shape):
@@ -72,9 +81,11 @@ def _dots(target: Target, pose: Pose, shape):
     r0, r1 = target.line_range(float(Y.min()), float(Y.max()))
     if c0 > c1 or r0 > r1:
         return np.empty(0), np.empty(0)
-    rr, cc = np.meshgrid(np.arange(r0, r1 + 1), np.arange(c0, c1 + 1), indexing="ij")
-    present = target.dot_present(rr, cc)
-    u, v = pose.to_image(cc[present] * target.period, rr[present] * target.period, shape)
+    # Presence of the grid of lines x columns by broadcasting a column of
+    # lines against a row of columns, then the present ones' indices.
+    present = target.dot_present(np.arange(r0, r1 + 1)[:, None], np.arange(c0, c1 + 1)[None, :])
+    rr, cc = np.nonzero(present)
+    u, v = pose.to_image((cc + c0) * target.period, (rr + r0) * target.period, shape)
     seen = (u > -0.5 - reach) & (u < w - 0.5 + reach) & (v > -0.5 - reach) \
         & (v < h - 0.5 + reach)
     return u[seen], v[seen]
@@ -159,24 +170,31 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
     aliased = (mu != 0) | (mv != 0)
     # exp(-2 pi i m x_d) = (exp(-2 pi i u_d))^m_u (exp(-2 pi i v_d))^m_v.
     pu, pv = _powers(u, orders), _powers(v, orders)  # (D, orders)
-    phases = (pu[:, :, None] * pv[:, None, :]).reshape(u.size, -1)  # [d, (m_u, m_v)]
     border = (tx != 0) | (ty != 0)
     first, second = 0.5j / np.pi, -0.125 / np.pi**2
     mains, corrections, edges = [], [], []
-    for box in boxes:
-        fc = box.f
-        # Each dot's transform less its own C(f): the aliases m != 0 (a few
-        # hundredths of it), and the taper across the dot, whose transform
-        # brings derivatives of C; all to first order in f about the box
-        # centre.  C(f) itself is applied exactly at every bin.
-        d = _derivatives(mat, side, fc[0] + mu, fc[1] + mv, order=3)
-        a = _alias_sums(phases, [c * aliased for c in d[:3]])  # aliases: C, C_u, C_v
-        q = t * a
-        if np.any(border):
-            # Every m: C_u .. C_vvv, on the dots the taper reaches.
-            g = _alias_sums(phases[border], d[1:])
+    # Each dot's transform less its own C(f): the aliases m != 0 (a few
+    # hundredths of it), and the taper across the dot, whose transform
+    # brings derivatives of C; all to first order in f about the box
+    # centre.  C(f) itself is applied exactly at every bin.  The derivatives
+    # and the alias sums of all boxes in one evaluation and one product each.
+    centres = np.array([box.f for box in boxes])
+    deriv = _derivatives(mat, side, centres[:, 0, None, None] + mu,
+                         centres[:, 1, None, None] + mv, order=3)
+    alias_all = _alias_sums(pu, pv, [c[i] * aliased for i in range(len(boxes))
+                                     for c in deriv[:3]])  # per box: C, C_u, C_v
+    any_border = bool(np.any(border))
+    if any_border:
+        # Every m: C_u .. C_vvv, on the dots the taper reaches.
+        border_all = _alias_sums(pu[border], pv[border], [c[i] for i in range(len(boxes))
+                                                          for c in deriv[1:]])
+        bx, by, bxx, bxy, byy = (x[border] for x in (tx, ty, txx, txy, tyy))
+    for i, box in enumerate(boxes):
+        d = [c[i] for c in deriv]
+        q = t * alias_all[3 * i:3 * i + 3]
+        if any_border:
+            g = border_all[9 * i:9 * i + 9]
             c_u, c_v, c_uu, c_uv, c_vv, c_uuu, c_uuv, c_uvv, c_vvv = g
-            bx, by, bxx, bxy, byy = (x[border] for x in (tx, ty, txx, txy, tyy))
             # The m = 0 part of the first order is applied at every bin below.
             c_u, c_v, c_uu, c_uv, c_vv = (c - c0 for c, c0 in zip(
                 (c_u, c_v, c_uu, c_uv, c_vv), (x[ALIAS_ORDER, ALIAS_ORDER] for x in d[1:6]),
@@ -190,15 +208,20 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
             q[2, border] += first * (bx * c_uv + by * c_vv) \
                 + second * (bxx * c_uuv + 2 * bxy * c_uvv + byy * c_vvv)
         carrier = np.exp(-2j * np.pi * (box.ku0 * u / w + box.kv0 * v / h))
-        mains.append(t * carrier)
-        corrections.append(q * carrier)
+        # The zeroth order of the corrections rides on the dots' own term:
+        # C(f) q0 / C(f_c) is q0 to first order in phi, whose slope goes into
+        # the first-order terms; two transforms fewer, the same to first order.
+        c0 = d[0][ALIAS_ORDER, ALIAS_ORDER]
+        ratio = q[0] / c0
+        mains.append((t + ratio) * carrier)
+        corrections.append((q[1] - d[1][ALIAS_ORDER, ALIAS_ORDER] * ratio) * carrier)
+        corrections.append((q[2] - d[2][ALIAS_ORDER, ALIAS_ORDER] * ratio) * carrier)
         edges.append(np.stack([tx, ty])[:, border] * carrier[border])
     size = (max(b.vs.size for b in boxes), max(b.us.size for b in boxes))
-    # One transform for the dots' own terms and the corrections: one call's
-    # fixed cost.
-    sums = _nufft(u, v, (h, w), size, np.concatenate([np.stack(mains), *corrections]),
-                  NUFFT_TOLERANCE)
-    main, corr = sums[:len(boxes)], sums[len(boxes):]
+    # The dots' own terms to NUFFT_TOLERANCE; the corrections, a few
+    # hundredths of them, to CORRECTION_TOLERANCE.
+    main = _nufft(u, v, (h, w), size, np.stack(mains), NUFFT_TOLERANCE)
+    corr = _nufft(u, v, (h, w), size, np.stack(corrections), CORRECTION_TOLERANCE)
     edge = _nufft(u[border], v[border], (h, w), size, np.concatenate(edges),
                   CORRECTION_TOLERANCE)
     area = abs(np.linalg.det(mat)) * side * side
@@ -209,12 +232,12 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
         r0 = (size[0] - box.vs.size) // 2
         c0 = (size[1] - box.us.size) // 2
         crop = (slice(None), slice(r0, r0 + box.vs.size), slice(c0, c0 + box.us.size))
-        fs = corr[3 * i:3 * i + 3][crop]
+        fs = corr[2 * i:2 * i + 2][crop]
         own = _dot_transform_slopes(mat, side, box.us[None, :] / w, box.vs[:, None] / h)
         phi_u = (box.us / w - box.f[0])[None, :]
         phi_v = (box.vs / h - box.f[1])[:, None]
         es = edge[2 * i:2 * i + 2][crop]
-        vals = own[0] * main[i][crop[1:]] + fs[0] + phi_u * fs[1] + phi_v * fs[2] \
+        vals = own[0] * main[i][crop[1:]] + phi_u * fs[0] + phi_v * fs[1] \
             + first * (own[1] * es[0] + own[2] * es[1])
         # The mean's part: the DC level times the taper's transform.
         vals -= mean * np.outer(_taper_spectrum(h)[box.vs % h], _taper_spectrum(w)[box.us % w])
@@ -239,16 +262,15 @@ def _derivatives(matrix, side, fu, fv, order: int = 2, step: float = 1e-3):
     grid = _dot_transform(matrix, side, fu[None, None] + k.reshape((4, 1) + extra),
                           fv[None, None] + k.reshape((1, 4) + extra))
 
-    def d(i, j):
-        return np.tensordot(weights[:, i], np.tensordot(weights[:, j], grid, axes=(0, 1)),
-                            axes=(0, 0))
-
-    out = [d(0, 0), d(1, 0), d(0, 1)]
+    # Every (i, j) derivative at once: [i, j] = sum_ab weights[a, i] weights[b, j] grid[a, b].
+    every = np.tensordot(weights.T, np.tensordot(weights.T, grid, axes=(1, 1)), axes=(1, 1))
+    # every[j, i]: the second product's axis is the first stencil axis (u).
+    pairs = [(0, 0), (1, 0), (0, 1)]
     if order >= 2:
-        out += [d(2, 0), d(1, 1), d(0, 2)]
+        pairs += [(2, 0), (1, 1), (0, 2)]
     if order >= 3:
-        out += [d(3, 0), d(2, 1), d(1, 2), d(0, 3)]
-    return out
+        pairs += [(3, 0), (2, 1), (1, 2), (0, 3)]
+    return [every[i, j] for i, j in pairs]
 
 
 def _sinc_slope(x):
@@ -259,13 +281,27 @@ def _sinc_slope(x):
     return np.where(small, -(np.pi**2) * x / 3, (np.cos(np.pi * x) - np.sinc(x)) / safe)
 
 
+def _sinc_and_slope(arg_u, arg_v):
+    """``sinc(a)`` and its derivative for ``a = arg_u + arg_v``, ``arg_u`` a row
+    and ``arg_v`` a column: the sine and cosine of the sum as products of a
+    row and a column of phasors (no sine over the whole grid)."""
+    a = arg_u + arg_v
+    phasor = np.exp(1j * np.pi * arg_u) * np.exp(1j * np.pi * arg_v)
+    small = np.abs(a) < 1e-4
+    safe = np.where(small, 1.0, a)
+    value = np.where(small, 1.0 - (np.pi * a) ** 2 / 6, phasor.imag / (np.pi * safe))
+    slope = np.where(small, -(np.pi**2) * a / 3, (phasor.real - value) / safe)
+    return value, slope
+
+
 def _dot_transform_slopes(matrix, side, fu, fv):
-    """``C, dC/dfu, dC/dfv`` at ``(fu, fv)``, in closed form (product rule)."""
-    a1 = side * (matrix[0, 0] * fu + matrix[1, 0] * fv)
-    a2 = side * (matrix[0, 1] * fu + matrix[1, 1] * fv)
+    """``C, dC/dfu, dC/dfv`` at ``(fu, fv)`` (``fu`` a row, ``fv`` a column), in
+    closed form (product rule)."""
     area = abs(np.linalg.det(matrix)) * side * side
-    s1, s2, su, sv = np.sinc(a1), np.sinc(a2), np.sinc(fu), np.sinc(fv)
-    d1, d2, du, dv = _sinc_slope(a1), _sinc_slope(a2), _sinc_slope(fu), _sinc_slope(fv)
+    s1, d1 = _sinc_and_slope(side * matrix[0, 0] * fu, side * matrix[1, 0] * fv)
+    s2, d2 = _sinc_and_slope(side * matrix[0, 1] * fu, side * matrix[1, 1] * fv)
+    su, sv = np.sinc(fu), np.sinc(fv)
+    du, dv = _sinc_slope(fu), _sinc_slope(fv)
     dots, pixel = s1 * s2, su * sv
     c = area * dots * pixel
     c_u = area * ((side * matrix[0, 0] * d1 * s2 + side * matrix[0, 1] * s1 * d2) * pixel
@@ -288,12 +324,19 @@ def _powers(x: np.ndarray, orders: np.ndarray) -> np.ndarray:
     return out
 
 
-def _alias_sums(phases: np.ndarray, coefficients) -> np.ndarray:
+def _alias_sums(pu: np.ndarray, pv: np.ndarray, coefficients) -> np.ndarray:
     """``sum_m c[m] exp(-2 pi i m x_d)`` for each coefficient array ``c`` (indexed
-    ``[m_u, m_v]``) and dot ``d``, from ``phases`` (D, orders**2), the products
-    ``exp(-2 pi i m_u u_d) exp(-2 pi i m_v v_d)``: shape (len, D)."""
-    stack = np.stack([np.asarray(c, dtype=complex).ravel() for c in coefficients], axis=1)
-    return (phases @ stack).T
+    ``[m_u, m_v]``) and dot ``d``, from the powers ``pu``, ``pv`` (D, orders) of
+    :func:`_powers` of the dots' ``u`` and ``v``: shape (len, D).
+
+    As ``sum_mv (pu @ c)[d, mv] pv[d, mv]``: one product by the coefficients,
+    then one batched product by ``pv``, not the (D, orders**2) array of every
+    ``exp(-2 pi i m x_d)``.
+    """
+    n, k = pu.shape[1], len(coefficients)
+    stack = np.stack([np.asarray(c, dtype=complex) for c in coefficients])  # [c, m_u, m_v]
+    by_u = (pu @ stack.transpose(1, 0, 2).reshape(n, k * n)).reshape(-1, k, n)
+    return (by_u @ pv[:, :, None])[:, :, 0].T
 
 
 def _nufft(u, v, shape, size, strengths: np.ndarray, tolerance: float) -> np.ndarray:
@@ -308,6 +351,11 @@ def _nufft(u, v, shape, size, strengths: np.ndarray, tolerance: float) -> np.nda
         return out
     xs = np.mod(2 * np.pi * v / shape[0], 2 * np.pi)
     ys = np.mod(2 * np.pi * u / shape[1], 2 * np.pi)
-    res = finufft.nufft2d1(xs, ys, np.ascontiguousarray(strengths, dtype=np.complex128),
+    # Single precision where the tolerance is that coarse (the corrections,
+    # a few hundredths of the dots' own terms): about a fifth less time.
+    single = tolerance >= SINGLE_PRECISION_TOLERANCE
+    real, cplx = (np.float32, np.complex64) if single else (np.float64, np.complex128)
+    res = finufft.nufft2d1(xs.astype(real), ys.astype(real),
+                           np.ascontiguousarray(strengths, dtype=cplx),
                            size, eps=tolerance, isign=-1, nthreads=1)
-    return res.reshape(out.shape)
+    return res.reshape(out.shape).astype(np.complex128, copy=False)

@@ -339,8 +339,10 @@ class Detector:
         return self._track(stages.as_image(image), previous)
 
     def _track(self, img: np.ndarray, previous: Measurement | None, *,
-               spectrum: np.ndarray | None = None) -> Measurement:
-        """:meth:`track` of a validated image; ``spectrum``: its prepared spectrum."""
+               spectrum: np.ndarray | None = None, freqs=None) -> Measurement:
+        """:meth:`track` of a validated image; ``spectrum``: its prepared spectrum;
+        ``freqs``: the lattice frequencies to filter at and to bound the drift by
+        (default the previous frame's; a stream gives its last decoded frame's)."""
         state = previous.track_state if previous is not None and previous.valid else None
         if state is None or state.shape != img.shape or self.config.camera is not None:
             return self._measure(img, spectrum=spectrum)  # a tilted view is measured cold
@@ -349,12 +351,13 @@ class Detector:
             prepared, _ = phase.prepare(img)
             spectrum = phase.spectrum(prepared, workers=self.workers)
         spec = spectrum
-        lobes = [self._filters.lobe(spec, img.shape, f) for f in state.freqs]
+        freqs = state.freqs if freqs is None else freqs
+        lobes = [self._filters.lobe(spec, img.shape, f) for f in freqs]
         planes = phase.fit_phase_planes(lobes, model=cfg.phase_model)
         if planes is None:
             return self._measure(img, spectrum=spec)
         moved = []
-        for pl, f_prev, c_prev, amp_prev in zip(planes, state.freqs, state.c,
+        for pl, f_prev, c_prev, amp_prev in zip(planes, freqs, state.c,
                                                     state.amplitude, strict=True):
             step = math.remainder(pl.c - c_prev, 2 * math.pi)
             drift = np.linalg.norm(pl.frequency - f_prev) / np.linalg.norm(f_prev)

@@ -31,6 +31,7 @@ The rule and its failure modes are in ``docs/BENCHMARKS.md``.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -38,7 +39,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import scipy.fft as sfft
 
-from . import phase
+from . import phase, stages
 from .stages import as_image
 
 if TYPE_CHECKING:  # the detector calls this module: no import at run time
@@ -260,10 +261,10 @@ def measure_stack(detector: "Detector", frames, *, track: bool = True, batch: in
         Use continuity between frames (module docstring); False: every frame
         is measured on its own, as :meth:`Detector.measure` would.
     batch : int, optional
-        Frames prepared and transformed together; default: as many as hold
-        :data:`BATCH_BYTES` in float32 (64 frames of 256 x 256, 4 of 1024 x
-        1024).  The batch's memory is about twice its frames in float32
-        (prepared frames and spectra).
+        Frames prepared, transformed and tracked together; default: as many
+        as hold :data:`BATCH_BYTES` in float32 (64 frames of 256 x 256, 4 of
+        1024 x 1024).  The batch's memory is a few times its frames in
+        float32 (prepared frames, spectra, the lobes of the tracked frames).
     rule : ContinuityRule, optional
         When to track and when to read the code again.
 
@@ -289,65 +290,531 @@ def measure_stack(detector: "Detector", frames, *, track: bool = True, batch: in
     stream = _Stream(detector, rule) if track else None
     for chunk in _batches(frames, batch):
         spectra = sfft.rfft2(prepare_batch(chunk), axes=(-2, -1), workers=detector.workers)
-        for img, spec in zip(chunk, spectra, strict=True):
-            if stream is None:
+        if stream is None:
+            for img, spec in zip(chunk, spectra, strict=True):
                 yield detector._measure(img, spectrum=spec)
-            else:
-                yield stream.next(img, spec)
+        else:
+            yield from stream.run(chunk, spectra)
 
 
 class _Stream:
-    """The continuity state of one stream: the last measurement and the last decoded one."""
+    """The continuity state of one stream: the last measurement and the last decoded one
+    (the anchor, whose lattice frequencies the tracked frames are filtered at)."""
+
+    #: Track the frames of a batch together (False: one by one, through
+    #: ``Detector._track``: the reference the tests compare with).
+    vectorised = True
 
     def __init__(self, detector: "Detector", rule: ContinuityRule):
         self.detector = detector
         self.rule = rule
         self.previous: Measurement | None = None
+        self.anchor: _Anchor | None = None
         self.since_decoded = 0
         self.agreement = math.nan      # of the last decoded frame
         self.residual = math.nan
         self.min_lines = detector.target.bits + detector.config.policy.min_extra_bits
 
+    # -- the frames of a batch --------------------------------------------------------
+    def run(self, imgs: np.ndarray, specs: np.ndarray) -> Iterator[Measurement]:
+        i, n = 0, len(imgs)
+        while i < n:
+            room = self.rule.reread_every - 1 - self.since_decoded
+            if self._can_track(imgs[i]) and room > 0:
+                todo = min(n - i, room)
+                if self.vectorised:
+                    done = self._track_batch(imgs[i:i + todo], specs[i:i + todo])
+                else:
+                    done = self._track_each(imgs[i:i + todo], specs[i:i + todo])
+                for m in done:
+                    self.since_decoded += 1
+                    self.previous = m
+                    yield m
+                i += len(done)
+                if len(done) == todo:
+                    continue
+            # The frame to read in full: due, after a doubt, or with nothing to track from.
+            m = self.detector._measure(imgs[i], spectrum=specs[i])
+            self._decoded(imgs[i], m)
+            yield m
+            i += 1
+
     def next(self, img: np.ndarray, spec: np.ndarray) -> Measurement:
-        det, rule = self.detector, self.rule
+        """The measurement of one more frame (its image and prepared spectrum)."""
+        return next(iter(self.run(img[None], spec[None])))
+
+    def _can_track(self, img) -> bool:
         prev = self.previous
-        m = None
-        if prev is not None and prev.valid and self.since_decoded + 1 < rule.reread_every:
-            m = det._track(img, prev, spectrum=spec)
-            if m.tracked and self._doubt(img, prev, m):
-                m = None
-            elif not m.tracked:
-                self._decoded(img, m)
-                return m
-        if m is None:
-            m = det._measure(img, spectrum=spec)
-            self._decoded(img, m)
-            return m
-        self.since_decoded += 1
-        self.previous = m
-        return m
+        return (prev is not None and prev.valid and prev.track_state is not None
+                and self.anchor is not None and prev.track_state.shape == img.shape
+                and self.detector.config.camera is None)
 
     def _decoded(self, img, m: Measurement) -> None:
         self.previous = m
         self.since_decoded = 0
+        self.anchor = None
         if m.valid:
             self.agreement = code_agreement(img, m, self.detector.target,
                                             min_lines=self.min_lines)
             self.residual = max(m.diagnostics.get("fit_rms", (math.nan,)))
             m.diagnostics["code_agreement"] = self.agreement
+            if m.track_state is not None:
+                self.anchor = _Anchor(self.detector, m)
 
-    def _doubt(self, img, prev: Measurement, m: Measurement) -> bool:
-        """Whether the tracked ``m`` must be measured in full (module docstring)."""
-        bound = 2 * math.pi * self.detector.config.max_step
-        steps = [abs(math.remainder(c - c0, 2 * math.pi))
-                 for c, c0 in zip(m.track_state.c, prev.track_state.c, strict=True)]
-        if max(steps) > self.rule.step_doubt * bound:
-            return True
+    def _threshold(self) -> float:
+        return max(MIN_SEPARATION, self.rule.min_agreement * self.agreement)
+
+    def _residual_bound(self) -> float:
         # A noise-free fit's residual is tiny and varies: not under a tenth
         # of the policy's bound.
         floor = 0.1 * self.detector.config.policy.max_fit_rms
-        if max(m.diagnostics["fit_rms"]) > self.rule.residual_doubt * max(self.residual, floor):
-            return True
-        agreement = code_agreement(img, m, self.detector.target, min_lines=self.min_lines)
-        m.diagnostics["code_agreement"] = agreement
-        return not agreement >= max(MIN_SEPARATION, self.rule.min_agreement * self.agreement)
+        return self.rule.residual_doubt * max(self.residual, floor)
+
+    def _step_doubt(self, prev: Measurement, m: Measurement) -> bool:
+        bound = 2 * math.pi * self.detector.config.max_step
+        steps = [abs(math.remainder(c - c0, 2 * math.pi))
+                 for c, c0 in zip(m.track_state.c, prev.track_state.c, strict=True)]
+        return max(steps) > self.rule.step_doubt * bound
+
+    # -- one by one (the reference) ------------------------------------------------------
+    def _track_each(self, imgs, specs) -> list[Measurement]:
+        """The frames tracked one after the other, up to the first that is not."""
+        det, out, prev = self.detector, [], self.previous
+        for img, spec in zip(imgs, specs, strict=True):
+            m = det._track(img, prev, spectrum=spec, freqs=self.anchor.freqs)
+            if not m.tracked:
+                return out  # measured in full again by run(), which keeps it
+            if self._step_doubt(prev, m) or max(m.diagnostics["fit_rms"]) > \
+                    self._residual_bound():
+                return out
+            agreement = code_agreement(img, m, det.target, min_lines=self.min_lines)
+            m.diagnostics["code_agreement"] = agreement
+            if not agreement >= self._threshold():
+                return out
+            out.append(m)
+            prev = m
+        return out
+
+    # -- together ----------------------------------------------------------------------
+    def _track_batch(self, imgs, specs) -> list[Measurement]:
+        """:meth:`_track_each`, the lobes, fits and code checks of the frames at once."""
+        det, anchor, cfg = self.detector, self.anchor, self.detector.config
+        fit = anchor.fit(specs, cfg.phase_model)
+        bound = 2 * math.pi * cfg.max_step
+        doubt = self.rule.step_doubt * bound
+        res_bound = self._residual_bound()
+        prev_c = np.array(self.previous.track_state.c)
+        prev_amp = np.array(self.previous.track_state.amplitude)
+        max_drift, min_amplitude = _track_bounds()
+        f_anchor = np.array(anchor.freqs)
+        norm_anchor = np.linalg.norm(f_anchor, axis=1)
+        cs = []
+        for j in range(len(imgs)):
+            if not fit.ok[j]:
+                break
+            step = np.remainder(fit.c[j] - prev_c + np.pi, 2 * np.pi) - np.pi
+            drift = np.linalg.norm(fit.grad[j] / (2 * np.pi) - f_anchor, axis=1) / norm_anchor
+            if (np.any(np.abs(step) > bound) or np.any(drift > max_drift)
+                    or np.any(fit.amplitude[j] < min_amplitude * prev_amp)
+                    or not np.all(fit.rms[j] <= cfg.policy.max_fit_rms)):
+                break
+            if np.max(np.abs(step)) > doubt or np.max(fit.rms[j]) > res_bound:
+                break
+            prev_c = prev_c + step
+            prev_amp = fit.amplitude[j]
+            cs.append(prev_c)
+        if not cs:
+            return []
+        n = len(cs)
+        cs = np.array(cs)
+        agreement = _agreements(imgs[:n], fit.grad[:n] / (2 * np.pi), cs, anchor.state,
+                                det.target, fit.period_px[:n], self.min_lines)
+        threshold = self._threshold()
+        out = []
+        for j in range(n):
+            if not agreement[j] >= threshold:
+                break
+            m = anchor.measurement(det, self.previous if j == 0 else out[-1], fit, j, cs[j],
+                                   imgs[j])
+            m.diagnostics["code_agreement"] = float(agreement[j])
+            out.append(m)
+        return out
+
+
+def _track_bounds() -> tuple[float, float]:
+    """``TRACK_MAX_DRIFT`` and ``TRACK_MIN_AMPLITUDE`` of :mod:`phasepose.detector`, read
+    without importing it (it imports this module; it is loaded: a detector exists)."""
+    mod = sys.modules[f"{__package__}.detector"]
+    return mod.TRACK_MAX_DRIFT, mod.TRACK_MIN_AMPLITUDE
+
+
+class _Anchor:
+    """The last decoded frame of a stream, as its tracked frames use it: its lattice
+    frequencies, and the lobe filters there (bins, weights and carriers, the same for
+    every frame tracked from it), its axis frame, code offsets and bias correction."""
+
+    def __init__(self, detector: "Detector", m: Measurement):
+        self.state = state = m.track_state
+        self.freqs = state.freqs
+        self.pixel_size_uncertainty = m.uncertainty.pixel_size
+        self.bits = m.bits
+        h, w = self.shape = state.shape
+        filters = detector._filters
+        self.lobes = []
+        for f in state.freqs:
+            box = phase.lobe_box((h, w), f, filters.bandwidth * math.hypot(*f) / 3.0)
+            self.lobes.append(_LobeFilter(box, filters.dot_fraction))
+
+    def fit(self, specs: np.ndarray, model: str) -> "_BatchFit":
+        return _fit_batch([lf.fields(specs) for lf in self.lobes], self.lobes, self.shape,
+                          model)
+
+    def measurement(self, det: "Detector", prev: Measurement, fit: "_BatchFit", j: int,
+                    c, img) -> Measurement:
+        """The tracked measurement of frame ``j`` of ``fit``, its phases unwrapped to ``c``."""
+        cfg, target, state = det.config, det.target, self.state
+        planes = tuple(fit.plane(j, ax, float(c[ax])) for ax in range(2))
+        if cfg.profile:
+            planes, _ = stages.profile_planes(img, planes, state.frame, state.offsets, target,
+                                              radial=cfg.phase_model == "radial")
+        pose = stages.estimate_pose(planes, state.frame, target.period, state.offsets,
+                                    pixel_size_uncertainty=prev.uncertainty.pixel_size)
+        if state.correction:
+            pose = pose.corrected(state.correction, target.period)
+        diag = {"fit_rms": (planes[0].rms, planes[1].rms), "refine_correction": state.correction}
+        return Measurement(True, True, x=pose.x, y=pose.y, theta=pose.theta,
+                           pixel_size=pose.pixel_size, unit=target.unit,
+                           mirrored=cfg.mirrored, uncertainty=pose.uncertainty,
+                           bits=prev.bits, fine=pose.fine,
+                           period_px=stages.PhaseFit((), planes).period_px,
+                           image_shape=img.shape, tracked=True, diagnostics=diag,
+                           track_state=stages.TrackState.of(img.shape, planes, state.frame,
+                                                            state.offsets, state.correction))
+
+
+class _LobeFilter:
+    """:func:`phasepose.phase.lobe_from_values` for a batch of spectra at one box."""
+
+    def __init__(self, box, dot_fraction):
+        h, w = box.shape
+        f, sigma_f, us, vs = box.f, box.sigma_f, box.us, box.vs
+        self.box, self.h, self.w = box, h, w
+        self.mu, self.mv = sfft.next_fast_len(us.size), sfft.next_fast_len(vs.size)
+        self.gauss = (np.exp(-((vs / h - f[1]) ** 2) / (2 * sigma_f**2))[:, None]
+                      * np.exp(-((us / w - f[0]) ** 2) / (2 * sigma_f**2))[None, :])
+        self.transfer = None if dot_fraction is None else \
+            phase._transfer(us[None, :] / w, vs[:, None] / h, f, dot_fraction)
+        self.rows = ((vs - box.kv0) % self.mv)[:, None]
+        self.cols = ((us - box.ku0) % self.mu)[None, :]
+        self.u_grid = np.arange(self.mu) * (w / self.mu)
+        self.v_grid = np.arange(self.mv) * (h / self.mv)
+        self.ku, self.kv, self.sigma_f = box.ku0, box.kv0, sigma_f
+
+    def values(self, specs: np.ndarray) -> np.ndarray:
+        """The spectra at the box's bins (complex128), as ``phase._box_values``."""
+        box, h = self.box, self.h
+        us, vs = box.us, box.vs
+        rows = vs % h
+        if us[0] >= 0 and us[-1] < specs.shape[2]:
+            return specs[:, rows, us[0]:us[-1] + 1].astype(np.complex128)
+        uu, vv = np.meshgrid(us, vs)
+        neg = uu < 0
+        cu = np.where(neg, -uu, uu)
+        cv = np.where(neg, -vv, vv)
+        ok = cu < specs.shape[2]
+        vals = np.zeros((len(specs), *uu.shape), dtype=np.complex128)
+        src = specs[:, cv[ok] % h, cu[ok]]
+        vals[:, ok] = np.where(neg[ok], np.conj(src), src)
+        return vals
+
+    def fields(self, specs: np.ndarray) -> np.ndarray:
+        """The lobes' fields (B, mv, mu), as ``phase.lobe_from_values`` gives each."""
+        vals = self.values(specs) * self.gauss
+        if self.transfer is not None:
+            vals /= self.transfer
+        grid = np.zeros((len(specs), self.mv, self.mu), dtype=np.complex128)
+        grid[:, self.rows, self.cols] = vals
+        return sfft.ifft2(grid, axes=(-2, -1)) * (self.mu * self.mv / (self.w * self.h))
+
+
+@dataclass
+class _BatchFit:
+    """The phase planes of a batch of frames (``phase.fit_phase_planes`` of each)."""
+
+    ok: np.ndarray          # (B,) the fit succeeded
+    coef: np.ndarray        # (B, 2, n_free): a, b, c, higher terms
+    k: np.ndarray           # (B,) the shared radial term
+    cov: np.ndarray         # (B, 2, 3, 3)
+    rms: np.ndarray         # (B, 2)
+    amplitude: np.ndarray   # (B, 2)
+    samples: np.ndarray     # (B, 2)
+    radial: bool
+    half_size: tuple
+
+    @property
+    def c(self) -> np.ndarray:
+        return self.coef[:, :, 2]
+
+    @property
+    def grad(self) -> np.ndarray:
+        """(B, 2 planes, (a, b)) rad / pixel."""
+        return self.coef[:, :, :2]
+
+    @property
+    def period_px(self) -> np.ndarray:
+        """:attr:`phasepose.stages.PhaseFit.period_px` of each frame, for planes: the
+        mean gradient of a radial model is the planes' over the central half
+        (computed exactly, by the planes, when a measurement is made)."""
+        out = np.empty(len(self.ok))
+        for j in range(len(self.ok)):
+            out[j] = sum(np.pi / np.linalg.norm(self.plane(j, ax, 0.0).mean_gradient())
+                         for ax in range(2)) if self.ok[j] else math.nan
+        return out
+
+    def plane(self, j: int, ax: int, c: float) -> phase.PhasePlane:
+        co = self.coef[j, ax]
+        return phase.PhasePlane(float(co[0]), float(co[1]), c, self.cov[j, ax],
+                                float(self.rms[j, ax]), float(self.amplitude[j, ax]),
+                                int(self.samples[j, ax]),
+                                radial=float(self.k[j]) if self.radial else 0.0,
+                                higher=tuple(float(v) for v in co[3:]),
+                                half_size=self.half_size)
+
+
+def _masked_medians(values: np.ndarray, used: np.ndarray) -> np.ndarray:
+    """The median (as ``np.median``) of each row's ``values`` where ``used``; 0 where none."""
+    n = used.sum(axis=1)
+    s = np.sort(np.where(used, values, np.inf), axis=1)
+    half = n // 2
+    rows = np.arange(len(values))
+    hi = s[rows, np.minimum(half, values.shape[1] - 1)]
+    lo = s[rows, np.maximum(half - 1, 0)]
+    med = np.where(n % 2 == 1, hi, 0.5 * (lo + hi))
+    return np.where(n > 0, med, 0.0)
+
+
+def _fit_batch(fields, lobes, shape, model: str, iterations: int = 3) -> _BatchFit:
+    """:func:`phasepose.phase.fit_phase_planes` of each frame of a batch, at once.
+
+    ``fields``: the two lobes' fields, (B, mv, mu) each, on the grids of
+    ``lobes``.  The design matrix (the coarse grid's offsets) is the same for
+    every frame; the weights, robust reweighting and radial column are each
+    frame's, so that each frame's planes are those of its own fit (to
+    rounding).  See that function for the model and the weights.
+    """
+    if model not in phase.PHASE_MODELS:
+        raise ValueError(f"phase model must be one of {phase.PHASE_MODELS}, got {model!r}")
+    h, w = shape
+    cu, cv = (w - 1) / 2.0, (h - 1) / 2.0
+    su, sv = w / 2.0, h / 2.0
+    r2 = su * su + sv * sv
+    n_free = 10 if model == "cubic" else 3
+    radial = model == "radial"
+    n_cols = n_free + radial
+    b_count = fields[0].shape[0]
+    ok = np.ones(b_count, dtype=bool)
+    axes = []
+    for field, lf in zip(fields, lobes, strict=True):
+        u_grid, v_grid = lf.u_grid, lf.v_grid
+        if min(field.shape[1:]) >= 2 * phase.MIN_FIT_SIDE:
+            field, u_grid, v_grid = field[:, ::2, ::2], u_grid[::2], v_grid[::2]
+        mv, mu = field.shape[1:]
+        du = np.tile(u_grid - cu, mv)
+        dv = np.repeat(v_grid - cv, mu)
+        z = (field * np.exp(2j * np.pi * lf.kv * v_grid / h)[:, None]
+             * np.exp(2j * np.pi * lf.ku * u_grid / w)[None, :])
+        mag = np.abs(z).reshape(b_count, -1)
+        ok &= np.isfinite(mag).all(axis=1) & (mag.sum(axis=1) > 0)
+        # phase.start_gradient, of each frame
+        fm = np.abs(field)
+        sum_u = np.sum(field[:, :, 1:] * np.conj(field[:, :, :-1])
+                       * np.sqrt(fm[:, :, 1:] * fm[:, :, :-1]), axis=(1, 2))
+        sum_v = np.sum(field[:, 1:, :] * np.conj(field[:, :-1, :])
+                       * np.sqrt(fm[:, 1:, :] * fm[:, :-1, :]), axis=(1, 2))
+        a = np.full(b_count, 2 * np.pi * lf.ku / w)
+        b = np.full(b_count, 2 * np.pi * lf.kv / h)
+        if u_grid.size > 1:
+            a += np.where(np.abs(sum_u) > 0, np.angle(sum_u), 0.0) / (u_grid[1] - u_grid[0])
+        if v_grid.size > 1:
+            b += np.where(np.abs(sum_v) > 0, np.angle(sum_v), 0.0) / (v_grid[1] - v_grid[0])
+        demod = (z * np.exp(-1j * b[:, None] * (v_grid - cv)[None, :])[:, :, None]
+                 * np.exp(-1j * a[:, None] * (u_grid - cu)[None, :])[:, None, :])
+        c = np.angle(np.sum(demod.reshape(b_count, -1) * mag, axis=1))
+        basis = np.empty((n_cols, du.size))
+        basis[0], basis[1], basis[2] = du, dv, 1.0
+        if model == "cubic":
+            x, y = du / su, dv / sv
+            for row, (i, j) in enumerate(phase._HIGHER_TERMS, start=3):
+                basis[row] = x**i * y**j
+        full = np.broadcast_to(basis, (b_count, n_cols, du.size)).copy()
+        coef = np.zeros((b_count, n_cols))
+        coef[:, 0], coef[:, 1], coef[:, 2] = a, b, c
+        axes.append(dict(mag=mag, mag2=mag * mag, basis=full, coef=coef,
+                         robust=np.ones_like(mag), angle=np.angle(z).reshape(b_count, -1),
+                         rho=(du * du + dv * dv) / r2, lf=lf, grid=(u_grid.size, v_grid.size)))
+    k = np.zeros(b_count)
+
+    def residual(ax):
+        co, basis = ax["coef"], ax["basis"]
+        if radial:
+            np.multiply(co[:, 0, None] * basis[:, 0] + co[:, 1, None] * basis[:, 1],
+                        ax["rho"], out=basis[:, -1])
+            co[:, -1] = k
+        res = ax["angle"] - np.einsum("bk,bkn->bn", co, basis)
+        res -= (2 * np.pi) * np.rint(res * (0.5 / np.pi))
+        return res
+
+    size = 2 * n_free + radial
+    for it in range(iterations):
+        normal = np.zeros((b_count, size, size))
+        rhs = np.zeros((b_count, size))
+        for i, ax in enumerate(axes):
+            res = residual(ax)
+            if it > 0:
+                scaled = res * ax["mag"]
+                scale = 1.4826 * _masked_medians(np.abs(scaled), ax["robust"] > 0)
+                pos = scale > 0
+                xr = scaled * (1.0 / (4.685 * np.where(pos, scale, 1.0)))[:, None]
+                ax["robust"] = np.where(pos[:, None],
+                                        np.where(np.abs(xr) < 1, (1 - xr**2) ** 2, 0.0),
+                                        ax["robust"])
+            basis = ax["basis"]
+            wc = basis * (ax["mag2"] * ax["robust"])[:, None, :]
+            nn = wc @ basis.transpose(0, 2, 1)
+            nr = (wc @ res[:, :, None])[:, :, 0]
+            sl = slice(i * n_free, (i + 1) * n_free)
+            normal[:, sl, sl] += nn[:, :n_free, :n_free]
+            rhs[:, sl] += nr[:, :n_free]
+            if radial:
+                normal[:, sl, -1] += nn[:, :n_free, -1]
+                normal[:, -1, sl] += nn[:, -1, :n_free]
+                normal[:, -1, -1] += nn[:, -1, -1]
+                rhs[:, -1] += nr[:, -1]
+        scale = np.sqrt(np.maximum(np.diagonal(normal, axis1=1, axis2=2), 1e-300))
+        sol = _solve(normal / (scale[:, :, None] * scale[:, None, :]), rhs / scale, ok) / scale
+        for i, ax in enumerate(axes):
+            ax["coef"][:, :n_free] += sol[:, i * n_free:(i + 1) * n_free]
+        if radial:
+            k = k + sol[:, -1]
+
+    cov = np.zeros((b_count, 2, 3, 3))
+    rms, amp, samples = (np.zeros((b_count, 2)) for _ in range(3))
+    for i, ax in enumerate(axes):
+        res = residual(ax)
+        wt = ax["mag2"] * ax["robust"]
+        sw = wt.sum(axis=1)
+        ok &= sw > 0
+        sw = np.where(sw > 0, sw, 1.0)
+        basis = ax["basis"]
+        normal = (basis * wt[:, None, :]) @ basis.transpose(0, 2, 1)
+        n_used = np.count_nonzero(wt > 1e-12 * wt.max(axis=1, keepdims=True), axis=1)
+        dof = np.maximum(n_used - basis.shape[1], 1)
+        wres2 = np.einsum("bn,bn->b", wt, res * res)
+        s2 = wres2 / dof
+        lf = ax["lf"]
+        sigma_x = 1.0 / (2 * np.pi * lf.sigma_f)
+        nu, nv = ax["grid"]
+        cell = (w / nu) * (h / nv)
+        inflation = max(1.0, 4 * np.pi * sigma_x**2 / cell)
+        cov[:, i] = _inverse(normal, ok)[:, :3, :3] * (s2 * inflation)[:, None, None]
+        rms[:, i] = np.sqrt(wres2 / sw)
+        amp[:, i] = np.einsum("bn,bn->b", wt, ax["mag"]) / sw
+        samples[:, i] = n_used
+    coef = np.stack([ax["coef"][:, :n_free] for ax in axes], axis=1)
+    ok &= np.isfinite(coef).all(axis=(1, 2))
+    return _BatchFit(ok, coef, k, cov, rms, amp, samples, radial, (su, sv))
+
+
+def _solve(a: np.ndarray, b: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """Batched ``solve``; a frame whose system is singular is marked not ``ok``."""
+    try:
+        return np.linalg.solve(a, b[:, :, None])[:, :, 0]
+    except np.linalg.LinAlgError:
+        out = np.zeros_like(b)
+        for j in range(len(a)):
+            try:
+                out[j] = np.linalg.solve(a[j], b[j])
+            except np.linalg.LinAlgError:
+                ok[j] = False
+        return out
+
+
+def _inverse(a: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """Batched ``inv``; a frame whose matrix is singular is marked not ``ok``."""
+    try:
+        return np.linalg.inv(a)
+    except np.linalg.LinAlgError:
+        out = np.zeros_like(a)
+        for j in range(len(a)):
+            try:
+                out[j] = np.linalg.inv(a[j])
+            except np.linalg.LinAlgError:
+                ok[j] = False
+        return out
+
+
+def _agreements(imgs, freqs, cs, state, target, period_px, min_lines) -> np.ndarray:
+    """:func:`code_agreement` of each frame of a batch tracked from one decoded frame.
+
+    ``freqs`` (B, 2, 2) and ``cs`` (B, 2): each frame's plane frequencies and
+    unwrapped phases; ``state``: the anchor's tracking state (axis frame and
+    code offsets, the same for all).  The sites are those of a grid of
+    lattice indices covering every frame; each frame keeps those in its view.
+    """
+    b_count, h, w = imgs.shape
+    cu, cv = (w - 1) / 2.0, (h - 1) / 2.0
+    frame = state.frame
+    turns = cs / (2 * np.pi) - frame.shift                         # (B, 2)
+    corners = np.array([[-cu, -cv], [cu, -cv], [-cu, cv], [cu, cv]])
+    span = np.einsum("cj,bpj->bcp", corners, freqs) + turns[:, None, :]  # (B, 4, 2)
+    lo = np.floor(span.min(axis=(0, 1))).astype(int)
+    hi = np.ceil(span.max(axis=(0, 1))).astype(int)
+    n1, n2 = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1),
+                         indexing="ij")
+    n = np.stack([n1.ravel(), n2.ravel()]).astype(float)          # (2, S)
+    try:
+        d = np.linalg.solve(freqs, n[None] - turns[:, :, None])   # (B, 2, S)
+    except np.linalg.LinAlgError:
+        return np.full(b_count, math.nan)
+    u, v = d[:, 0] + cu, d[:, 1] + cv
+    margin = 0.5 * np.asarray(period_px)[:, None]
+    inside = (u >= margin) & (u <= w - 1 - margin) & (v >= margin) & (v <= h - 1 - margin)
+    ui = np.where(inside, np.rint(u), 0).astype(int)
+    vi = np.where(inside, np.rint(v), 0).astype(int)
+    values = imgs[np.arange(b_count)[:, None], vi, ui].astype(np.float64) * frame.polarity
+    index = {}
+    ni = n.astype(int)
+    for name, ax in frame.axes():
+        index[name] = frame.sign[ax] * (ni[ax] - frame.corner[ax]) + 3 * state.offsets[name]
+    seq = target.line_sequence
+    worst = np.full(b_count, math.inf)
+    for name, other in (("x", "y"), ("y", "x")):
+        sites = (index[name] % 3 == 1) & (index[other] % 3 != 1) \
+            & (index[other] >= 0) & (index[other] < seq.size)
+        idx = index[name][sites]
+        if idx.size == 0:
+            return np.full(b_count, math.nan)
+        first = int(idx.min())
+        n_lines = int(idx.max()) - first + 1
+        keep = inside[:, sites]                                   # (B, s)
+        flat = (np.arange(b_count)[:, None] * n_lines + (idx - first)[None, :])[keep]
+        counts = np.bincount(flat, minlength=b_count * n_lines).reshape(b_count, n_lines)
+        sums = np.bincount(flat, weights=values[:, sites][keep],
+                           minlength=b_count * n_lines).reshape(b_count, n_lines)
+        seen = counts > 0
+        lines = np.arange(n_lines) + first
+        in_code = (lines >= 0) & (lines < seq.size)
+        drawn = np.zeros(n_lines, dtype=bool)
+        drawn[in_code] = seq[lines[in_code]] == 1
+        means = sums / np.maximum(counts, 1)
+        d_seen, m_seen = seen & drawn, seen & ~drawn
+        n_d, n_m = d_seen.sum(axis=1), m_seen.sum(axis=1)
+        enough = (seen.sum(axis=1) >= max(min_lines, 2)) & (n_d > 0) & (n_m > 0)
+        spread = (np.where(d_seen, means, 0).sum(axis=1) / np.maximum(n_d, 1)
+                  - np.where(m_seen, means, 0).sum(axis=1) / np.maximum(n_m, 1))
+        sep = ((np.where(d_seen, means, np.inf).min(axis=1)
+                - np.where(m_seen, means, -np.inf).max(axis=1))
+               / np.where(spread > 0, spread, 1.0))
+        sep = np.where(spread > 0, sep, -math.inf)
+        worst = np.where(enough, np.minimum(worst, sep), math.nan)
+    return worst

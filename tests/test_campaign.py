@@ -76,9 +76,12 @@ def check_against_truth(rows, indices):
         assert r["valid"], r["reason"]
         assert abs(r["x"] - pose.x) < 0.02 and abs(r["y"] - pose.y) < 0.02
         assert abs(r["theta"] - pose.theta) < 1e-3
-        assert r["bit_errors_x"] == 0 and r["bit_errors_y"] == 0
-        assert r["margin_x"] > 12 and r["margin_y"] > 12
-        assert r["u_x"] > 0 and r["tracked"] is False
+        if r["tracked"]:  # by continuity: no code read on this frame
+            assert r["bit_errors_x"] is None and r["margin_x"] is None
+        else:
+            assert r["bit_errors_x"] == 0 and r["bit_errors_y"] == 0
+            assert r["margin_x"] > 12 and r["margin_y"] > 12
+        assert r["u_x"] > 0
 
 
 def keys(rows):

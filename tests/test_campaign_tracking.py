@@ -1,5 +1,8 @@
 """Tracking through a campaign's sequences (``measure --track``, phasepose.tracking).
 
+Frame by frame (``continuity=False``, ``--no-continuity``), so that every
+``tracked`` row is one of ``--track``'s (both at once: test_campaign_stream.py).
+
 A slow stage motion (0.03 period per frame in x, 0.02 in y, 0.1 mrad per
 frame) of a 12-bit 9 µm target, 320 x 320 pixels at 6.5 pixels per period
 with blur and noise, is rendered once as 12-bit multi-page TIFF stacks in
@@ -28,7 +31,7 @@ from phasepose.simulator import Degradations, render
 from phasepose.tracking import SequenceTracker, TrackingPolicy
 
 TARGET = Target(bits=12, period=9.0, unit="µm")
-TARGET_ARGS = ["--bits", "12", "--period", "9"]
+TARGET_ARGS = ["--bits", "12", "--period", "9", "--no-continuity"]
 PERIOD = 9.0
 N = 28
 SIZE = (320, 320)
@@ -79,7 +82,8 @@ def settings():
 
 def run(stack, track, **kw):
     rows = []
-    summary = cp.run_campaign([stack], settings(), jobs=1, track=track, on_row=rows.append, **kw)
+    summary = cp.run_campaign([stack], settings(), jobs=1, track=track, on_row=rows.append,
+                              continuity=False, **kw)
     assert [r["frame"] for r in rows] == list(range(N))
     return rows, summary
 
@@ -145,7 +149,8 @@ def test_track_in_a_folder_of_images(data, tmp_path):
     for i, im in enumerate(data["frames"]):
         write_image(folder / f"frame{i}.png", im)
     rows = []
-    cp.run_campaign([folder], settings(), jobs=1, track=True, on_row=rows.append)
+    cp.run_campaign([folder], settings(), jobs=1, track=True, on_row=rows.append,
+                    continuity=False)
     assert [Path(r["file"]).name for r in rows] == [f"frame{i}.png" for i in range(N)]
     assert {int(Path(r["file"]).stem[5:]) for r in rows if r["tracked"]} == OCCLUDED
     assert all(r["valid"] for r in rows)
@@ -155,7 +160,8 @@ def test_track_in_a_folder_of_images(data, tmp_path):
     for i in range(10, N):
         (folder / f"frame{i}.png").rename(other / f"frame{i}.png")
     rows = []
-    cp.run_campaign([folder, other], settings(), jobs=1, track=True, on_row=rows.append)
+    cp.run_campaign([folder, other], settings(), jobs=1, track=True, on_row=rows.append,
+                    continuity=False)
     assert [r["valid"] for r in rows] == [i not in OCCLUDED for i in range(N)]
     assert not any(r["tracked"] for r in rows)
 
@@ -209,10 +215,10 @@ def test_resume_starts_tracking_cold(data, tmp_path):
 
     with pytest.raises(KeyboardInterrupt):
         cp.run_campaign([data["smooth"]], settings(), tables=[cp.CsvTable(path)], jobs=1,
-                        track=True, on_row=on_row)
+                        track=True, on_row=on_row, continuity=False)
     assert [r["frame"] for r in cp.read_table(path)] == list(range(12))
     summary = cp.run_campaign([data["smooth"]], settings(), tables=[cp.CsvTable(path)],
-                              jobs=1, track=True)
+                              jobs=1, track=True, continuity=False)
     assert summary.skipped == 12 and summary.measured == N - 12
     rows = cp.read_table(path)
     assert [r["frame"] for r in rows] == list(range(N))

@@ -373,7 +373,8 @@ def _cmd_measure(args) -> int:
         old_term = None
     try:
         summary = campaign.run_campaign(paths, detector, tables=tables, jobs=args.jobs,
-                                        dask=args.dask, track=args.track, on_row=on_row,
+                                        dask=args.dask, track=args.track,
+                                        continuity=args.continuity, on_row=on_row,
                                         progress=progress)
     except KeyboardInterrupt:
         where = "; ".join(f"{t.rows_written} rows are in {t.path}" for t in tables)
@@ -600,10 +601,20 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--dask", metavar="ADDRESS",
                    help="measure on the Dask cluster of this scheduler, e.g. "
                    "tcp://10.0.0.1:8786 (optional 'dask' extra)")
+    m.add_argument("--continuity", action=argparse.BooleanOptionalAction, default=True,
+                   help="in sequences (stacks, videos, a folder's images), measure a frame "
+                   "that follows a valid one from its lattice and code, by phase continuity "
+                   "(tracked rows), the code read again every 16 frames and at any doubt "
+                   "(a phase step near a quarter period, a fit residual, coding lines that "
+                   "do not match the code); positions within about 2e-3 pixel of a "
+                   "frame-by-frame run, the same frames valid; several times faster on "
+                   "slow motion (default: on; --no-continuity measures every frame on its "
+                   "own; see docs/CAMPAIGNS.md)")
     m.add_argument("--track", action="store_true",
-                   help="in sequences (stacks, videos, a folder's images), carry the absolute "
-                   "position over frames whose code cannot be read when their phase follows "
-                   "on from the frames before (tracked rows; see docs/CAMPAIGNS.md)")
+                   help="in sequences, also carry the absolute position over frames whose "
+                   "code cannot be read (occlusions) when their phase follows on from the "
+                   "frames before, and the next frame read confirms it (tracked rows; see "
+                   "docs/CAMPAIGNS.md)")
     m.set_defaults(func=_cmd_measure)
 
     r = sub.add_parser("render", help="render the camera image of a target at a pose",

@@ -340,6 +340,10 @@ class ProcessRunner:
     narrow_floats : bool
         Hold float64 arrays as float32 in the shared memory (for work that
         computes in float32 anyway: half the bytes to copy).
+    window : int, optional
+        Items taken from the input ahead of the one to give back next
+        (default four per worker; items and arrays in flight are held here
+        until given back: fewer for large ones).
 
     Raises
     ------
@@ -348,10 +352,12 @@ class ProcessRunner:
     """
 
     def __init__(self, work: Callable, state=None, jobs: int | None = None, *,
-                 restart: bool = True, narrow_floats: bool = False):
+                 restart: bool = True, narrow_floats: bool = False,
+                 window: int | None = None):
         refuse_in_bootstrap("a campaign's worker processes")
         self.work, self.state = work, state
         self.jobs = check_jobs(jobs)
+        self.window = 4 * self.jobs if window is None else max(SLOTS * self.jobs, int(window))
         self.restart, self.narrow = restart, narrow_floats
         self._context = multiprocessing.get_context("spawn")
         self._workers: list[_Worker] = []
@@ -503,7 +509,7 @@ class ProcessRunner:
             raise RuntimeError(self._broken)
         if self._closed:
             raise RuntimeError("this runner is closed")
-        batch = _Batch(iter(pairs), 4 * self.jobs)
+        batch = _Batch(iter(pairs), self.window)
         try:
             while True:
                 self._submit(batch)

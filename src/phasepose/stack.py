@@ -313,7 +313,7 @@ class _Stream:
         self.since_decoded = 0
         self.agreement = math.nan      # of the last decoded frame
         self.residual = math.nan
-        self.min_lines = detector.target.bits + detector.config.policy.min_extra_bits
+        self.min_lines = getattr(detector.target, "bits", 0) + detector.config.policy.min_extra_bits
 
     # -- the frames of a batch --------------------------------------------------------
     def run(self, imgs: np.ndarray, specs: np.ndarray) -> Iterator[Measurement]:

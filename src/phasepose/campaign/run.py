@@ -23,24 +23,26 @@ from ..runners import (DaskRunner, InlineRunner, ProcessRunner, WorkerDied, chec
                        progress_bar)
 from ..tables import (ERROR, UNREADABLE_STATUS, VALID, WORKER_DIED, TableError, fault_row,
                       row_status)
+from .chunks import ChunkWork, FrameChunk, chunked, measure_chunk
 from .frames import FrameWork, detector_measure, measure_frame
 from .sources import FrameSource, expand_inputs
 
 __all__ = ["settings_record", "claim_table", "CampaignSummary", "run_campaign"]
 
 
-def settings_record(detector, *, track: bool = False) -> dict:
+def settings_record(detector, *, track: bool = False, continuity: bool = False) -> dict:
     """What a table's rows are measured with: the target's descriptor, the
-    detector's whole configuration and whether sequences are tracked."""
+    detector's whole configuration, whether sequences are tracked through
+    occlusions (``track``) and measured with continuity (``continuity``)."""
     return {"target": detector.target.to_descriptor(), "detector": detector.config.to_dict(),
-            "track": bool(track)}
+            "track": bool(track), "continuity": bool(continuity)}
 
 
-def claim_table(table, detector, *, track: bool = False) -> None:
+def claim_table(table, detector, *, track: bool = False, continuity: bool = False) -> None:
     """Record beside a table the settings it is measured with, or check them on resume.
 
     The settings (:func:`settings_record`: the target descriptor, every
-    detector option, tracking) go to ``TABLE.settings.json``.  Resuming a
+    detector option, tracking, continuity) go to ``TABLE.settings.json``.  Resuming a
     table that holds rows measured with other settings would mix two kinds
     of measurement in one table: it is refused with a :class:`TableError`
     naming what differs.  A table that holds no row yet (new, or opened
@@ -49,7 +51,8 @@ def claim_table(table, detector, *, track: bool = False) -> None:
     """
     side = Path(str(table.path) + ".settings.json")
     # Through JSON, so that tuples compare equal to the lists read back.
-    record = json.loads(json.dumps(settings_record(detector, track=track), ensure_ascii=False))
+    record = json.loads(json.dumps(settings_record(detector, track=track,
+                                                   continuity=continuity), ensure_ascii=False))
     old = None
     if table.rows_written and side.exists():
         try:
@@ -146,12 +149,15 @@ class _Done:
         return self.tables[0].done[key]
 
 
-def _runner(work: FrameWork, source: FrameSource, jobs, dask):
+def _runner(work, source: FrameSource, jobs, dask):
+    fn = measure_chunk if isinstance(work, ChunkWork) else measure_frame
     if dask is not None:
-        return DaskRunner(measure_frame, work, dask)
+        return DaskRunner(fn, work, dask)
     if check_jobs(jobs) == 1 or source.total < 3:
-        return InlineRunner(measure_frame, work)
-    return ProcessRunner(measure_frame, work, jobs, narrow_floats=True)
+        return InlineRunner(fn, work)
+    # Chunks are large: in flight, the one each worker measures, the next, and one more.
+    window = 3 * check_jobs(jobs) if fn is measure_chunk else None
+    return ProcessRunner(fn, work, jobs, narrow_floats=True, window=window)
 
 
 def _pairs(source) -> Iterator[tuple]:
@@ -163,31 +169,51 @@ def _pairs(source) -> Iterator[tuple]:
             yield replace(task, image=None), task.image
 
 
+def _frames(outcomes) -> Iterator[tuple]:
+    """``(task, array, value, error, chunk)`` per frame, the outcomes of chunks taken
+    apart (``chunk``: the frame's chunk, or None)."""
+    for o in outcomes:
+        if not isinstance(o.item, FrameChunk):
+            yield o.item, o.array, o.value, o.error, None
+            continue
+        images = iter(() if o.array is None else o.array)
+        values = o.value if o.error is None else [None] * len(o.item)
+        for task, has_image, value in zip(o.item.tasks, o.item.has_image, values, strict=True):
+            yield task, next(images) if has_image else None, value, o.error, o.item
+
+
 def _triples(outcomes, unit: str) -> Iterator[tuple]:
     """``(task, row, measurement)`` per frame, in order, from the runner's outcomes."""
-    for o in outcomes:
-        task = o.item if o.array is None else replace(o.item, image=o.array)
-        if o.error is None:
-            row, m = o.value
-        elif isinstance(o.error, WorkerDied):
-            what = "the process measuring this frame" if o.error.where == "process" \
-                else "the Dask workers measuring this frame"
-            detail = f" (exit status {o.error.exitcode})" if o.error.exitcode is not None \
+    for item, array, value, error, chunk in _frames(outcomes):
+        task = item if array is None else replace(item, image=array)
+        if error is None:
+            row, m = value
+        elif isinstance(error, WorkerDied):
+            what = "frame" if chunk is None or len(chunk) == 1 else \
+                f"frame's chunk ({len(chunk)} frames from {_label(chunk.tasks[0])})"
+            what = f"the process measuring this {what}" if error.where == "process" \
+                else f"the Dask workers measuring this {what}"
+            detail = f" (exit status {error.exitcode})" if error.exitcode is not None \
                 else ""
-            verb = "ended abruptly" if o.error.where == "process" else "died"
+            verb = "ended abruptly" if error.where == "process" else "died"
             row, m = fault_row(task.file, task.frame, task.time,
                                f"{WORKER_DIED}: {what} {verb}{detail}", unit), None
         else:
             row, m = fault_row(task.file, task.frame, task.time,
-                               f"{ERROR}: {type(o.error).__name__}: {o.error}", unit), None
+                               f"{ERROR}: {type(error).__name__}: {error}", unit), None
         yield task, row, m
 
 
+def _label(task) -> str:
+    return f"{task.file} frame {task.frame}" if task.sequence == task.file else task.file
+
+
 def run_campaign(inputs, detector, *, tables=(), jobs: int | None = None,
-                 dask=None, track=False, on_row: Callable[[dict], None] | None = None,
+                 dask=None, track=False, continuity: bool = True,
+                 on_row: Callable[[dict], None] | None = None,
                  progress: bool = False, sync_interval: float = 1.0,
-                 sync_rows: int = 1000, measure: Callable = detector_measure
-                 ) -> CampaignSummary:
+                 sync_rows: int = 1000, measure: Callable = detector_measure,
+                 rule=None) -> CampaignSummary:
     """Measure every frame of ``inputs`` that the tables do not hold yet.
 
     Parameters
@@ -211,6 +237,16 @@ def run_campaign(inputs, detector, *, tables=(), jobs: int | None = None,
         with this policy, or the default one for True).  Frames are still
         measured in parallel; the tracking itself runs here, in frame order.
         After a resume, tracking starts cold at the first frame measured.
+    continuity : bool
+        Measure the consecutive frames of each sequence together, in chunks
+        (:mod:`.chunks`), each chunk one stream of
+        :meth:`~phasepose.Detector.measure_stack`: a frame that follows a
+        valid one is measured from its lattice and code (``tracked`` rows),
+        the code read again as :class:`~phasepose.stack.ContinuityRule`
+        says.  The ``phasepose measure`` default; False: every frame is
+        measured on its own.
+    rule : ContinuityRule, optional
+        The continuity rule (default: ``ContinuityRule()``).
     on_row : callable, optional
         Called with each row, in frame order, as soon as it is known (with
         ``track``, the rows of a run of tracked frames once the run is kept
@@ -223,6 +259,9 @@ def run_campaign(inputs, detector, *, tables=(), jobs: int | None = None,
     measure : callable, optional
         ``measure(detector, task, image) -> Measurement``, at module level,
         run in the workers (default: :func:`~.frames.detector_measure`).
+        Given, every frame is measured by it, on its own (with continuity,
+        in chunks of one frame): a test device, to make frames slow or a
+        worker die.
 
     Returns
     -------
@@ -246,8 +285,9 @@ def run_campaign(inputs, detector, *, tables=(), jobs: int | None = None,
     summary = CampaignSummary(dropped=tuple(d for t in tables for d in t.dropped))
     bar = None
     try:
+        continuity = bool(continuity)
         for t in tables:
-            claim_table(t, detector, track=bool(track))
+            claim_table(t, detector, track=bool(track), continuity=continuity)
         done = _Done(tables)
 
         def on_skip(key):
@@ -257,6 +297,8 @@ def run_campaign(inputs, detector, *, tables=(), jobs: int | None = None,
         source = FrameSource(expand_inputs(inputs), done, load_files=dask is not None,
                              on_skip=on_skip)
         work = FrameWork(detector, measure, keep=bool(track))
+        if continuity:
+            work = ChunkWork(work, rule)
         bar = progress_bar(source.total, desc="phasepose", unit="frame", enabled=progress)
         with _runner(work, source, jobs, dask) as runner:
             _drive(runner, source, work, tables, summary, bar, track, on_row,
@@ -282,7 +324,12 @@ def run_campaign(inputs, detector, *, tables=(), jobs: int | None = None,
 def _drive(runner, source, work, tables, summary, bar, track, on_row, sync_interval,
            sync_rows) -> None:
     """Run the frames through ``runner`` (and the tracker) into the tables."""
-    triples = _triples(runner.map(_pairs(source)), work.detector.target.unit)
+    pairs = _pairs(source)
+    if isinstance(work, ChunkWork):
+        # A measure function of its own measures each frame on its own: chunks of one.
+        pairs = chunked(pairs, single=work.work.measure is not detector_measure)
+        work = work.work
+    triples = _triples(runner.map(pairs), work.detector.target.unit)
     target = work.detector.target
     if not getattr(target, "absolute", True):
         from ..unwrap import unwrap_rows

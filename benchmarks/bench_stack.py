@@ -1,6 +1,7 @@
-"""Stacks end to end: frames per second and rfft2 per frame, one core.
+"""Stacks: frames per second and rfft2 per frame, in memory on one core, and end to end.
 
     python benchmarks/bench_stack.py [--sizes 256 1024] [--frames 200 40] [--seed 3]
+    python benchmarks/bench_stack.py --cli [--sizes 256 1024] [--frames 2000 200]
 
 A slow-motion stack (a few pixels of motion per hundred frames, 12-bit
 camera noise) of a 12-bit target is rendered in memory, then measured in one
@@ -13,6 +14,15 @@ hundredth of a period of the truth), and for continuity the fraction of
 frames tracked.  Then the peak memory of ``measure_stack`` over one batch
 (tracemalloc) against the batch's own bytes.  CPU time (process time), so
 that the load of a shared machine weighs less; nothing here is asserted.
+
+With ``--cli``, the stack is written as a 16-bit TIFF and measured end to
+end by the command ``phasepose measure STACK.tif --bits 12 --period 9 --csv
+run.csv`` with no other flag (continuity on, all cores), and once with
+``--no-continuity``: the command's wall time, start-up included, gives the
+frames per second and the rfft2 per frame per core (wall time x cores /
+frames, in units of the rfft2 of one frame timed here); its children's CPU
+time per frame, in rfft2, is shown too.  The table is read back against the
+truth: the frames valid, the valid ones right, the rows tracked.
 """
 
 import os
@@ -22,15 +32,22 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import math  # noqa: E402
+import resource  # noqa: E402
 import statistics  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
 import time  # noqa: E402
 import tracemalloc  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import scipy.fft as sfft  # noqa: E402
 
 from phasepose import Detector, Pose, Target  # noqa: E402
 from phasepose.bench import machine_description  # noqa: E402
+from phasepose.runners import default_jobs  # noqa: E402
+from phasepose.tables import read_table  # noqa: E402
 from phasepose.simulator import Degradations, render  # noqa: E402
 from phasepose.stack import BATCH_BYTES, measure_stack  # noqa: E402
 
@@ -60,20 +77,83 @@ def _timed(fn):
     return time.process_time() - t0, out
 
 
+def _fft_time(frame) -> float:
+    f32 = frame.astype(np.float32)
+    sfft.rfft2(f32)
+    return statistics.median(_timed(lambda: sfft.rfft2(f32))[0] for _ in range(31))
+
+
+def _score(rows, poses):
+    """Valid fraction, right/valid (within a hundredth of a period), tracked fraction."""
+    n = len(poses)
+    by_frame = {r["frame"]: r for r in rows}
+    valid = [i for i in range(n) if by_frame.get(i, {}).get("valid")]
+    good = sum(max(abs(by_frame[i]["x"] - poses[i].x), abs(by_frame[i]["y"] - poses[i].y))
+               < 0.01 * TARGET.period for i in valid)
+    tracked = sum(bool(by_frame.get(i, {}).get("tracked")) for i in range(n))
+    return len(valid) / n, good, len(valid), tracked / n
+
+
+def cli_runs(sizes, counts, seed):
+    """``phasepose measure STACK.tif --csv`` end to end, with and without continuity."""
+    import tifffile
+
+    cores = default_jobs()
+    print(f"end to end, {cores} cores: phasepose measure STACK.tif --bits 12 --period 9 "
+          "--csv run.csv [flag]; wall time, start-up included\n")
+    print("| size | frames | flag | frames/s | rfft2 per frame per core | CPU rfft2 per frame "
+          "| valid | right | tracked |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for size, n in zip(sizes, counts, strict=True):
+        poses, stack = slow_stack(size, n, seed)
+        t_fft = _fft_time(stack[0])
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "stack.tif"
+            tifffile.imwrite(path, stack)
+            del stack
+            for flag in ([], ["--no-continuity"]):
+                table = Path(tmp) / "run.csv"
+                argv = [sys.executable, "-m", "phasepose.cli", "measure", str(path), "--bits",
+                        "12", "--period", "9", "--csv", str(table), "--overwrite", *flag]
+                before = resource.getrusage(resource.RUSAGE_CHILDREN)
+                t0 = time.perf_counter()
+                proc = subprocess.run(argv, capture_output=True, text=True)
+                wall = time.perf_counter() - t0
+                after = resource.getrusage(resource.RUSAGE_CHILDREN)
+                cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+                if proc.returncode not in (0, 1):
+                    print(f"| {size} | {n} | {' '.join(flag) or '(none)'} | failed: "
+                          f"{proc.stderr.strip()} | | | | | |")
+                    continue
+                valid, good, n_valid, tracked = _score(read_table(table), poses)
+                print(f"| {size} | {n} | {' '.join(flag) or '(none)'} | {n / wall:.0f} | "
+                      f"{wall * cores / n / t_fft:.1f} | {cpu / n / t_fft:.1f} | {valid:.1%} | "
+                      f"{good}/{n_valid} | {tracked:.0%} |", flush=True)
+        print(f"| {size} | rfft2 | {t_fft * 1e3:.3f} ms | | | | | | |")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[256, 1024])
-    ap.add_argument("--frames", type=int, nargs="+", default=[200, 40],
-                    help="frames per size (one number for all, or one per size)")
+    ap.add_argument("--frames", type=int, nargs="+", default=None,
+                    help="frames per size (one number for all, or one per size; default "
+                    "200 and 40, with --cli 2000 and 200)")
+    ap.add_argument("--cli", action="store_true",
+                    help="end to end: the phasepose measure command on a TIFF stack")
     ap.add_argument("--batch", type=int, default=None,
                     help="frames per batch (default: the library's, 16 MiB of float32)")
     ap.add_argument("--seed", type=int, default=3)
     args = ap.parse_args(argv)
-    counts = args.frames * len(args.sizes) if len(args.frames) == 1 else args.frames
+    frames = args.frames or ([2000, 200] if args.cli else [200, 40])[:len(args.sizes)]
+    counts = frames * len(args.sizes) if len(frames) == 1 else frames
     if len(counts) != len(args.sizes) or min(args.sizes) < 64 or min(counts) < 2:
         ap.error("give one frame count, or one per size; sizes of 64 pixels and more, "
                  "2 frames and more")
     print(f"machine: {machine_description()}; load average {os.getloadavg()[0]:.1f}")
+    if args.cli:
+        cli_runs(args.sizes, counts, args.seed)
+        print(f"load average after: {os.getloadavg()[0]:.1f}")
+        return
     print(f"slow-motion stacks, 12-bit target, period 9, 12-bit camera; batch "
           f"{args.batch or 'default'}; one thread, CPU time\n")
     print("| size | frames | mode | frames/s | rfft2 per frame | valid | right | tracked |")

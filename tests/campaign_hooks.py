@@ -13,6 +13,10 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
+from phasepose.detector import Detector
+
 DELAY = 0.05  # seconds before each frame, for slow_measure
 
 
@@ -31,6 +35,24 @@ def _die_on(name, frame, detector, task, image):
     if Path(task.file).name == name and task.frame == frame:
         os._exit(70)
     return detector.measure(image)
+
+
+class DieInStack(Detector):
+    """A detector whose ``measure_stack`` ends its process abruptly when it meets the
+    frame whose grey levels sum to ``marker`` (a worker dying in the middle of a chunk)."""
+
+    def __init__(self, target, marker):
+        super().__init__(target)
+        self.marker = int(marker)
+
+    def measure_stack(self, frames, **options):
+        def watched():
+            for f in frames:
+                if int(f.sum(dtype=np.int64)) == self.marker:
+                    os._exit(70)
+                yield f
+
+        return super().measure_stack(watched(), **options)
 
 
 def hooked(run, measure):

@@ -435,16 +435,38 @@ class _TiffSequence(FrameSequence):
             self.n_frames = self._pages + 1
             self._lost = cut
         self._contiguous = None
-        if self._lost and first.is_contiguous and first.compression == 1 \
+        if first.is_contiguous and first.compression == 1 \
                 and first.samplesperpixel == 1 and said is not None:
             # ImageJ and tifffile write a stack as one block of pixels, its IFDs after it:
-            # cut short, the file keeps its first frames even if not their IFDs.
+            # cut short, the file keeps its first frames even if not their IFDs.  Whole,
+            # its frames are read from the block too (a page object costs more than
+            # reading its pixels), when its middle and last pages lie where the block says.
             dtype = first.dtype.newbyteorder(self._tif.byteorder)
-            self._contiguous = (first.dataoffsets[0], first.nbytes, dtype, first.shape)
+            block = (first.dataoffsets[0], first.nbytes, dtype, first.shape)
+            if self._lost or self._one_block(block):
+                self._contiguous = block
         interval = meta.get("finterval")
         # ImageJ stores the frame interval of a time-lapse; other TIFFs say nothing.
         self._interval = float(interval) if isinstance(interval, (int, float)) and interval > 0 \
             else None
+
+    def _one_block(self, block) -> bool:
+        """Whether the pages in the middle and at the end of the stack are where one block
+        of pixels from the first page's would put them (their pixels read from it)."""
+        offset, nbytes, dtype, shape = block
+        if self._pages < 2:
+            return False
+        for i in sorted({self._pages // 2, self._pages - 1}):
+            try:
+                page = self._tif.pages[i]
+                where = page.dataoffsets[0] if page.is_contiguous else None
+                same = (page.compression == 1 and page.shape == shape
+                        and page.dtype in (dtype, dtype.newbyteorder("=")))
+            except Exception:  # noqa: BLE001 - a damaged page: read page by page
+                return False
+            if not same or where != offset + i * nbytes:
+                return False
+        return True
 
     @staticmethod
     def _frames_said(meta, shaped, first):

@@ -82,7 +82,7 @@ class ContinuityRule:
         as thoroughly as a decoding reads it.
     """
 
-    reread_every: int = 16
+    reread_every: int = 128
     step_doubt: float = 0.6
     residual_doubt: float = 2.0
     min_agreement: float = 0.5
@@ -597,10 +597,12 @@ def _fit_batch(fields, lobes, shape, model: str, iterations: int = 3) -> _BatchF
     """:func:`phasepose.phase.fit_phase_planes` of each frame of a batch, at once.
 
     ``fields``: the two lobes' fields, (B, mv, mu) each, on the grids of
-    ``lobes``.  The design matrix (the coarse grid's offsets) is the same for
-    every frame; the weights, robust reweighting and radial column are each
-    frame's, so that each frame's planes are those of its own fit (to
-    rounding).  See that function for the model and the weights.
+    ``lobes``.  The design matrix (the coarse grid's offsets, and their
+    products for the normal equations) is the same for every frame: each
+    sum of the fit is one matrix product over the batch.  The weights, the
+    robust reweighting and the radial column are each frame's, so that each
+    frame's planes are those of its own fit (to rounding).  See that function
+    for the model and the weights.
     """
     if model not in phase.PHASE_MODELS:
         raise ValueError(f"phase model must be one of {phase.PHASE_MODELS}, got {model!r}")
@@ -640,36 +642,52 @@ def _fit_batch(fields, lobes, shape, model: str, iterations: int = 3) -> _BatchF
         demod = (z * np.exp(-1j * b[:, None] * (v_grid - cv)[None, :])[:, :, None]
                  * np.exp(-1j * a[:, None] * (u_grid - cu)[None, :])[:, None, :])
         c = np.angle(np.sum(demod.reshape(b_count, -1) * mag, axis=1))
-        basis = np.empty((n_cols, du.size))
+        basis = np.empty((n_free, du.size))  # the rows shared by every frame
         basis[0], basis[1], basis[2] = du, dv, 1.0
         if model == "cubic":
             x, y = du / su, dv / sv
             for row, (i, j) in enumerate(phase._HIGHER_TERMS, start=3):
                 basis[row] = x**i * y**j
-        full = np.broadcast_to(basis, (b_count, n_cols, du.size)).copy()
-        coef = np.zeros((b_count, n_cols))
+        coef = np.zeros((b_count, n_free))
         coef[:, 0], coef[:, 1], coef[:, 2] = a, b, c
-        axes.append(dict(mag=mag, mag2=mag * mag, basis=full, coef=coef,
-                         robust=np.ones_like(mag), angle=np.angle(z).reshape(b_count, -1),
+        products = (basis[:, None, :] * basis[None, :, :]).reshape(n_free * n_free, -1).T
+        axes.append(dict(mag=mag, mag2=mag * mag, basis=basis, products=products,
+                         coef=coef, robust=np.ones_like(mag),
+                         angle=np.angle(z).reshape(b_count, -1),
                          rho=(du * du + dv * dv) / r2, lf=lf, grid=(u_grid.size, v_grid.size)))
     k = np.zeros(b_count)
 
-    def residual(ax):
+    def radial_row(ax):
         co, basis = ax["coef"], ax["basis"]
+        return (co[:, 0, None] * basis[0] + co[:, 1, None] * basis[1]) * ax["rho"]
+
+    def residual(ax, rad):
+        res = ax["angle"] - ax["coef"] @ ax["basis"]
         if radial:
-            np.multiply(co[:, 0, None] * basis[:, 0] + co[:, 1, None] * basis[:, 1],
-                        ax["rho"], out=basis[:, -1])
-            co[:, -1] = k
-        res = ax["angle"] - np.einsum("bk,bkn->bn", co, basis)
+            res -= k[:, None] * rad
         res -= (2 * np.pi) * np.rint(res * (0.5 / np.pi))
         return res
+
+    def normal_equations(ax, wt, res, rad):
+        """Each frame's ``basis wt basis^T`` and ``basis wt res``, radial column last."""
+        nn = np.empty((b_count, n_cols, n_cols))
+        nn[:, :n_free, :n_free] = (wt @ ax["products"]).reshape(b_count, n_free, n_free)
+        nr = np.empty((b_count, n_cols))
+        nr[:, :n_free] = (wt * res) @ ax["basis"].T
+        if radial:
+            wr = wt * rad
+            nn[:, :n_free, -1] = nn[:, -1, :n_free] = wr @ ax["basis"].T
+            nn[:, -1, -1] = np.einsum("bn,bn->b", wr, rad)
+            nr[:, -1] = np.einsum("bn,bn->b", wr, res)
+        return nn, nr
 
     size = 2 * n_free + radial
     for it in range(iterations):
         normal = np.zeros((b_count, size, size))
         rhs = np.zeros((b_count, size))
         for i, ax in enumerate(axes):
-            res = residual(ax)
+            rad = radial_row(ax) if radial else None
+            res = residual(ax, rad)
             if it > 0:
                 scaled = res * ax["mag"]
                 scale = 1.4826 * _masked_medians(np.abs(scaled), ax["robust"] > 0)
@@ -678,10 +696,7 @@ def _fit_batch(fields, lobes, shape, model: str, iterations: int = 3) -> _BatchF
                 ax["robust"] = np.where(pos[:, None],
                                         np.where(np.abs(xr) < 1, (1 - xr**2) ** 2, 0.0),
                                         ax["robust"])
-            basis = ax["basis"]
-            wc = basis * (ax["mag2"] * ax["robust"])[:, None, :]
-            nn = wc @ basis.transpose(0, 2, 1)
-            nr = (wc @ res[:, :, None])[:, :, 0]
+            nn, nr = normal_equations(ax, ax["mag2"] * ax["robust"], res, rad)
             sl = slice(i * n_free, (i + 1) * n_free)
             normal[:, sl, sl] += nn[:, :n_free, :n_free]
             rhs[:, sl] += nr[:, :n_free]
@@ -693,22 +708,22 @@ def _fit_batch(fields, lobes, shape, model: str, iterations: int = 3) -> _BatchF
         scale = np.sqrt(np.maximum(np.diagonal(normal, axis1=1, axis2=2), 1e-300))
         sol = _solve(normal / (scale[:, :, None] * scale[:, None, :]), rhs / scale, ok) / scale
         for i, ax in enumerate(axes):
-            ax["coef"][:, :n_free] += sol[:, i * n_free:(i + 1) * n_free]
+            ax["coef"] += sol[:, i * n_free:(i + 1) * n_free]
         if radial:
             k = k + sol[:, -1]
 
     cov = np.zeros((b_count, 2, 3, 3))
     rms, amp, samples = (np.zeros((b_count, 2)) for _ in range(3))
     for i, ax in enumerate(axes):
-        res = residual(ax)
+        rad = radial_row(ax) if radial else None
+        res = residual(ax, rad)
         wt = ax["mag2"] * ax["robust"]
         sw = wt.sum(axis=1)
         ok &= sw > 0
         sw = np.where(sw > 0, sw, 1.0)
-        basis = ax["basis"]
-        normal = (basis * wt[:, None, :]) @ basis.transpose(0, 2, 1)
+        normal, _ = normal_equations(ax, wt, res, rad)
         n_used = np.count_nonzero(wt > 1e-12 * wt.max(axis=1, keepdims=True), axis=1)
-        dof = np.maximum(n_used - basis.shape[1], 1)
+        dof = np.maximum(n_used - n_cols, 1)
         wres2 = np.einsum("bn,bn->b", wt, res * res)
         s2 = wres2 / dof
         lf = ax["lf"]
@@ -720,7 +735,7 @@ def _fit_batch(fields, lobes, shape, model: str, iterations: int = 3) -> _BatchF
         rms[:, i] = np.sqrt(wres2 / sw)
         amp[:, i] = np.einsum("bn,bn->b", wt, ax["mag"]) / sw
         samples[:, i] = n_used
-    coef = np.stack([ax["coef"][:, :n_free] for ax in axes], axis=1)
+    coef = np.stack([ax["coef"] for ax in axes], axis=1)
     ok &= np.isfinite(coef).all(axis=(1, 2))
     return _BatchFit(ok, coef, k, cov, rms, amp, samples, radial, (su, sv))
 
@@ -771,26 +786,36 @@ def _agreements(imgs, freqs, cs, state, target, period_px, min_lines) -> np.ndar
     hi = np.ceil(span.max(axis=(0, 1))).astype(int)
     n1, n2 = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1),
                          indexing="ij")
-    n = np.stack([n1.ravel(), n2.ravel()]).astype(float)          # (2, S)
-    try:
-        d = np.linalg.solve(freqs, n[None] - turns[:, :, None])   # (B, 2, S)
-    except np.linalg.LinAlgError:
+    ni = np.stack([n1.ravel(), n2.ravel()])                        # (2, S)
+    index = {}
+    for name, ax in frame.axes():
+        index[name] = frame.sign[ax] * (ni[ax] - frame.corner[ax]) + 3 * state.offsets[name]
+    seq = target.line_sequence
+    # The sites on a coding line of one axis and a drawn line of the other: only those
+    # are read.
+    wanted = {name: (index[name] % 3 == 1) & (index[other] % 3 != 1)
+              & (index[other] >= 0) & (index[other] < seq.size)
+              for name, other in (("x", "y"), ("y", "x"))}
+    read = wanted["x"] | wanted["y"]
+    n = ni[:, read].astype(float)
+    index = {name: idx[read] for name, idx in index.items()}
+    wanted = {name: sel[read] for name, sel in wanted.items()}
+    # (du, dv) of each site: the planes' 2 x 2 systems solved by their inverses.
+    det = freqs[:, 0, 0] * freqs[:, 1, 1] - freqs[:, 0, 1] * freqs[:, 1, 0]
+    if not np.all(np.abs(det) > 0):
         return np.full(b_count, math.nan)
-    u, v = d[:, 0] + cu, d[:, 1] + cv
+    r1 = n[0][None, :] - turns[:, 0, None]
+    r2 = n[1][None, :] - turns[:, 1, None]
+    u = (freqs[:, 1, 1, None] * r1 - freqs[:, 0, 1, None] * r2) / det[:, None] + cu
+    v = (freqs[:, 0, 0, None] * r2 - freqs[:, 1, 0, None] * r1) / det[:, None] + cv
     margin = 0.5 * np.asarray(period_px)[:, None]
     inside = (u >= margin) & (u <= w - 1 - margin) & (v >= margin) & (v <= h - 1 - margin)
     ui = np.where(inside, np.rint(u), 0).astype(int)
     vi = np.where(inside, np.rint(v), 0).astype(int)
     values = imgs[np.arange(b_count)[:, None], vi, ui].astype(np.float64) * frame.polarity
-    index = {}
-    ni = n.astype(int)
-    for name, ax in frame.axes():
-        index[name] = frame.sign[ax] * (ni[ax] - frame.corner[ax]) + 3 * state.offsets[name]
-    seq = target.line_sequence
     worst = np.full(b_count, math.inf)
-    for name, other in (("x", "y"), ("y", "x")):
-        sites = (index[name] % 3 == 1) & (index[other] % 3 != 1) \
-            & (index[other] >= 0) & (index[other] < seq.size)
+    for name in ("x", "y"):
+        sites = wanted[name]
         idx = index[name][sites]
         if idx.size == 0:
             return np.full(b_count, math.nan)

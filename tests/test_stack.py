@@ -132,3 +132,26 @@ def test_memory_is_a_few_times_the_batch():
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     assert peak < 8 * frames.nbytes
+
+
+@pytest.mark.parametrize("model", ["radial", "plane", "cubic"])
+def test_the_batched_tracking_is_that_of_frame_by_frame_tracking(monkeypatch, model):
+    from phasepose import stack
+
+    poses, frames = slow(24, jumps={6: 0.3, 13: 1.0})
+    frames[18] = 0  # a frame with no lattice: measured in full, not valid
+    det = Detector(TARGET, phase_model=model)
+    rule = ContinuityRule(reread_every=10)
+    batched = list(measure_stack(det, frames, batch=8, rule=rule))
+    monkeypatch.setattr(stack._Stream, "vectorised", False)
+    alone = list(measure_stack(det, frames, batch=8, rule=rule))
+    assert [m.tracked for m in batched] == [m.tracked for m in alone]
+    assert [m.valid for m in batched] == [m.valid for m in alone]
+    assert sum(m.tracked for m in batched) >= 15 and not batched[18].valid
+    for a, b in zip(batched, alone, strict=True):
+        if a.valid:
+            assert abs(a.x - b.x) / PIXEL < 1e-6 and abs(a.y - b.y) / PIXEL < 1e-6
+            assert abs(a.theta - b.theta) < 1e-9
+            assert a.diagnostics["code_agreement"] == pytest.approx(
+                b.diagnostics["code_agreement"], abs=1e-9)
+    assert sum(right(m, p) for m, p in zip(batched, poses, strict=True)) == 23

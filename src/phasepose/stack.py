@@ -106,12 +106,12 @@ def prepare_batch(frames: np.ndarray) -> np.ndarray:
     :func:`~phasepose.phase.prepare`."""
     b, h, w = frames.shape
     out = np.empty((b, h, w), dtype=np.float32)
-    for i in range(b):
-        img = frames[i]
-        if img.dtype.kind not in "iu":
-            img = img.astype(np.float32, copy=False)
-        mean = float(img.mean(dtype=np.float32))
-        np.subtract(img, np.float32(mean), out=out[i], dtype=np.float32, casting="unsafe")
+    if frames.dtype.kind not in "iu":
+        frames = frames.astype(np.float32, copy=False)
+    # Each frame's mean as its own prepare takes it (the same float32 sum), then
+    # one subtraction for the batch.
+    means = np.array([f.mean(dtype=np.float32) for f in frames], dtype=np.float32)
+    np.subtract(frames, means[:, None, None], out=out, dtype=np.float32, casting="unsafe")
     tv, tu = phase._taper(h, phase.TAPER), phase._taper(w, phase.TAPER)
     mv, mu = max(1, int(round(phase.TAPER * h))), max(1, int(round(phase.TAPER * w)))
     out[:, :mv] *= tv[:mv, None]
@@ -219,6 +219,11 @@ def _batches(frames, batch: int | None) -> Iterator[np.ndarray]:
         if frames.shape[0] == 0:
             return
         batch = _batch_size(batch, frames.shape[1:])
+        if frames.dtype.kind in "iu" and frames.shape[1] and frames.shape[2]:
+            # Integers are always finite: the frames as they are, no copy.
+            for i in range(0, frames.shape[0], batch):
+                yield frames[i:i + batch]
+            return
         for i in range(0, frames.shape[0], batch):
             chunk = frames[i:i + batch]
             # One frame at a time through the image checks (dtype, finite values).
@@ -625,10 +630,10 @@ def _fit_batch(fields, lobes, shape, model: str, iterations: int = 3) -> _BatchF
         dv = np.repeat(v_grid - cv, mu)
         z = (field * np.exp(2j * np.pi * lf.kv * v_grid / h)[:, None]
              * np.exp(2j * np.pi * lf.ku * u_grid / w)[None, :])
-        mag = np.abs(z).reshape(b_count, -1)
+        fm = np.abs(z)  # |field|, to rounding
+        mag = fm.reshape(b_count, -1)
         ok &= np.isfinite(mag).all(axis=1) & (mag.sum(axis=1) > 0)
         # phase.start_gradient, of each frame
-        fm = np.abs(field)
         sum_u = np.sum(field[:, :, 1:] * np.conj(field[:, :, :-1])
                        * np.sqrt(fm[:, :, 1:] * fm[:, :, :-1]), axis=(1, 2))
         sum_v = np.sum(field[:, 1:, :] * np.conj(field[:, :-1, :])
@@ -639,9 +644,11 @@ def _fit_batch(fields, lobes, shape, model: str, iterations: int = 3) -> _BatchF
             a += np.where(np.abs(sum_u) > 0, np.angle(sum_u), 0.0) / (u_grid[1] - u_grid[0])
         if v_grid.size > 1:
             b += np.where(np.abs(sum_v) > 0, np.angle(sum_v), 0.0) / (v_grid[1] - v_grid[0])
-        demod = (z * np.exp(-1j * b[:, None] * (v_grid - cv)[None, :])[:, :, None]
-                 * np.exp(-1j * a[:, None] * (u_grid - cu)[None, :])[:, None, :])
-        c = np.angle(np.sum(demod.reshape(b_count, -1) * mag, axis=1))
+        # The phase at the centre, demodulated by the start gradient: separable sums.
+        c = np.angle(np.einsum("bvu,bv,bu->b", z * fm,
+                               np.exp(-1j * b[:, None] * (v_grid - cv)[None, :]),
+                               np.exp(-1j * a[:, None] * (u_grid - cu)[None, :]),
+                               optimize=True))
         basis = np.empty((n_free, du.size))  # the rows shared by every frame
         basis[0], basis[1], basis[2] = du, dv, 1.0
         if model == "cubic":

@@ -140,33 +140,39 @@ def measure_chunk(state: ChunkWork, chunk: FrameChunk, array=None) -> list:
     work = state.work
     detector = work.detector
     unit = detector.target.unit
-    images = iter(() if array is None else array)
+    rows_of = iter(range(0 if array is None else len(array)))
     out: list = [None] * len(chunk.tasks)
-    run: list = []  # (index, task, image) of consecutive readable frames
+    run: list = []  # (index, task, image, row of array or None) of consecutive readable frames
 
     def measure_run():
         if not run:
             return
         done = 0
+        first, last = run[0][3], run[-1][3]
+        if first is not None and last is not None and last - first == len(run) - 1:
+            frames = array[first:last + 1]  # rows of the chunk's array: no copy
+        else:
+            frames = (img for _, _, img, _ in run)
         try:
             if work.measure is detector_measure:
-                stream = detector.measure_stack((img for _, _, img in run), rule=state.rule)
+                stream = detector.measure_stack(frames, rule=state.rule)
             else:  # a measure function of its own: each frame on its own
-                stream = (work.measure(detector, task, img) for _, task, img in run)
-            for (i, task, _), m in zip(run, stream, strict=True):
+                stream = (work.measure(detector, task, img) for _, task, img, _ in run)
+            for (i, task, _, _), m in zip(run, stream, strict=True):
                 row = measurement_row(task.file, task.frame, task.time, m)
                 keep = replace(m, diagnostics={}, stages=None) if work.keep and m.valid \
                     else None
                 out[i] = (row, keep)
                 done += 1
         except Exception as exc:  # a bug must not stop a campaign: the rows say what happened
-            for i, task, _ in run[done:]:
+            for i, task, _, _ in run[done:]:
                 out[i] = (fault_row(task.file, task.frame, task.time,
                                     f"{ERROR}: {type(exc).__name__}: {exc}", unit), None)
         run.clear()
 
     for i, (task, has_image) in enumerate(zip(chunk.tasks, chunk.has_image, strict=True)):
-        image = next(images) if has_image else None
+        row = next(rows_of) if has_image else None
+        image = array[row] if has_image else None
         fault = task.fault
         if fault is None and image is None:
             image = task.image
@@ -184,6 +190,6 @@ def measure_chunk(state: ChunkWork, chunk: FrameChunk, array=None) -> list:
             measure_run()  # the frames before it: one stream; those after it: another
             out[i] = (fault_row(task.file, task.frame, task.time, fault, unit), None)
             continue
-        run.append((i, task, image))
+        run.append((i, task, image, row))
     measure_run()
     return out

@@ -20,8 +20,11 @@ end by the command ``phasepose measure STACK.tif --bits 12 --period 9 --csv
 run.csv`` with no other flag (continuity on, all cores), and once with
 ``--no-continuity``: the command's wall time, start-up included, gives the
 frames per second and the rfft2 per frame per core (wall time x cores /
-frames, in units of the rfft2 of one frame timed here); its children's CPU
-time per frame, in rfft2, is shown too.  The table is read back against the
+frames, in units of the rfft2 of one frame timed here); its processes' CPU
+time per frame, in rfft2, is shown too, and the same after the start-up
+(the CPU time of the same command on the stack's first 5 frames taken off,
+over the other frames: the steady cost, which a shared machine's load
+inflates less than the wall time).  The table is read back against the
 truth: the frames valid, the valid ones right, the rows tracked.
 """
 
@@ -94,6 +97,19 @@ def _score(rows, poses):
     return len(valid) / n, good, len(valid), tracked / n
 
 
+def _command(path, table, flag):
+    """Run ``phasepose measure`` on ``path``: (exit status, stderr, wall s, CPU s)."""
+    argv = [sys.executable, "-m", "phasepose.cli", "measure", str(path), "--bits", "12",
+            "--period", "9", "--csv", str(table), "--overwrite", *flag]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    proc = subprocess.run(argv, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return proc.returncode, proc.stderr.strip(), wall, cpu
+
+
 def cli_runs(sizes, counts, seed):
     """``phasepose measure STACK.tif --csv`` end to end, with and without continuity."""
     import tifffile
@@ -102,34 +118,31 @@ def cli_runs(sizes, counts, seed):
     print(f"end to end, {cores} cores: phasepose measure STACK.tif --bits 12 --period 9 "
           "--csv run.csv [flag]; wall time, start-up included\n")
     print("| size | frames | flag | frames/s | rfft2 per frame per core | CPU rfft2 per frame "
-          "| valid | right | tracked |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "| the same after start-up | valid | right | tracked |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for size, n in zip(sizes, counts, strict=True):
         poses, stack = slow_stack(size, n, seed)
         t_fft = _fft_time(stack[0])
         with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / "stack.tif"
+            path, head = Path(tmp) / "stack.tif", Path(tmp) / "head.tif"
             tifffile.imwrite(path, stack)
+            tifffile.imwrite(head, stack[:5])
             del stack
             for flag in ([], ["--no-continuity"]):
                 table = Path(tmp) / "run.csv"
-                argv = [sys.executable, "-m", "phasepose.cli", "measure", str(path), "--bits",
-                        "12", "--period", "9", "--csv", str(table), "--overwrite", *flag]
-                before = resource.getrusage(resource.RUSAGE_CHILDREN)
-                t0 = time.perf_counter()
-                proc = subprocess.run(argv, capture_output=True, text=True)
-                wall = time.perf_counter() - t0
-                after = resource.getrusage(resource.RUSAGE_CHILDREN)
-                cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-                if proc.returncode not in (0, 1):
-                    print(f"| {size} | {n} | {' '.join(flag) or '(none)'} | failed: "
-                          f"{proc.stderr.strip()} | | | | | |")
+                name = " ".join(flag) or "(none)"
+                _, _, _, cpu_head = _command(head, table, flag)
+                code, err, wall, cpu = _command(path, table, flag)
+                if code not in (0, 1):
+                    print(f"| {size} | {n} | {name} | failed: {err} | | | | | | |")
                     continue
                 valid, good, n_valid, tracked = _score(read_table(table), poses)
-                print(f"| {size} | {n} | {' '.join(flag) or '(none)'} | {n / wall:.0f} | "
-                      f"{wall * cores / n / t_fft:.1f} | {cpu / n / t_fft:.1f} | {valid:.1%} | "
-                      f"{good}/{n_valid} | {tracked:.0%} |", flush=True)
-        print(f"| {size} | rfft2 | {t_fft * 1e3:.3f} ms | | | | | | |")
+                steady = (cpu - cpu_head) / (n - 5) / t_fft
+                print(f"| {size} | {n} | {name} | {n / wall:.0f} | "
+                      f"{wall * cores / n / t_fft:.1f} | {cpu / n / t_fft:.1f} | "
+                      f"{steady:.1f} | {valid:.1%} | {good}/{n_valid} | {tracked:.0%} |",
+                      flush=True)
+        print(f"| {size} | rfft2 | {t_fft * 1e3:.3f} ms | | | | | | | |")
 
 
 def main(argv=None):

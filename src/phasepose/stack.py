@@ -8,11 +8,17 @@ detector's stages, so that with ``track=False`` every result is that of
 :meth:`phasepose.Detector.measure` on the frame alone.
 
 With ``track=True`` (continuity), a frame that follows a valid one is
-measured from the previous frame's lattice and code by the phase-only path
-of :meth:`phasepose.Detector.track` (same bounds: a phase step of at most
-``config.max_step`` of a period, the lattice's frequency within
-``TRACK_MAX_DRIFT``, its amplitude above ``TRACK_MIN_AMPLITUDE``), and the
-code is read again (a full measurement) when:
+measured from the last decoded frame's lattice and code by the phase-only
+path of :meth:`phasepose.Detector.track` (same bounds: a phase step from the
+previous frame of at most ``config.max_step`` of a period, the lattice's
+frequency within ``TRACK_MAX_DRIFT`` of the decoded frame's, its amplitude
+above ``TRACK_MIN_AMPLITUDE`` of the previous frame's); its lobes are
+filtered at the decoded frame's lattice frequencies, so that the frames
+tracked from one decoded frame share their filters, and are tracked
+together: one batch of lobes, one batched least-squares fit (the same design
+matrix, each frame's own weights) and one batched code check, with the
+results of tracking them one by one (to rounding; ``tests/test_stack.py``).
+The code is read again (a full measurement) when:
 
 * :attr:`ContinuityRule.reread_every` frames have passed since the last
   decoded one;
@@ -25,7 +31,8 @@ code is read again (a full measurement) when:
   periods, which phase continuity cannot see.
 
 Every tracked frame has ``tracked = True`` and ``diagnostics["code_agreement"]``.
-The rule and its failure modes are in ``docs/BENCHMARKS.md``.
+The rule and its failure modes are in ``docs/CAMPAIGNS.md`` (continuity), its
+cost in ``docs/BENCHMARKS.md`` (stacks and streams).
 """
 
 from __future__ import annotations

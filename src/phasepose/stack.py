@@ -208,6 +208,12 @@ def code_agreement(image: np.ndarray, m: Measurement, target, *,
     return worst
 
 
+#: Lobe samples (both lobes) of the frames tracked together at most (lobes, fit, code
+#: check), so that their arrays stay in the processor's caches: 13 frames of 256 x 256
+#: pixels, 4 of 1024 x 1024.  Measured at 256 x 256: the fit costs 1.5 rfft2 a frame
+#: for 16 or 32 frames at once, 2.2 for 64 and 6.2 for 128.
+TRACK_SAMPLES = 1 << 15
+
 #: Bytes of float32 frames that a batch holds when its size is not given:
 #: small frames are transformed many at once (the per-call costs paid once),
 #: large ones a few at a time (one 1024 x 1024 frame is 4 MiB).
@@ -333,7 +339,7 @@ class _Stream:
         while i < n:
             room = self.rule.reread_every - 1 - self.since_decoded
             if self._can_track(imgs[i]) and room > 0:
-                todo = min(n - i, room)
+                todo = min(n - i, room, self.anchor.batch)
                 if self.vectorised:
                     done = self._track_batch(imgs[i:i + todo], specs[i:i + todo])
                 else:
@@ -476,6 +482,9 @@ class _Anchor:
         for f in state.freqs:
             box = phase.lobe_box((h, w), f, filters.bandwidth * math.hypot(*f) / 3.0)
             self.lobes.append(_LobeFilter(box, filters.dot_fraction))
+        samples = sum(lf.mu * lf.mv for lf in self.lobes)
+        #: Frames tracked together (:data:`TRACK_SAMPLES`).
+        self.batch = max(4, TRACK_SAMPLES // samples)
 
     def fit(self, specs: np.ndarray, model: str) -> "_BatchFit":
         return _fit_batch([lf.fields(specs) for lf in self.lobes], self.lobes, self.shape,
@@ -595,6 +604,10 @@ class _BatchFit:
 
 def _masked_medians(values: np.ndarray, used: np.ndarray) -> np.ndarray:
     """The median (as ``np.median``) of each row's ``values`` where ``used``; 0 where none."""
+    if used.all():  # one partition about the two middle elements, not a sort
+        m = values.shape[1]
+        part = np.partition(values, [(m - 1) // 2, m // 2], axis=1)
+        return 0.5 * (part[:, (m - 1) // 2] + part[:, m // 2])
     n = used.sum(axis=1)
     s = np.sort(np.where(used, values, np.inf), axis=1)
     half = n // 2
@@ -672,8 +685,7 @@ def _fit_batch(fields, lobes, shape, model: str, iterations: int = 3) -> _BatchF
     k = np.zeros(b_count)
 
     def radial_row(ax):
-        co, basis = ax["coef"], ax["basis"]
-        return (co[:, 0, None] * basis[0] + co[:, 1, None] * basis[1]) * ax["rho"]
+        return (ax["coef"][:, :2] @ ax["basis"][:2]) * ax["rho"]
 
     def residual(ax, rad):
         res = ax["angle"] - ax["coef"] @ ax["basis"]

@@ -46,7 +46,7 @@ from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 
-__all__ = ["Outcome", "WorkerDied", "WorkerStartupError", "refuse_in_bootstrap",
+__all__ = ["Frames", "Outcome", "WorkerDied", "WorkerStartupError", "refuse_in_bootstrap",
            "InlineRunner", "ProcessRunner", "DaskRunner", "default_jobs", "jobs_warning",
            "progress_bar"]
 
@@ -288,9 +288,32 @@ def _stderr_into(fd: int):
         os.close(saved)
 
 
+class Frames(list):
+    """Arrays of one shape and dtype given as one item's array: a worker process receives
+    them stacked, as one array, written into its slot one by one (not stacked first)."""
+
+    @property
+    def shape(self) -> tuple:
+        return (len(self), *self[0].shape)
+
+    @property
+    def dtype(self):
+        return self[0].dtype
+
+    @property
+    def size(self) -> int:
+        return len(self) * self[0].size
+
+
 def _slot_dtype(array, narrow: bool) -> np.dtype | None:
     """The dtype a slot holds ``array`` in, or None to send it through the pipe."""
-    if not isinstance(array, np.ndarray) or array.size == 0 or array.dtype.kind not in "uifb":
+    if isinstance(array, Frames):
+        if not array or any(not isinstance(a, np.ndarray) or a.shape != array[0].shape
+                            or a.dtype != array[0].dtype for a in array):
+            return None
+    elif not isinstance(array, np.ndarray):
+        return None
+    if array.size == 0 or array.dtype.kind not in "uifb":
         return None
     if narrow and array.dtype.kind == "f" and array.dtype.itemsize > 4:
         return np.dtype(np.float32)
@@ -486,7 +509,13 @@ class ProcessRunner:
                     shm.close()
                     shm.unlink()
                 shm = w.slots[slot] = shared_memory.SharedMemory(create=True, size=nbytes)
-            np.ndarray(array.shape, dtype, buffer=shm.buf)[...] = array
+            view = np.ndarray(array.shape, dtype, buffer=shm.buf)
+            if isinstance(array, Frames):
+                for k, a in enumerate(array):
+                    view[k] = a
+            else:
+                view[...] = array
+            del view
             ref = ("slot", shm.name, array.shape, dtype.str)
         w.inflight.append((seq, slot))
         try:

@@ -421,39 +421,38 @@ class _Stream:
         bound = 2 * math.pi * cfg.max_step
         doubt = self.rule.step_doubt * bound
         res_bound = self._residual_bound()
-        prev_c = np.array(self.previous.track_state.c)
-        prev_amp = np.array(self.previous.track_state.amplitude)
         max_drift, min_amplitude = _track_bounds()
         f_anchor = np.array(anchor.freqs)
-        norm_anchor = np.linalg.norm(f_anchor, axis=1)
-        cs = []
-        for j in range(len(imgs)):
-            if not fit.ok[j]:
-                break
-            step = np.remainder(fit.c[j] - prev_c + np.pi, 2 * np.pi) - np.pi
-            drift = np.linalg.norm(fit.grad[j] / (2 * np.pi) - f_anchor, axis=1) / norm_anchor
-            if (np.any(np.abs(step) > bound) or np.any(drift > max_drift)
-                    or np.any(fit.amplitude[j] < min_amplitude * prev_amp)
-                    or not np.all(fit.rms[j] <= cfg.policy.max_fit_rms)):
-                break
-            if np.max(np.abs(step)) > doubt or np.max(fit.rms[j]) > res_bound:
-                break
-            prev_c = prev_c + step
-            prev_amp = fit.amplitude[j]
-            cs.append(prev_c)
-        if not cs:
+        # Each frame's phase step from the frame before (the first: from the previous
+        # measurement), and its phases unwrapped by them, frame after frame.
+        raw = np.concatenate([np.array(self.previous.track_state.c)[None], fit.c])
+        steps = np.remainder(np.diff(raw, axis=0) + np.pi, 2 * np.pi) - np.pi
+        cs = raw[0] + np.cumsum(steps, axis=0)
+        amps = np.concatenate([np.array(self.previous.track_state.amplitude)[None],
+                               fit.amplitude])
+        drift = np.linalg.norm(fit.grad / (2 * np.pi) - f_anchor, axis=2) \
+            / np.linalg.norm(f_anchor, axis=1)
+        with np.errstate(invalid="ignore"):
+            # Detector.track's bounds, then the doubts (a step near the bound, a residual).
+            stop = (~fit.ok | np.any(np.abs(steps) > bound, axis=1)
+                    | np.any(drift > max_drift, axis=1)
+                    | np.any(amps[1:] < min_amplitude * amps[:-1], axis=1)
+                    | ~np.all(fit.rms <= cfg.policy.max_fit_rms, axis=1)
+                    | (np.max(np.abs(steps), axis=1) > doubt)
+                    | (np.max(fit.rms, axis=1) > res_bound))
+        n = int(np.argmax(stop)) if stop.any() else len(imgs)
+        if n == 0:
             return []
-        n = len(cs)
-        cs = np.array(cs)
-        agreement = _agreements(imgs[:n], fit.grad[:n] / (2 * np.pi), cs, anchor.state,
-                                det.target, fit.period_px[:n], self.min_lines)
+        period_px = fit.period_px[:n]
+        agreement = _agreements(imgs[:n], fit.grad[:n] / (2 * np.pi), cs[:n], anchor.state,
+                                det.target, period_px, self.min_lines)
         threshold = self._threshold()
         out = []
         for j in range(n):
             if not agreement[j] >= threshold:
                 break
             m = anchor.measurement(det, self.previous if j == 0 else out[-1], fit, j, cs[j],
-                                   imgs[j])
+                                   imgs[j], period_px[j])
             m.diagnostics["code_agreement"] = float(agreement[j])
             out.append(m)
         return out
@@ -491,7 +490,7 @@ class _Anchor:
                           model)
 
     def measurement(self, det: "Detector", prev: Measurement, fit: "_BatchFit", j: int,
-                    c, img) -> Measurement:
+                    c, img, period_px: float) -> Measurement:
         """The tracked measurement of frame ``j`` of ``fit``, its phases unwrapped to ``c``."""
         cfg, target, state = det.config, det.target, self.state
         planes = tuple(fit.plane(j, ax, float(c[ax])) for ax in range(2))
@@ -507,7 +506,8 @@ class _Anchor:
                            pixel_size=pose.pixel_size, unit=target.unit,
                            mirrored=cfg.mirrored, uncertainty=pose.uncertainty,
                            bits=prev.bits, fine=pose.fine,
-                           period_px=stages.PhaseFit((), planes).period_px,
+                           period_px=float(period_px) if not cfg.profile
+                           else stages.PhaseFit((), planes).period_px,
                            image_shape=img.shape, tracked=True, diagnostics=diag,
                            track_state=stages.TrackState.of(img.shape, planes, state.frame,
                                                             state.offsets, state.correction))
@@ -530,6 +530,37 @@ class _LobeFilter:
         self.u_grid = np.arange(self.mu) * (w / self.mu)
         self.v_grid = np.arange(self.mv) * (h / self.mv)
         self.ku, self.kv, self.sigma_f = box.ku0, box.kv0, sigma_f
+        self._designs: dict = {}
+
+    def design(self, grid_shape, model: str) -> dict:
+        """What the fit of lobes of this filter shares (:func:`_fit_batch`), computed once:
+        the grids (every other sample when ``grid_shape`` is half the lobe's), the
+        carriers, the design rows shared by every frame and their products, the radial
+        term's ``rho``."""
+        key = (tuple(grid_shape), model)
+        if key not in self._designs:
+            h, w = self.h, self.w
+            u_grid, v_grid = self.u_grid, self.v_grid
+            if tuple(grid_shape) != (v_grid.size, u_grid.size):
+                u_grid, v_grid = u_grid[::2], v_grid[::2]
+            cu, cv = (w - 1) / 2.0, (h - 1) / 2.0
+            su, sv = w / 2.0, h / 2.0
+            du = np.tile(u_grid - cu, v_grid.size)
+            dv = np.repeat(v_grid - cv, u_grid.size)
+            n_free = 10 if model == "cubic" else 3
+            basis = np.empty((n_free, du.size))  # the rows shared by every frame
+            basis[0], basis[1], basis[2] = du, dv, 1.0
+            if model == "cubic":
+                x, y = du / su, dv / sv
+                for row, (i, j) in enumerate(phase._HIGHER_TERMS, start=3):
+                    basis[row] = x**i * y**j
+            products = (basis[:, None, :] * basis[None, :, :]).reshape(n_free * n_free, -1).T
+            self._designs[key] = dict(
+                u_grid=u_grid, v_grid=v_grid, basis=basis, products=products.copy(),
+                rho=(du * du + dv * dv) / (su * su + sv * sv),
+                carrier_v=np.exp(2j * np.pi * self.kv * v_grid / h),
+                carrier_u=np.exp(2j * np.pi * self.ku * u_grid / w))
+        return self._designs[key]
 
     def values(self, specs: np.ndarray) -> np.ndarray:
         """The spectra at the box's bins (complex128), as ``phase._box_values``."""
@@ -634,7 +665,6 @@ def _fit_batch(fields, lobes, shape, model: str, iterations: int = 3) -> _BatchF
     h, w = shape
     cu, cv = (w - 1) / 2.0, (h - 1) / 2.0
     su, sv = w / 2.0, h / 2.0
-    r2 = su * su + sv * sv
     n_free = 10 if model == "cubic" else 3
     radial = model == "radial"
     n_cols = n_free + radial
@@ -642,14 +672,11 @@ def _fit_batch(fields, lobes, shape, model: str, iterations: int = 3) -> _BatchF
     ok = np.ones(b_count, dtype=bool)
     axes = []
     for field, lf in zip(fields, lobes, strict=True):
-        u_grid, v_grid = lf.u_grid, lf.v_grid
         if min(field.shape[1:]) >= 2 * phase.MIN_FIT_SIDE:
-            field, u_grid, v_grid = field[:, ::2, ::2], u_grid[::2], v_grid[::2]
-        mv, mu = field.shape[1:]
-        du = np.tile(u_grid - cu, mv)
-        dv = np.repeat(v_grid - cv, mu)
-        z = (field * np.exp(2j * np.pi * lf.kv * v_grid / h)[:, None]
-             * np.exp(2j * np.pi * lf.ku * u_grid / w)[None, :])
+            field = field[:, ::2, ::2]
+        design = lf.design(field.shape[1:], model)
+        u_grid, v_grid, basis = design["u_grid"], design["v_grid"], design["basis"]
+        z = field * design["carrier_v"][:, None] * design["carrier_u"][None, :]
         fm = np.abs(z)  # |field|, to rounding
         mag = fm.reshape(b_count, -1)
         ok &= np.isfinite(mag).all(axis=1) & (mag.sum(axis=1) > 0)
@@ -669,19 +696,12 @@ def _fit_batch(fields, lobes, shape, model: str, iterations: int = 3) -> _BatchF
                                np.exp(-1j * b[:, None] * (v_grid - cv)[None, :]),
                                np.exp(-1j * a[:, None] * (u_grid - cu)[None, :]),
                                optimize=True))
-        basis = np.empty((n_free, du.size))  # the rows shared by every frame
-        basis[0], basis[1], basis[2] = du, dv, 1.0
-        if model == "cubic":
-            x, y = du / su, dv / sv
-            for row, (i, j) in enumerate(phase._HIGHER_TERMS, start=3):
-                basis[row] = x**i * y**j
         coef = np.zeros((b_count, n_free))
         coef[:, 0], coef[:, 1], coef[:, 2] = a, b, c
-        products = (basis[:, None, :] * basis[None, :, :]).reshape(n_free * n_free, -1).T
-        axes.append(dict(mag=mag, mag2=mag * mag, basis=basis, products=products,
+        axes.append(dict(mag=mag, mag2=mag * mag, basis=basis, products=design["products"],
                          coef=coef, robust=np.ones_like(mag),
                          angle=np.angle(z).reshape(b_count, -1),
-                         rho=(du * du + dv * dv) / r2, lf=lf, grid=(u_grid.size, v_grid.size)))
+                         rho=design["rho"], lf=lf, grid=(u_grid.size, v_grid.size)))
     k = np.zeros(b_count)
 
     def radial_row(ax):

@@ -25,9 +25,9 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Iterator
 
-import numpy as np
 
 from ..io import ImageReadError, read_image
+from ..runners import Frames
 from ..stages import as_image
 from ..tables import ERROR, UNREADABLE, fault_row, measurement_row
 from .frames import FrameWork, detector_measure
@@ -100,7 +100,8 @@ def chunked(pairs, *, single: bool = False) -> Iterator[tuple]:
     block = None
 
     def flush():
-        array = np.stack(images) if images else None
+        # Not stacked here: a worker process receives them stacked in its slot.
+        array = Frames(images) if images else None
         out = (FrameChunk(tuple(tasks), tuple(flags)), array)
         tasks.clear()
         images.clear()
@@ -133,7 +134,8 @@ def measure_chunk(state: ChunkWork, chunk: FrameChunk, array=None) -> list:
     """The ``(row, measurement)`` of each frame of ``chunk``, as :func:`measure_frame` gives
     them, the readable frames measured by ``detector.measure_stack`` (continuity).
 
-    ``array``: the images of the chunk's tasks that have one, in order.
+    ``array``: the images of the chunk's tasks that have one, in order (a 3-D
+    array, or a :class:`~phasepose.runners.Frames` list of them).
     With a ``measure`` function of the work's own
     (``run_campaign(..., measure=)``), each frame is measured by it instead.
     """

@@ -1,7 +1,7 @@
 """Stacks: frames per second and rfft2 per frame, in memory on one core, and end to end.
 
     python benchmarks/bench_stack.py [--sizes 256 1024] [--frames 200 40] [--seed 3]
-    python benchmarks/bench_stack.py --cli [--sizes 256 1024] [--frames 2000 200]
+    python benchmarks/bench_stack.py --cli [--sizes 256 1024] [--frames 3000 300]
 
 A slow-motion stack (a few pixels of motion per hundred frames, 12-bit
 camera noise) of a 12-bit target is rendered in memory, then measured in one
@@ -97,6 +97,11 @@ def _score(rows, poses):
     return len(valid) / n, good, len(valid), tracked / n
 
 
+def poses_frame(size, seed):
+    """The first frame of the slow stack of ``size`` (to time an rfft2 of it again)."""
+    return slow_stack(size, 1, seed)[1][0]
+
+
 def _command(path, table, flag):
     """Run ``phasepose measure`` on ``path``: (exit status, stderr, wall s, CPU s)."""
     argv = [sys.executable, "-m", "phasepose.cli", "measure", str(path), "--bits", "12",
@@ -142,7 +147,8 @@ def cli_runs(sizes, counts, seed):
                       f"{wall * cores / n / t_fft:.1f} | {cpu / n / t_fft:.1f} | "
                       f"{steady:.1f} | {valid:.1%} | {good}/{n_valid} | {tracked:.0%} |",
                       flush=True)
-        print(f"| {size} | rfft2 | {t_fft * 1e3:.3f} ms | | | | | | | |")
+        print(f"| {size} | rfft2 | {t_fft * 1e3:.3f} ms before the commands, "
+              f"{_fft_time(poses_frame(size, seed)) * 1e3:.3f} ms after | | | | | | | |")
 
 
 def main(argv=None):
@@ -150,14 +156,14 @@ def main(argv=None):
     ap.add_argument("--sizes", type=int, nargs="+", default=[256, 1024])
     ap.add_argument("--frames", type=int, nargs="+", default=None,
                     help="frames per size (one number for all, or one per size; default "
-                    "200 and 40, with --cli 2000 and 200)")
+                    "200 and 40, with --cli 3000 and 300)")
     ap.add_argument("--cli", action="store_true",
                     help="end to end: the phasepose measure command on a TIFF stack")
     ap.add_argument("--batch", type=int, default=None,
                     help="frames per batch (default: the library's, 16 MiB of float32)")
     ap.add_argument("--seed", type=int, default=3)
     args = ap.parse_args(argv)
-    frames = args.frames or ([2000, 200] if args.cli else [200, 40])[:len(args.sizes)]
+    frames = args.frames or ([3000, 300] if args.cli else [200, 40])[:len(args.sizes)]
     counts = frames * len(args.sizes) if len(frames) == 1 else frames
     if len(counts) != len(args.sizes) or min(args.sizes) < 64 or min(counts) < 2:
         ap.error("give one frame count, or one per size; sizes of 64 pixels and more, "

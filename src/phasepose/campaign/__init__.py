@@ -16,6 +16,9 @@ package turns them into a table with one row per frame, in separable parts:
 * **tables** (:mod:`phasepose.tables`, whose names are re-exported here):
   append rows, flushed and fsynced in batches, under a lock; reopened, they
   tell which frames are done, after dropping (and naming) damaged rows;
+* **chunks** (:mod:`.chunks`): with continuity (the default), the consecutive
+  frames of a sequence go to a worker together, measured as one stream of
+  :meth:`~phasepose.Detector.measure_stack`;
 * **orchestration** (:mod:`.run`): :func:`run_campaign` ties them together:
   rerunning the same campaign skips what the tables hold, so an interrupted
   run loses at most the frames that were in flight; with ``track``, the rows

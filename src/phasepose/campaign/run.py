@@ -243,7 +243,7 @@ def run_campaign(inputs, detector, *, tables=(), jobs: int | None = None,
         :meth:`~phasepose.Detector.measure_stack`: a frame that follows a
         valid one is measured from its lattice and code (``tracked`` rows),
         the code read again as :class:`~phasepose.stack.ContinuityRule`
-        says.  The ``phasepose measure`` default; False: every frame is
+        says (default, as in ``phasepose measure``); False: every frame is
         measured on its own.
     rule : ContinuityRule, optional
         The continuity rule (default: ``ContinuityRule()``).

@@ -52,6 +52,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.fft as sfft
+from scipy import ndimage
 
 __all__ = [
     "PhasePlane",
@@ -66,10 +67,29 @@ __all__ = [
     "start_gradient",
     "fit_phase_planes",
     "PHASE_MODELS",
+    "EDGE_FRACTION",
+    "EDGE_REACH",
+    "EDGE_KEEP",
+    "JACKKNIFE_BLOCKS",
 ]
 
 
 PHASE_MODELS = ("plane", "radial", "cubic")
+
+#: A lobe sample counts as outside the lattice (a hole) where its amplitude is
+#: below this fraction of the largest within three filter widths: the dips of
+#: the code's missing lines stay above 0.2 of it, the lattice's ends and
+#: occluders fall to 0.  See :func:`fit_phase_planes`.
+EDGE_FRACTION = 0.1
+#: Samples within this many filter widths ``sigma_x`` of a hole are left out
+#: of the fit when :func:`fit_phase_planes` is asked to (``edges``): the
+#: lobe's phase there is off by about 1e-4 rad at 3.4 of them.
+EDGE_REACH = 4.0
+#: ... unless that leaves less than this fraction of the lobe's weight: then
+#: every sample is kept, and only the covariance is raised (jackknife).
+EDGE_KEEP = 0.5
+#: Blocks per side of the image of the jackknife of :func:`fit_phase_planes`.
+JACKKNIFE_BLOCKS = 4
 
 #: Least number of coarse samples per side that :func:`fit_phase_planes`
 #: keeps when it takes every other one.
@@ -135,6 +155,10 @@ class PhasePlane:
         Coefficients (rad) of ``x^2, x y, y^2, x^3, x^2 y, x y^2, y^3``.
     half_size : tuple of float
         ``(su, sv)`` in pixels.
+    boundary : float
+        Fraction of the lobe's weight within :data:`EDGE_REACH` filter
+        widths of a boundary between lattice and no lattice (0: none in
+        the image; :func:`fit_phase_planes`).
 
     References
     ----------
@@ -163,6 +187,7 @@ class PhasePlane:
     radial: float = 0.0
     higher: tuple = ()
     half_size: tuple = (1.0, 1.0)
+    boundary: float = 0.0
 
     @property
     def frequency(self) -> np.ndarray:
@@ -1007,8 +1032,8 @@ def start_gradient(lb: Lobe, reach: float | None = None) -> tuple[float, float]:
     return a, b
 
 
-def fit_phase_planes(lobes, *, model: str = "radial",
-                     iterations: int = 3) -> tuple[PhasePlane, PhasePlane] | None:
+def fit_phase_planes(lobes, *, model: str = "radial", iterations: int = 3,
+                     edges: bool = False) -> tuple[PhasePlane, PhasePlane] | None:
     """Fit the lattice phase of both lobes by weighted least squares.
 
     Parameters
@@ -1024,6 +1049,10 @@ def fit_phase_planes(lobes, *, model: str = "radial",
         distortion term; or planes with a free degree-3 polynomial each.
     iterations : int
         Reweighting iterations.
+    edges : bool
+        Leave out of the fit the samples within :data:`EDGE_REACH` filter
+        widths of a boundary between lattice and no lattice (see Notes),
+        unless that would leave less than :data:`EDGE_KEEP` of the weight.
 
     Returns
     -------
@@ -1057,6 +1086,19 @@ def fit_phase_planes(lobes, *, model: str = "radial",
     error, to 2e-4 pixel; on 2048-pixel images no change).  So the fit takes
     every other sample only where at least :data:`MIN_FIT_SIDE` remain on
     each side: on lobes of images of about 1500 pixels and more.
+
+    Where the lattice ends inside the image (the edge of a finite grid, an
+    occluder), the band-passed lobe is distorted over the filter's support:
+    its phase is off by up to 1e-2 rad one filter width ``sigma_x`` inside
+    the boundary, 1e-3 at 2.5 and 1e-4 at 3.4 (``docs/DECODER.md``, "Edges
+    and occluders").  Such an error is shared by every sample along the
+    boundary, which the residual scale does not see: along a straight edge
+    the stated uncertainty was 100 times too small.  So where the lobe's
+    amplitude falls below :data:`EDGE_FRACTION` of its largest within
+    ``3 sigma_x`` (a hole; the code's missing lines never fall below 0.2),
+    the covariance of each parameter is raised to its delete-one-block
+    jackknife's (:data:`JACKKNIFE_BLOCKS` squared blocks of the image), and
+    with ``edges`` the samples near the hole are left out.
 
     References
     ----------
@@ -1104,6 +1146,16 @@ def fit_phase_planes(lobes, *, model: str = "radial",
         mag = np.abs(z).ravel()
         if not np.isfinite(mag).all() or mag.sum() <= 0:
             return None
+        # Samples near a boundary between lattice and no lattice: kept out
+        # of the fit (``edges``), and the covariance raised to the
+        # jackknife's (always).
+        near = _near_boundary(lb, np.abs(lb.field))
+        boundary = 0.0
+        if near is not None:
+            kept = np.where(near.ravel(), 0.0, mag)
+            boundary = 1.0 - float(np.dot(kept, kept) / np.dot(mag, mag))
+            if edges and boundary <= 1.0 - EDGE_KEEP:
+                mag = kept
         a, b = start_gradient(lb)
         # The phase at the centre, demodulated by the start gradient
         # (separable: one exponential per row and one per column).
@@ -1118,7 +1170,9 @@ def fit_phase_planes(lobes, *, model: str = "radial",
                 basis[row] = x**i * y**j
         coef = np.zeros(n_cols)
         coef[:3] = a, b, c
-        per_axis.append(dict(mag=mag, mag2=mag * mag, basis=basis,
+        per_axis.append(dict(mag=mag, mag2=mag * mag, basis=basis, edge=near is not None,
+                             boundary=boundary,
+                             blocks=_blocks(lb, h, w) if near is not None else None,
                              coef=coef, robust=np.ones(du.size), lb=lb,
                              angle=np.angle(z).ravel(), rho=(du * du + dv * dv) / r2))
     k = 0.0
@@ -1196,11 +1250,87 @@ def fit_phase_planes(lobes, *, model: str = "radial",
             cov = np.linalg.inv(normal)[:3, :3] * s2 * inflation
         except np.linalg.LinAlgError:
             return None
+        if ax["edge"]:
+            cov = _with_jackknife(cov, basis, wt, res, ax["blocks"], normal)
         co = ax["coef"]
         planes.append(PhasePlane(
             float(co[0]), float(co[1]), float(co[2]), cov,
             float(np.sqrt(wres2 / sw_sum)),
             float(np.dot(wt, ax["mag"]) / sw_sum), n_used,
             radial=k if radial else 0.0,
-            higher=tuple(float(v) for v in co[3:n_free]), half_size=(su, sv)))
+            higher=tuple(float(v) for v in co[3:n_free]), half_size=(su, sv),
+            boundary=ax["boundary"]))
     return planes[0], planes[1]
+
+
+
+def _near_boundary(lb: Lobe, mag: np.ndarray) -> np.ndarray | None:
+    """The samples of a lobe within :data:`EDGE_REACH` filter widths of a hole
+    (boolean, the field's shape), or None where the lobe has no hole.
+
+    ``mag`` is the lobe's amplitude.  It is compared, taper compensated, with
+    its largest within three filter widths; samples in the border's taper
+    (where :func:`prepare`'s window is below one half) are not tested.  The
+    lobe is circular, so a hole at one border is near the samples at the other.
+    """
+    h, w = lb.shape
+    if lb.u_grid.size < 2 or lb.v_grid.size < 2:
+        return None
+    t = (np.interp(lb.v_grid, np.arange(h), _taper(h, TAPER))[:, None]
+         * np.interp(lb.u_grid, np.arange(w), _taper(w, TAPER))[None, :])
+    inside = t > 0.5
+    comp = np.where(inside, mag / np.maximum(t, 0.5), 0.0)
+    sigma_x = 1.0 / (2 * np.pi * lb.sigma_f)
+    sv, su = lb.v_grid[1] - lb.v_grid[0], lb.u_grid[1] - lb.u_grid[0]
+    size = (2 * max(1, round(3 * sigma_x / sv)) + 1, 2 * max(1, round(3 * sigma_x / su)) + 1)
+    hole = inside & (comp < EDGE_FRACTION * ndimage.maximum_filter(comp, size=size, mode="wrap"))
+    if not hole.any():
+        return None
+    reach = EDGE_REACH * sigma_x
+    pv = min(hole.shape[0], math.ceil(reach / sv) + 1)
+    pu = min(hole.shape[1], math.ceil(reach / su) + 1)
+    padded = np.pad(hole, ((pv, pv), (pu, pu)), mode="wrap")
+    dist = ndimage.distance_transform_edt(~padded, sampling=(sv, su))[pv:-pv, pu:-pu]
+    return dist <= reach
+
+
+def _blocks(lb: Lobe, h: int, w: int) -> np.ndarray:
+    """The block (0 to ``JACKKNIFE_BLOCKS**2 - 1``) of the image of each coarse sample."""
+    n = JACKKNIFE_BLOCKS
+    bu = np.minimum((lb.u_grid * (n / w)).astype(int), n - 1)
+    bv = np.minimum((lb.v_grid * (n / h)).astype(int), n - 1)
+    return (bv[:, None] * n + bu[None, :]).ravel()
+
+
+def _with_jackknife(cov: np.ndarray, basis: np.ndarray, wt: np.ndarray, res: np.ndarray,
+                    blocks: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """``cov`` (of ``a, b, c``) with each variance raised to its delete-one-block
+    jackknife's, the correlations kept.
+
+    Why: an error shared by the samples along a boundary (a lattice's end, an
+    occluder) moves the fit by far more than the residual scale says; the fit
+    without the block that holds it moves by as much.
+    """
+    wc = basis * wt
+    rhs = wc @ res
+    try:
+        full = np.linalg.solve(normal, rhs)[:3]
+    except np.linalg.LinAlgError:
+        return cov
+    deltas = []
+    for g in np.unique(blocks[wt > 0]):
+        sel = blocks == g
+        try:
+            sol = np.linalg.solve(normal - wc[:, sel] @ basis[:, sel].T,
+                                  rhs - wc[:, sel] @ res[sel])
+        except np.linalg.LinAlgError:
+            continue
+        deltas.append(sol[:3] - full)
+    n = len(deltas)
+    if n < 2:
+        return cov
+    d = np.array(deltas)
+    jack = np.diag((n - 1) / n * (d.T @ d))
+    sd = np.sqrt(np.maximum(np.diag(cov), 1e-300))
+    scale = np.sqrt(np.maximum(jack, sd * sd)) / sd
+    return cov * np.outer(scale, scale)

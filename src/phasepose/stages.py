@@ -129,11 +129,13 @@ def as_image(image) -> np.ndarray:
 # -- 1. the lattice -----------------------------------------------------------
 @dataclass(frozen=True)
 class Lattice:
-    """The spectrum of an image and its two lattice peaks (None: no lattice)."""
+    """The spectrum of an image and its two lattice peaks (None: no lattice);
+    ``coded`` False for a plain lattice (SPEC section 7)."""
 
     shape: tuple[int, int]
     spectrum: np.ndarray
     peaks: phase.LatticePeaks | None
+    coded: bool = True
 
 
 def find_lattice(image: np.ndarray, period_range: tuple[float, float], *,
@@ -170,7 +172,7 @@ def find_lattice(image: np.ndarray, period_range: tuple[float, float], *,
     lo, hi = period_range
     return Lattice(image.shape, spec,
                    phase.find_lattice_peaks(spec, image.shape, min_period=lo, max_period=hi,
-                                            coded=coded))
+                                            coded=coded), coded)
 
 
 # -- 2. the phase model -------------------------------------------------------
@@ -191,12 +193,15 @@ class LobeFilters:
 class PhaseFit:
     """The two lobes and the phase model fitted to them (planes None: the fit failed).
 
-    ``centres``: the frequencies (cycles/pixel) the two lobes were filtered at.
+    ``centres``: the frequencies (cycles/pixel) the two lobes were filtered at;
+    ``edges``: the samples near the lattice's ends were left out of the fit
+    (:func:`fit_phase`).
     """
 
     lobes: tuple
     planes: tuple | None
     centres: tuple = ()
+    edges: bool = False
 
     @property
     def period_px(self) -> float:
@@ -243,6 +248,14 @@ def fit_phase(lattice: Lattice, filters: LobeFilters, model: str) -> PhaseFit:
     measures the frequency (phase steps between its samples,
     :func:`phasepose.phase.start_gradient`), and the lobe that is fitted is
     filtered there.
+
+    A plain lattice (``lattice.coded`` False) is fitted without the samples
+    near its ends in the image (``edges`` of
+    :func:`~phasepose.phase.fit_phase_planes`): a grid whose edge crossed the
+    field was measured 0.04 pixel off, 100 times its stated uncertainty
+    (``docs/DECODER.md``, "Edges and occluders").  An encoded target is not:
+    under occlusion its fit without them erred by up to 0.04 pixel instead of
+    0.005.
     """
     lobes, centres = [], []
     for f in (lattice.peaks.f1, lattice.peaks.f2):
@@ -250,7 +263,8 @@ def fit_phase(lattice: Lattice, filters: LobeFilters, model: str) -> PhaseFit:
         f = np.array(phase.start_gradient(first)) / (2 * np.pi)
         lobes.append(filters.lobe(lattice.spectrum, lattice.shape, f))
         centres.append(f)
-    return PhaseFit(tuple(lobes), phase.fit_phase_planes(lobes, model=model), tuple(centres))
+    planes = phase.fit_phase_planes(lobes, model=model, edges=not lattice.coded)
+    return PhaseFit(tuple(lobes), planes, tuple(centres), not lattice.coded)
 
 
 def lattice_check(fit: PhaseFit, policy: IntegrityPolicy) -> str | None:
@@ -261,6 +275,13 @@ def lattice_check(fit: PhaseFit, policy: IntegrityPolicy) -> str | None:
     fit : PhaseFit
     policy : IntegrityPolicy
         ``max_axis_skew``, ``max_period_ratio`` and ``max_fit_rms`` are read.
+
+    Notes
+    -----
+    A plain lattice fitted without its ends (``fit.edges``) is refused
+    where more than half of a lobe's weight lies near them: the fit would
+    take biased samples (a grid seen in one corner of the field was
+    measured 0.4 period off, 127 times its stated uncertainty).
 
     Returns
     -------
@@ -276,6 +297,11 @@ def lattice_check(fit: PhaseFit, policy: IntegrityPolicy) -> str | None:
     if not fit.fit_rms <= policy.max_fit_rms:
         return (f"the phase planes do not fit the lobes (residual {fit.fit_rms:.2f} rad RMS, "
                 f"at most {policy.max_fit_rms:g})")
+    near = max(pl.boundary for pl in fit.planes)
+    if fit.edges and near > 1.0 - phase.EDGE_KEEP:
+        return (f"too little of the lattice lies away from its edges in the image: "
+                f"{100 * near:.0f} % of its weight is within {phase.EDGE_REACH:g} filter "
+                "widths of them")
     return None
 
 

@@ -82,8 +82,10 @@ PHASE_MODELS = ("plane", "radial", "cubic")
 #: occluders fall to 0.  See :func:`fit_phase_planes`.
 EDGE_FRACTION = 0.1
 #: Samples within this many filter widths ``sigma_x`` of a hole are left out
-#: of the fit when :func:`fit_phase_planes` is asked to (``edges``): the
-#: lobe's phase there is off by about 1e-4 rad at 3.4 of them.
+#: of the fit when :func:`fit_phase_planes` is asked to (``edges``).  A hole
+#: begins about 1.3 of them outside a straight edge, so that is 2.7 inside
+#: it, where the lobe's phase is off by less than 1e-5 rad; with 3, a grid's
+#: position 3 units from its corner erred by 0.017 px, with 4 by 0.010.
 EDGE_REACH = 4.0
 #: ... unless that leaves less than this fraction of the lobe's weight: then
 #: every sample is kept, and only the covariance is raised (jackknife).
@@ -1089,8 +1091,9 @@ def fit_phase_planes(lobes, *, model: str = "radial", iterations: int = 3,
 
     Where the lattice ends inside the image (the edge of a finite grid, an
     occluder), the band-passed lobe is distorted over the filter's support:
-    its phase is off by up to 1e-2 rad one filter width ``sigma_x`` inside
-    the boundary, 1e-3 at 2.5 and 1e-4 at 3.4 (``docs/DECODER.md``, "Edges
+    on a grid's straight edge its phase was off by up to 1e-2 rad where its
+    amplitude is half the full one, up to 4e-3 one filter width ``sigma_x``
+    further in, 1e-3 at 1.7, below 1e-5 at 2.5 (``docs/DECODER.md``, "Edges
     and occluders").  Such an error is shared by every sample along the
     boundary, which the residual scale does not see: along a straight edge
     the stated uncertainty was 100 times too small.  So where the lobe's

@@ -1283,6 +1283,9 @@ def _near_boundary(lb: Lobe, mag: np.ndarray) -> np.ndarray | None:
          * np.interp(lb.u_grid, np.arange(w), _taper(w, TAPER))[None, :])
     inside = t > 0.5
     comp = np.where(inside, mag / np.maximum(t, 0.5), 0.0)
+    if not inside.any() or comp[inside].min() >= EDGE_FRACTION * comp.max():
+        # No hole anywhere: most images.
+        return None
     sigma_x = 1.0 / (2 * np.pi * lb.sigma_f)
     sv, su = lb.v_grid[1] - lb.v_grid[0], lb.u_grid[1] - lb.u_grid[0]
     size = (2 * max(1, round(3 * sigma_x / sv)) + 1, 2 * max(1, round(3 * sigma_x / su)) + 1)

@@ -276,16 +276,16 @@ def lattice_check(fit: PhaseFit, policy: IntegrityPolicy) -> str | None:
     policy : IntegrityPolicy
         ``max_axis_skew``, ``max_period_ratio`` and ``max_fit_rms`` are read.
 
+    Returns
+    -------
+    str or None
+
     Notes
     -----
     A plain lattice fitted without its ends (``fit.edges``) is refused
     where more than half of a lobe's weight lies near them: the fit would
     take biased samples (a grid seen in one corner of the field was
     measured 0.4 period off, 127 times its stated uncertainty).
-
-    Returns
-    -------
-    str or None
     """
     if fit.planes is None:
         return "no lattice found in the image"

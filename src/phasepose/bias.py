@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import functools
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -65,13 +66,18 @@ ALIAS_ORDER = 2
 #: (25 against 46 ms for eight transforms of 24 000 dots).
 NUFFT_TOLERANCE = 1e-5
 #: ... and of the corrections (aliases, taper), a few hundredths of the whole.
-CORRECTION_TOLERANCE = 1e-4
+#: 1e-3 against 1e-4 moved the bias of 10 poses (512 to 2048 pixels, 6 to 20
+#: pixels per period) by at most 2.5e-7 pixel (median 1e-8) and left its
+#: difference to the rendered model's as it was; 1e-2 raised that median by a
+#: tenth.
+CORRECTION_TOLERANCE = 1e-3
 #: Tolerances from this one up are met in single precision.
 SINGLE_PRECISION_TOLERANCE = 1e-4
 
 
 def _dots(target: Target, pose: Pose, shape):
-    """Image positions ``(u, v)`` of the present dots that reach into the image."""
+    """The present dots that reach into the image: their image positions ``(u, v)``
+    and a :class:`_Lattice` of their lattice indices."""
     h, w = shape
     reach = 0.5 * math.sqrt(2) * target.dot_size / pose.pixel_size + 1.0
     cu = np.array([-reach, w - 1 + reach, w - 1 + reach, -reach])
@@ -80,7 +86,8 @@ def _dots(target: Target, pose: Pose, shape):
     c0, c1 = target.line_range(float(X.min()), float(X.max()))
     r0, r1 = target.line_range(float(Y.min()), float(Y.max()))
     if c0 > c1 or r0 > r1:
-        return np.empty(0), np.empty(0)
+        empty = np.empty(0, dtype=np.intp)
+        return np.empty(0), np.empty(0), _Lattice(0.0, 0.0, np.zeros((2, 2)), empty, empty)
     # Presence of the grid of lines x columns by broadcasting a column of
     # lines against a row of columns, then the present ones' indices.
     present = target.dot_present(np.arange(r0, r1 + 1)[:, None], np.arange(c0, c1 + 1)[None, :])
@@ -88,7 +95,31 @@ def _dots(target: Target, pose: Pose, shape):
     u, v = pose.to_image((cc + c0) * target.period, (rr + r0) * target.period, shape)
     seen = (u > -0.5 - reach) & (u < w - 0.5 + reach) & (v > -0.5 - reach) \
         & (v < h - 0.5 + reach)
-    return u[seen], v[seen]
+    u0, v0 = pose.to_image(c0 * target.period, r0 * target.period, shape)
+    return u[seen], v[seen], _Lattice(float(u0), float(v0), pose.matrix * target.period,
+                                      cc[seen], rr[seen])
+
+
+@dataclass(frozen=True)
+class _Lattice:
+    """Where the dots of :func:`_dots` are: ``(u, v) = (u0, v0) + step @ (col, row)``,
+    ``col`` and ``row`` their lattice indices from the first column and line."""
+
+    u0: float
+    v0: float
+    step: np.ndarray
+    col: np.ndarray
+    row: np.ndarray
+
+    def phasors(self, a: float, b: float) -> np.ndarray:
+        """``exp(-2 pi i (a u + b v))`` at each dot: the product of a column's and a
+        line's phasor, gathered from two short tables (no exponential per dot)."""
+        ga = a * self.step[0, 0] + b * self.step[1, 0]  # cycles per column
+        gb = a * self.step[0, 1] + b * self.step[1, 1]  # cycles per line
+        cols = np.exp(-2j * np.pi * (ga * np.arange(int(self.col.max(initial=0)) + 1)
+                                     + (a * self.u0 + b * self.v0)))
+        rows = np.exp(-2j * np.pi * gb * np.arange(int(self.row.max(initial=0)) + 1))
+        return cols[self.col] * rows[self.row]
 
 
 def _taper(x: np.ndarray, n: int):
@@ -155,13 +186,14 @@ def model_lobes(target: Target, pose: Pose, shape, centres, sigmas, dot_fraction
 def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
     """:func:`model_box` for several boxes of one image: one transform for all."""
     h, w = boxes[0].shape
-    u, v = _dots(target, pose, (h, w))
+    u, v, lat = _dots(target, pose, (h, w))
     tu, dtu, d2tu = _taper(u, w)
     tv, dtv, d2tv = _taper(v, h)
     t = tu * tv
     keep = t > 0
-    u, v, tu, tv, dtu, dtv, d2tu, d2tv, t = (
-        a[keep] for a in (u, v, tu, tv, dtu, dtv, d2tu, d2tv, t))
+    u, v, tu, tv, dtu, dtv, d2tu, d2tv, t, col, row = (
+        a[keep] for a in (u, v, tu, tv, dtu, dtv, d2tu, d2tv, t, lat.col, lat.row))
+    lat = _Lattice(lat.u0, lat.v0, lat.step, col, row)
     tx, ty = dtu * tv, tu * dtv
     txx, txy, tyy = d2tu * tv, dtu * dtv, tu * d2tv
     side, mat = target.dot_size, pose.matrix
@@ -169,7 +201,7 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
     mu, mv = np.meshgrid(orders, orders, indexing="ij")  # [m_u, m_v]
     aliased = (mu != 0) | (mv != 0)
     # exp(-2 pi i m x_d) = (exp(-2 pi i u_d))^m_u (exp(-2 pi i v_d))^m_v.
-    pu, pv = _powers(u, orders), _powers(v, orders)  # (D, orders)
+    pu, pv = _powers(lat.phasors(1.0, 0.0), orders), _powers(lat.phasors(0.0, 1.0), orders)
     border = (tx != 0) | (ty != 0)
     first, second = 0.5j / np.pi, -0.125 / np.pi**2
     mains, corrections, edges = [], [], []
@@ -207,7 +239,7 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
                 + second * (bxx * c_uuu + 2 * bxy * c_uuv + byy * c_uvv)
             q[2, border] += first * (bx * c_uv + by * c_vv) \
                 + second * (bxx * c_uuv + 2 * bxy * c_uvv + byy * c_vvv)
-        carrier = np.exp(-2j * np.pi * (box.ku0 * u / w + box.kv0 * v / h))
+        carrier = lat.phasors(box.ku0 / w, box.kv0 / h)
         # The zeroth order of the corrections rides on the dots' own term:
         # C(f) q0 / C(f_c) is q0 to first order in phi, whose slope goes into
         # the first-order terms; two transforms fewer, the same to first order.
@@ -311,12 +343,11 @@ def _dot_transform_slopes(matrix, side, fu, fv):
     return c, c_u, c_v
 
 
-def _powers(x: np.ndarray, orders: np.ndarray) -> np.ndarray:
-    """``exp(-2 pi i m x)`` for each ``x`` and each integer ``m`` of the symmetric
-    range ``orders``: shape (len(x), len(orders)); one exponential, then products."""
-    base = np.exp(-2j * np.pi * x)
+def _powers(base: np.ndarray, orders: np.ndarray) -> np.ndarray:
+    """``base ** m`` (``base = exp(-2 pi i x)``, unit phasors) for each integer ``m``
+    of the symmetric range ``orders``: shape (len(base), len(orders)), by products."""
     top = int(orders[-1])
-    out = np.empty((x.size, orders.size), dtype=complex)
+    out = np.empty((base.size, orders.size), dtype=complex)
     out[:, top] = 1.0
     for m in range(1, top + 1):
         out[:, top + m] = out[:, top + m - 1] * base

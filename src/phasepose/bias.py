@@ -200,8 +200,14 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
     orders = np.arange(-ALIAS_ORDER, ALIAS_ORDER + 1)
     mu, mv = np.meshgrid(orders, orders, indexing="ij")  # [m_u, m_v]
     aliased = (mu != 0) | (mv != 0)
-    # exp(-2 pi i m x_d) = (exp(-2 pi i u_d))^m_u (exp(-2 pi i v_d))^m_v.
-    pu, pv = _powers(lat.phasors(1.0, 0.0), orders), _powers(lat.phasors(0.0, 1.0), orders)
+    # exp(-2 pi i m x_d) = (exp(-2 pi i u_d))^m_u (exp(-2 pi i v_d))^m_v.  The
+    # corrections are a few hundredths of the dots' own terms, and are
+    # transformed to CORRECTION_TOLERANCE: they are computed in single
+    # precision (the own terms, in double, take their zeroth order from them:
+    # a relative error of 1e-7 of a few hundredths).
+    pu = _powers(lat.phasors(1.0, 0.0).astype(np.complex64), orders)
+    pv = _powers(lat.phasors(0.0, 1.0).astype(np.complex64), orders)
+    t32 = t.astype(np.float32)
     border = (tx != 0) | (ty != 0)
     first, second = 0.5j / np.pi, -0.125 / np.pi**2
     mains, corrections, edges = [], [], []
@@ -220,21 +226,21 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
         # Every m: C_u .. C_vvv, on the dots the taper reaches.
         border_all = _alias_sums(pu[border], pv[border], [c[i] for i in range(len(boxes))
                                                           for c in deriv[1:]])
-        bx, by, bxx, bxy, byy = (x[border] for x in (tx, ty, txx, txy, tyy))
+        bx, by, bxx, bxy, byy = (x[border].astype(np.float32) for x in (tx, ty, txx, txy, tyy))
     for i, box in enumerate(boxes):
         d = [c[i] for c in deriv]
-        q = t * alias_all[3 * i:3 * i + 3]
+        # The centre's m = 0 values as Python floats (single precision kept).
+        d00 = [float(x[ALIAS_ORDER, ALIAS_ORDER]) for x in d]
+        q = t32 * alias_all[3 * i:3 * i + 3]
         if any_border:
             g = border_all[9 * i:9 * i + 9]
             c_u, c_v, c_uu, c_uv, c_vv, c_uuu, c_uuv, c_uvv, c_vvv = g
             # The m = 0 part of the first order is applied at every bin below.
             c_u, c_v, c_uu, c_uv, c_vv = (c - c0 for c, c0 in zip(
-                (c_u, c_v, c_uu, c_uv, c_vv), (x[ALIAS_ORDER, ALIAS_ORDER] for x in d[1:6]),
-                strict=True))
+                (c_u, c_v, c_uu, c_uv, c_vv), d00[1:6], strict=True))
             q[0, border] += first * (bx * c_u + by * c_v) \
-                + second * (bxx * (c_uu + d[3][ALIAS_ORDER, ALIAS_ORDER])
-                            + 2 * bxy * (c_uv + d[4][ALIAS_ORDER, ALIAS_ORDER])
-                            + byy * (c_vv + d[5][ALIAS_ORDER, ALIAS_ORDER]))
+                + second * (bxx * (c_uu + d00[3]) + 2 * bxy * (c_uv + d00[4])
+                            + byy * (c_vv + d00[5]))
             q[1, border] += first * (bx * c_uu + by * c_uv) \
                 + second * (bxx * c_uuu + 2 * bxy * c_uuv + byy * c_uvv)
             q[2, border] += first * (bx * c_uv + by * c_vv) \
@@ -243,12 +249,15 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
         # The zeroth order of the corrections rides on the dots' own term:
         # C(f) q0 / C(f_c) is q0 to first order in phi, whose slope goes into
         # the first-order terms; two transforms fewer, the same to first order.
-        c0 = d[0][ALIAS_ORDER, ALIAS_ORDER]
-        ratio = q[0] / c0
+        ratio = q[0] / d00[0]
         mains.append((t + ratio) * carrier)
-        corrections.append((q[1] - d[1][ALIAS_ORDER, ALIAS_ORDER] * ratio) * carrier)
-        corrections.append((q[2] - d[2][ALIAS_ORDER, ALIAS_ORDER] * ratio) * carrier)
-        edges.append(np.stack([tx, ty])[:, border] * carrier[border])
+        carrier = carrier.astype(np.complex64)
+        corrections.append((q[1] - d00[1] * ratio) * carrier)
+        corrections.append((q[2] - d00[2] * ratio) * carrier)
+        if any_border:
+            edges.append(np.stack([bx, by]) * carrier[border])
+        else:
+            edges.append(np.zeros((2, 0), dtype=np.complex64))
     size = (max(b.vs.size for b in boxes), max(b.us.size for b in boxes))
     # The dots' own terms to NUFFT_TOLERANCE; the corrections, a few
     # hundredths of them, to CORRECTION_TOLERANCE.
@@ -347,7 +356,7 @@ def _powers(base: np.ndarray, orders: np.ndarray) -> np.ndarray:
     """``base ** m`` (``base = exp(-2 pi i x)``, unit phasors) for each integer ``m``
     of the symmetric range ``orders``: shape (len(base), len(orders)), by products."""
     top = int(orders[-1])
-    out = np.empty((base.size, orders.size), dtype=complex)
+    out = np.empty((base.size, orders.size), dtype=base.dtype)
     out[:, top] = 1.0
     for m in range(1, top + 1):
         out[:, top + m] = out[:, top + m - 1] * base
@@ -365,7 +374,7 @@ def _alias_sums(pu: np.ndarray, pv: np.ndarray, coefficients) -> np.ndarray:
     ``exp(-2 pi i m x_d)``.
     """
     n, k = pu.shape[1], len(coefficients)
-    stack = np.stack([np.asarray(c, dtype=complex) for c in coefficients])  # [c, m_u, m_v]
+    stack = np.stack([np.asarray(c, dtype=pu.dtype) for c in coefficients])  # [c, m_u, m_v]
     by_u = (pu @ stack.transpose(1, 0, 2).reshape(n, k * n)).reshape(-1, k, n)
     return (by_u @ pv[:, :, None])[:, :, 0].T
 

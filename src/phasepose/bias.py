@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -379,13 +380,37 @@ def _alias_sums(pu: np.ndarray, pv: np.ndarray, coefficients) -> np.ndarray:
     return (by_u @ pv[:, :, None])[:, :, 0].T
 
 
+#: Each thread's FINUFFT plans, by (transforms, size, tolerance, dtype): made
+#: once for a stream of images whose boxes have one size.  A plan made
+#: anew for each call cost 0.2 to 0.3 ms of each transform's 0.5 to 1.4 ms
+#: (6 400 dots, 85 x 85 bins); with a kept plan only its points change, and
+#: the result is the same to the last bit.
+_PLANS = threading.local()
+_MAX_PLANS = 8
+
+
+def _plan(n_trans: int, size, tolerance: float, dtype):
+    import finufft
+
+    plans = getattr(_PLANS, "plans", None)
+    if plans is None:
+        plans = _PLANS.plans = {}
+    key = (n_trans, size, tolerance, np.dtype(dtype).str)
+    plan = plans.pop(key, None)
+    if plan is None:
+        if len(plans) >= _MAX_PLANS:
+            plans.pop(next(iter(plans)))  # the oldest
+        plan = finufft.Plan(1, size, n_trans=n_trans, eps=tolerance, isign=-1, dtype=dtype,
+                            nthreads=1)
+    plans[key] = plan  # the most recent last
+    return plan
+
+
 def _nufft(u, v, shape, size, strengths: np.ndarray, tolerance: float) -> np.ndarray:
     """``sum_d s_d exp(-2 pi i (kv v_d / H + ku u_d / W))`` at the bin offsets
     ``|kv| <= size[0] // 2``, ``|ku| <= size[1] // 2``, for each row ``s`` of
     ``strengths`` (the boxes' carriers already in them), in an image of
     ``shape``: shape (rows, *size)."""
-    import finufft
-
     out = np.zeros((strengths.shape[0],) + size, dtype=np.complex128)
     if u.size == 0:
         return out
@@ -395,7 +420,8 @@ def _nufft(u, v, shape, size, strengths: np.ndarray, tolerance: float) -> np.nda
     # a few hundredths of the dots' own terms): about a fifth less time.
     single = tolerance >= SINGLE_PRECISION_TOLERANCE
     real, cplx = (np.float32, np.complex64) if single else (np.float64, np.complex128)
-    res = finufft.nufft2d1(xs.astype(real), ys.astype(real),
-                           np.ascontiguousarray(strengths, dtype=cplx),
-                           size, eps=tolerance, isign=-1, nthreads=1)
+    plan = _plan(strengths.shape[0], tuple(size), tolerance, cplx)
+    xs, ys = xs.astype(real), ys.astype(real)
+    plan.setpts(xs, ys)
+    res = plan.execute(np.ascontiguousarray(strengths, dtype=cplx))
     return res.reshape(out.shape).astype(np.complex128, copy=False)

@@ -43,6 +43,8 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -65,13 +67,18 @@ ALIAS_ORDER = 2
 #: (25 against 46 ms for eight transforms of 24 000 dots).
 NUFFT_TOLERANCE = 1e-5
 #: ... and of the corrections (aliases, taper), a few hundredths of the whole.
-CORRECTION_TOLERANCE = 1e-4
+#: 1e-3 against 1e-4 moved the bias of 10 poses (512 to 2048 pixels, 6 to 20
+#: pixels per period) by at most 2.5e-7 pixel (median 1e-8) and left its
+#: difference to the rendered model's as it was; 1e-2 raised that median by a
+#: tenth.
+CORRECTION_TOLERANCE = 1e-3
 #: Tolerances from this one up are met in single precision.
 SINGLE_PRECISION_TOLERANCE = 1e-4
 
 
 def _dots(target: Target, pose: Pose, shape):
-    """Image positions ``(u, v)`` of the present dots that reach into the image."""
+    """The present dots that reach into the image: their image positions ``(u, v)``
+    and a :class:`_Lattice` of their lattice indices."""
     h, w = shape
     reach = 0.5 * math.sqrt(2) * target.dot_size / pose.pixel_size + 1.0
     cu = np.array([-reach, w - 1 + reach, w - 1 + reach, -reach])
@@ -80,7 +87,8 @@ def _dots(target: Target, pose: Pose, shape):
     c0, c1 = target.line_range(float(X.min()), float(X.max()))
     r0, r1 = target.line_range(float(Y.min()), float(Y.max()))
     if c0 > c1 or r0 > r1:
-        return np.empty(0), np.empty(0)
+        empty = np.empty(0, dtype=np.intp)
+        return np.empty(0), np.empty(0), _Lattice(0.0, 0.0, np.zeros((2, 2)), empty, empty)
     # Presence of the grid of lines x columns by broadcasting a column of
     # lines against a row of columns, then the present ones' indices.
     present = target.dot_present(np.arange(r0, r1 + 1)[:, None], np.arange(c0, c1 + 1)[None, :])
@@ -88,7 +96,31 @@ def _dots(target: Target, pose: Pose, shape):
     u, v = pose.to_image((cc + c0) * target.period, (rr + r0) * target.period, shape)
     seen = (u > -0.5 - reach) & (u < w - 0.5 + reach) & (v > -0.5 - reach) \
         & (v < h - 0.5 + reach)
-    return u[seen], v[seen]
+    u0, v0 = pose.to_image(c0 * target.period, r0 * target.period, shape)
+    return u[seen], v[seen], _Lattice(float(u0), float(v0), pose.matrix * target.period,
+                                      cc[seen], rr[seen])
+
+
+@dataclass(frozen=True)
+class _Lattice:
+    """Where the dots of :func:`_dots` are: ``(u, v) = (u0, v0) + step @ (col, row)``,
+    ``col`` and ``row`` their lattice indices from the first column and line."""
+
+    u0: float
+    v0: float
+    step: np.ndarray
+    col: np.ndarray
+    row: np.ndarray
+
+    def phasors(self, a: float, b: float) -> np.ndarray:
+        """``exp(-2 pi i (a u + b v))`` at each dot: the product of a column's and a
+        line's phasor, gathered from two short tables (no exponential per dot)."""
+        ga = a * self.step[0, 0] + b * self.step[1, 0]  # cycles per column
+        gb = a * self.step[0, 1] + b * self.step[1, 1]  # cycles per line
+        cols = np.exp(-2j * np.pi * (ga * np.arange(int(self.col.max(initial=0)) + 1)
+                                     + (a * self.u0 + b * self.v0)))
+        rows = np.exp(-2j * np.pi * gb * np.arange(int(self.row.max(initial=0)) + 1))
+        return cols[self.col] * rows[self.row]
 
 
 def _taper(x: np.ndarray, n: int):
@@ -155,21 +187,28 @@ def model_lobes(target: Target, pose: Pose, shape, centres, sigmas, dot_fraction
 def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
     """:func:`model_box` for several boxes of one image: one transform for all."""
     h, w = boxes[0].shape
-    u, v = _dots(target, pose, (h, w))
+    u, v, lat = _dots(target, pose, (h, w))
     tu, dtu, d2tu = _taper(u, w)
     tv, dtv, d2tv = _taper(v, h)
     t = tu * tv
     keep = t > 0
-    u, v, tu, tv, dtu, dtv, d2tu, d2tv, t = (
-        a[keep] for a in (u, v, tu, tv, dtu, dtv, d2tu, d2tv, t))
+    u, v, tu, tv, dtu, dtv, d2tu, d2tv, t, col, row = (
+        a[keep] for a in (u, v, tu, tv, dtu, dtv, d2tu, d2tv, t, lat.col, lat.row))
+    lat = _Lattice(lat.u0, lat.v0, lat.step, col, row)
     tx, ty = dtu * tv, tu * dtv
     txx, txy, tyy = d2tu * tv, dtu * dtv, tu * d2tv
     side, mat = target.dot_size, pose.matrix
     orders = np.arange(-ALIAS_ORDER, ALIAS_ORDER + 1)
     mu, mv = np.meshgrid(orders, orders, indexing="ij")  # [m_u, m_v]
     aliased = (mu != 0) | (mv != 0)
-    # exp(-2 pi i m x_d) = (exp(-2 pi i u_d))^m_u (exp(-2 pi i v_d))^m_v.
-    pu, pv = _powers(u, orders), _powers(v, orders)  # (D, orders)
+    # exp(-2 pi i m x_d) = (exp(-2 pi i u_d))^m_u (exp(-2 pi i v_d))^m_v.  The
+    # corrections are a few hundredths of the dots' own terms, and are
+    # transformed to CORRECTION_TOLERANCE: they are computed in single
+    # precision (the own terms, in double, take their zeroth order from them:
+    # a relative error of 1e-7 of a few hundredths).
+    pu = _powers(lat.phasors(1.0, 0.0).astype(np.complex64), orders)
+    pv = _powers(lat.phasors(0.0, 1.0).astype(np.complex64), orders)
+    t32 = t.astype(np.float32)
     border = (tx != 0) | (ty != 0)
     first, second = 0.5j / np.pi, -0.125 / np.pi**2
     mains, corrections, edges = [], [], []
@@ -188,35 +227,38 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
         # Every m: C_u .. C_vvv, on the dots the taper reaches.
         border_all = _alias_sums(pu[border], pv[border], [c[i] for i in range(len(boxes))
                                                           for c in deriv[1:]])
-        bx, by, bxx, bxy, byy = (x[border] for x in (tx, ty, txx, txy, tyy))
+        bx, by, bxx, bxy, byy = (x[border].astype(np.float32) for x in (tx, ty, txx, txy, tyy))
     for i, box in enumerate(boxes):
         d = [c[i] for c in deriv]
-        q = t * alias_all[3 * i:3 * i + 3]
+        # The centre's m = 0 values as Python floats (single precision kept).
+        d00 = [float(x[ALIAS_ORDER, ALIAS_ORDER]) for x in d]
+        q = t32 * alias_all[3 * i:3 * i + 3]
         if any_border:
             g = border_all[9 * i:9 * i + 9]
             c_u, c_v, c_uu, c_uv, c_vv, c_uuu, c_uuv, c_uvv, c_vvv = g
             # The m = 0 part of the first order is applied at every bin below.
             c_u, c_v, c_uu, c_uv, c_vv = (c - c0 for c, c0 in zip(
-                (c_u, c_v, c_uu, c_uv, c_vv), (x[ALIAS_ORDER, ALIAS_ORDER] for x in d[1:6]),
-                strict=True))
+                (c_u, c_v, c_uu, c_uv, c_vv), d00[1:6], strict=True))
             q[0, border] += first * (bx * c_u + by * c_v) \
-                + second * (bxx * (c_uu + d[3][ALIAS_ORDER, ALIAS_ORDER])
-                            + 2 * bxy * (c_uv + d[4][ALIAS_ORDER, ALIAS_ORDER])
-                            + byy * (c_vv + d[5][ALIAS_ORDER, ALIAS_ORDER]))
+                + second * (bxx * (c_uu + d00[3]) + 2 * bxy * (c_uv + d00[4])
+                            + byy * (c_vv + d00[5]))
             q[1, border] += first * (bx * c_uu + by * c_uv) \
                 + second * (bxx * c_uuu + 2 * bxy * c_uuv + byy * c_uvv)
             q[2, border] += first * (bx * c_uv + by * c_vv) \
                 + second * (bxx * c_uuv + 2 * bxy * c_uvv + byy * c_vvv)
-        carrier = np.exp(-2j * np.pi * (box.ku0 * u / w + box.kv0 * v / h))
+        carrier = lat.phasors(box.ku0 / w, box.kv0 / h)
         # The zeroth order of the corrections rides on the dots' own term:
         # C(f) q0 / C(f_c) is q0 to first order in phi, whose slope goes into
         # the first-order terms; two transforms fewer, the same to first order.
-        c0 = d[0][ALIAS_ORDER, ALIAS_ORDER]
-        ratio = q[0] / c0
+        ratio = q[0] / d00[0]
         mains.append((t + ratio) * carrier)
-        corrections.append((q[1] - d[1][ALIAS_ORDER, ALIAS_ORDER] * ratio) * carrier)
-        corrections.append((q[2] - d[2][ALIAS_ORDER, ALIAS_ORDER] * ratio) * carrier)
-        edges.append(np.stack([tx, ty])[:, border] * carrier[border])
+        carrier = carrier.astype(np.complex64)
+        corrections.append((q[1] - d00[1] * ratio) * carrier)
+        corrections.append((q[2] - d00[2] * ratio) * carrier)
+        if any_border:
+            edges.append(np.stack([bx, by]) * carrier[border])
+        else:
+            edges.append(np.zeros((2, 0), dtype=np.complex64))
     size = (max(b.vs.size for b in boxes), max(b.us.size for b in boxes))
     # The dots' own terms to NUFFT_TOLERANCE; the corrections, a few
     # hundredths of them, to CORRECTION_TOLERANCE.
@@ -311,12 +353,11 @@ def _dot_transform_slopes(matrix, side, fu, fv):
     return c, c_u, c_v
 
 
-def _powers(x: np.ndarray, orders: np.ndarray) -> np.ndarray:
-    """``exp(-2 pi i m x)`` for each ``x`` and each integer ``m`` of the symmetric
-    range ``orders``: shape (len(x), len(orders)); one exponential, then products."""
-    base = np.exp(-2j * np.pi * x)
+def _powers(base: np.ndarray, orders: np.ndarray) -> np.ndarray:
+    """``base ** m`` (``base = exp(-2 pi i x)``, unit phasors) for each integer ``m``
+    of the symmetric range ``orders``: shape (len(base), len(orders)), by products."""
     top = int(orders[-1])
-    out = np.empty((x.size, orders.size), dtype=complex)
+    out = np.empty((base.size, orders.size), dtype=base.dtype)
     out[:, top] = 1.0
     for m in range(1, top + 1):
         out[:, top + m] = out[:, top + m - 1] * base
@@ -334,9 +375,35 @@ def _alias_sums(pu: np.ndarray, pv: np.ndarray, coefficients) -> np.ndarray:
     ``exp(-2 pi i m x_d)``.
     """
     n, k = pu.shape[1], len(coefficients)
-    stack = np.stack([np.asarray(c, dtype=complex) for c in coefficients])  # [c, m_u, m_v]
+    stack = np.stack([np.asarray(c, dtype=pu.dtype) for c in coefficients])  # [c, m_u, m_v]
     by_u = (pu @ stack.transpose(1, 0, 2).reshape(n, k * n)).reshape(-1, k, n)
     return (by_u @ pv[:, :, None])[:, :, 0].T
+
+
+#: Each thread's FINUFFT plans, by (transforms, size, tolerance, dtype): made
+#: once for a stream of images whose boxes have one size.  A plan made
+#: anew for each call cost 0.2 to 0.3 ms of each transform's 0.5 to 1.4 ms
+#: (6 400 dots, 85 x 85 bins); with a kept plan only its points change, and
+#: the result is the same to the last bit.
+_PLANS = threading.local()
+_MAX_PLANS = 8
+
+
+def _plan(n_trans: int, size, tolerance: float, dtype):
+    import finufft
+
+    plans = getattr(_PLANS, "plans", None)
+    if plans is None:
+        plans = _PLANS.plans = {}
+    key = (n_trans, size, tolerance, np.dtype(dtype).str)
+    plan = plans.pop(key, None)
+    if plan is None:
+        if len(plans) >= _MAX_PLANS:
+            plans.pop(next(iter(plans)))  # the oldest
+        plan = finufft.Plan(1, size, n_trans=n_trans, eps=tolerance, isign=-1, dtype=dtype,
+                            nthreads=1)
+    plans[key] = plan  # the most recent last
+    return plan
 
 
 def _nufft(u, v, shape, size, strengths: np.ndarray, tolerance: float) -> np.ndarray:
@@ -344,8 +411,6 @@ def _nufft(u, v, shape, size, strengths: np.ndarray, tolerance: float) -> np.nda
     ``|kv| <= size[0] // 2``, ``|ku| <= size[1] // 2``, for each row ``s`` of
     ``strengths`` (the boxes' carriers already in them), in an image of
     ``shape``: shape (rows, *size)."""
-    import finufft
-
     out = np.zeros((strengths.shape[0],) + size, dtype=np.complex128)
     if u.size == 0:
         return out
@@ -355,7 +420,8 @@ def _nufft(u, v, shape, size, strengths: np.ndarray, tolerance: float) -> np.nda
     # a few hundredths of the dots' own terms): about a fifth less time.
     single = tolerance >= SINGLE_PRECISION_TOLERANCE
     real, cplx = (np.float32, np.complex64) if single else (np.float64, np.complex128)
-    res = finufft.nufft2d1(xs.astype(real), ys.astype(real),
-                           np.ascontiguousarray(strengths, dtype=cplx),
-                           size, eps=tolerance, isign=-1, nthreads=1)
+    plan = _plan(strengths.shape[0], tuple(size), tolerance, cplx)
+    xs, ys = xs.astype(real), ys.astype(real)
+    plan.setpts(xs, ys)
+    res = plan.execute(np.ascontiguousarray(strengths, dtype=cplx))
     return res.reshape(out.shape).astype(np.complex128, copy=False)

@@ -152,6 +152,17 @@ def test_the_batched_tracking_is_that_of_frame_by_frame_tracking(monkeypatch, mo
         if a.valid:
             assert abs(a.x - b.x) / PIXEL < 1e-6 and abs(a.y - b.y) / PIXEL < 1e-6
             assert abs(a.theta - b.theta) < 1e-9
+            # The batched pose (whole arrays) is each frame's own, field by field.
+            assert a.pixel_size == pytest.approx(b.pixel_size, rel=1e-9)
+            assert a.period_px == pytest.approx(b.period_px, rel=1e-9)
+            assert np.allclose(a.fine, b.fine, rtol=0, atol=1e-6 * PIXEL)
+            for name in ("x", "y", "theta", "pixel_size"):
+                assert getattr(a.uncertainty, name) == pytest.approx(
+                    getattr(b.uncertainty, name), rel=1e-6)
+            assert a.diagnostics["fit_rms"] == pytest.approx(b.diagnostics["fit_rms"],
+                                                             rel=1e-6)
+            assert np.allclose(a.track_state.c, b.track_state.c, rtol=0, atol=1e-9)
+            assert np.allclose(a.track_state.freqs, b.track_state.freqs, rtol=1e-9, atol=0)
             assert a.diagnostics["code_agreement"] == pytest.approx(
                 b.diagnostics["code_agreement"], abs=1e-9)
     assert sum(right(m, p) for m, p in zip(batched, poses, strict=True)) == 23

@@ -51,7 +51,8 @@ from .stages import as_image
 
 if TYPE_CHECKING:  # the detector calls this module: no import at run time
     from .detector import Detector
-from .measurement import Measurement
+from .measurement import Measurement, Uncertainty
+from .pose import wrap_angle
 
 __all__ = ["ContinuityRule", "MIN_SEPARATION", "BATCH_BYTES", "measure_stack",
            "prepare_batch", "code_agreement"]
@@ -447,15 +448,19 @@ class _Stream:
         agreement = _agreements(imgs[:n], fit.grad[:n] / (2 * np.pi), cs[:n], anchor.state,
                                 det.target, period_px, self.min_lines)
         threshold = self._threshold()
-        out = []
-        for j in range(n):
-            if not agreement[j] >= threshold:
-                break
-            m = anchor.measurement(det, self.previous if j == 0 else out[-1], fit, j, cs[j],
-                                   imgs[j], period_px[j])
-            m.diagnostics["code_agreement"] = float(agreement[j])
-            out.append(m)
-        return out
+        passed = ~(agreement >= threshold)
+        n = int(np.argmax(passed)) if passed.any() else n
+        if n == 0:
+            return []
+        if det.config.profile:  # each frame's planes refined on its image: one by one
+            out = []
+            for j in range(n):
+                m = anchor.measurement(det, self.previous if j == 0 else out[-1], fit, j,
+                                       cs[j], imgs[j], period_px[j])
+                m.diagnostics["code_agreement"] = float(agreement[j])
+                out.append(m)
+            return out
+        return anchor.measurements(det, self.previous, fit, n, cs, imgs.shape[1:], agreement)
 
 
 def _track_bounds() -> tuple[float, float]:
@@ -488,6 +493,73 @@ class _Anchor:
     def fit(self, specs: np.ndarray, model: str) -> "_BatchFit":
         return _fit_batch([lf.fields(specs) for lf in self.lobes], self.lobes, self.shape,
                           model)
+
+    def measurements(self, det: "Detector", prev: Measurement, fit: "_BatchFit", n: int,
+                     cs: np.ndarray, shape, agreement: np.ndarray) -> list[Measurement]:
+        """:meth:`measurement` of the first ``n`` frames of ``fit`` (no profile fit),
+        their poses computed in whole arrays (:func:`phasepose.stages.estimate_pose`
+        and the bias correction of each, to rounding)."""
+        cfg, target, state = det.config, det.target, self.state
+        frame, offsets, corr = state.frame, state.offsets, state.correction
+        period = target.period
+        g = fit.mean_gradients()[:n]                               # (n, 2, 2)
+        ax_x, ax_y = frame.x_axis, frame.y_axis
+        dx = frame.sign[ax_x] * g[:, ax_x]
+        dy = frame.sign[ax_y] * g[:, ax_y]
+        theta_x = np.arctan2(dx[:, 1], dx[:, 0])
+        turn = math.pi / 2 if frame.mirrored else -math.pi / 2
+        theta_y = np.arctan2(dy[:, 1], dy[:, 0]) + turn
+        theta = wrap_angle(theta_x + 0.5 * wrap_angle(theta_y - theta_x))
+        period_px = np.pi / np.linalg.norm(dx, axis=1) + np.pi / np.linalg.norm(dy, axis=1)
+        pixel_size = period / period_px
+        cov = fit.cov[:n]
+        c = cs[:n]
+        pos, unc = {}, {}
+        for name, ax in frame.axes():
+            t_centre = frame.sign[ax] * (c[:, ax] / (2 * np.pi) - frame.shift - frame.corner[ax])
+            off = offsets.get(name)
+            pos[name] = np.full(n, math.nan) if off is None else period * (t_centre + 3 * off)
+            unc[name] = period / (2 * np.pi) * np.sqrt(np.maximum(cov[:, ax, 2, 2], 0.0))
+        # stages._theta_uncertainty, of each frame
+        a, b = fit.coef[:n, :, 0], fit.coef[:n, :, 1]                  # (n, 2)
+        g2 = a * a + b * b
+        ja, jb = -b / g2, a / g2
+        var = (ja * (cov[:, :, 0, 0] * ja + cov[:, :, 0, 1] * jb)
+               + jb * (cov[:, :, 1, 0] * ja + cov[:, :, 1, 1] * jb))
+        u_theta = 0.5 * np.sqrt(var.sum(axis=1))
+        x, y = pos["x"], pos["y"]
+        if corr:
+            x, y = x - corr["x"], y - corr["y"]
+            pixel_size = pixel_size - corr["pixel_size"]
+            theta = wrap_angle(theta - corr["theta"])
+            fine_x, fine_y = x % (3 * period), y % (3 * period)
+        else:
+            fine_x = period * ((frame.sign[ax_x] * (c[:, ax_x] / (2 * np.pi) - frame.shift
+                                                    - frame.corner[ax_x])) % 3.0)
+            fine_y = period * ((frame.sign[ax_y] * (c[:, ax_y] / (2 * np.pi) - frame.shift
+                                                    - frame.corner[ax_y])) % 3.0)
+        u_pixel = prev.uncertainty.pixel_size
+        freqs = fit.coef[:n, :, :2] / (2 * np.pi)
+        rows = zip(x.tolist(), y.tolist(), theta.tolist(), pixel_size.tolist(),
+                   fine_x.tolist(), fine_y.tolist(), unc["x"].tolist(), unc["y"].tolist(),
+                   u_theta.tolist(), fit.period_px[:n].tolist(), c.tolist(),
+                   fit.rms[:n].tolist(), fit.amplitude[:n].tolist(),
+                   np.asarray(agreement[:n], dtype=float).tolist(), strict=True)
+        unit, mirrored, bits = target.unit, cfg.mirrored, prev.bits
+        out = []
+        for j, (xj, yj, tj, pj, fxj, fyj, uxj, uyj, utj, ppj, cj, rmsj, ampj, agj) \
+                in enumerate(rows):
+            ts = stages.TrackState(shape, (freqs[j, 0], freqs[j, 1]), tuple(cj), frame,
+                                   offsets, corr, tuple(ampj))
+            out.append(Measurement(
+                True, True, x=xj, y=yj, theta=tj, pixel_size=pj, unit=unit,
+                mirrored=mirrored,
+                uncertainty=Uncertainty(x=uxj, y=uyj, theta=utj, pixel_size=u_pixel),
+                bits=bits, fine=(fxj, fyj), period_px=ppj, image_shape=shape, tracked=True,
+                diagnostics={"fit_rms": tuple(rmsj), "refine_correction": corr,
+                             "code_agreement": agj},
+                track_state=ts))
+        return out
 
     def measurement(self, det: "Detector", prev: Measurement, fit: "_BatchFit", j: int,
                     c, img, period_px: float) -> Measurement:
@@ -612,16 +684,35 @@ class _BatchFit:
         """(B, 2 planes, (a, b)) rad / pixel."""
         return self.coef[:, :, :2]
 
+    def mean_gradients(self) -> np.ndarray:
+        """(B, 2 planes, 2): :meth:`phasepose.phase.PhasePlane.mean_gradient` of each
+        frame's planes (the central half), in whole arrays."""
+        g = self.coef[:, :, :2].copy()
+        su, sv = self.half_size
+        mom2 = 0.5**2 / 3  # the mean of t^2 over [-1/2, 1/2]
+        if self.radial:
+            r2 = su * su + sv * sv
+            mu2, mv2 = mom2 * su * su, mom2 * sv * sv
+            kk = self.k[:, None]
+            g[:, :, 0] += kk * self.coef[:, :, 0] * ((3 * mu2 + mv2) / r2)
+            g[:, :, 1] += kk * self.coef[:, :, 1] * ((mu2 + 3 * mv2) / r2)
+        higher = self.coef[:, :, 3:]
+        if higher.shape[2]:
+            def mom(k):
+                return 0.0 if k % 2 else 0.5**k / (k + 1)
+            for col, (i, j) in enumerate(phase._HIGHER_TERMS):
+                if i:
+                    g[:, :, 0] += higher[:, :, col] * (i * mom(i - 1) * mom(j) / su)
+                if j:
+                    g[:, :, 1] += higher[:, :, col] * (j * mom(i) * mom(j - 1) / sv)
+        return g
+
     @property
     def period_px(self) -> np.ndarray:
         """:attr:`phasepose.stages.PhaseFit.period_px` of each frame, for planes: the
-        mean gradient of a radial model is the planes' over the central half
-        (computed exactly, by the planes, when a measurement is made)."""
-        out = np.empty(len(self.ok))
-        for j in range(len(self.ok)):
-            out[j] = sum(np.pi / np.linalg.norm(self.plane(j, ax, 0.0).mean_gradient())
-                         for ax in range(2)) if self.ok[j] else math.nan
-        return out
+        mean gradient of a radial model is the planes' over the central half."""
+        out = (np.pi / np.linalg.norm(self.mean_gradients(), axis=2)).sum(axis=1)
+        return np.where(self.ok, out, math.nan)
 
     def plane(self, j: int, ax: int, c: float) -> phase.PhasePlane:
         co = self.coef[j, ax]

@@ -308,12 +308,14 @@ def measure_stack(detector: "Detector", frames, *, track: bool = True, batch: in
         raise ValueError(f"rule must be a ContinuityRule, got {type(rule).__name__}")
     stream = _Stream(detector, rule) if track else None
     for chunk in _batches(frames, batch):
-        spectra = sfft.rfft2(prepare_batch(chunk), axes=(-2, -1), workers=detector.workers)
         if stream is None:
+            spectra = sfft.rfft2(prepare_batch(chunk), axes=(-2, -1), workers=detector.workers)
             for img, spec in zip(chunk, spectra, strict=True):
                 yield detector._measure(img, spectrum=spec)
         else:
-            yield from stream.run(chunk, spectra)
+            # Spectra as the frames need them: the lobes' columns only for the tracked
+            # ones (_Anchor.fit_frames), the whole spectrum for those measured in full.
+            yield from stream.run(chunk)
 
 
 class _Stream:
@@ -335,16 +337,20 @@ class _Stream:
         self.min_lines = getattr(detector.target, "bits", 0) + detector.config.policy.min_extra_bits
 
     # -- the frames of a batch --------------------------------------------------------
-    def run(self, imgs: np.ndarray, specs: np.ndarray) -> Iterator[Measurement]:
+    def run(self, imgs: np.ndarray, specs: np.ndarray | None = None) -> Iterator[Measurement]:
+        """The measurements of ``imgs`` (B, H, W); ``specs``: their prepared spectra
+        (None: each computed where needed, and for a tracked frame only at its lobes)."""
         i, n = 0, len(imgs)
         while i < n:
             room = self.rule.reread_every - 1 - self.since_decoded
             if self._can_track(imgs[i]) and room > 0:
                 todo = min(n - i, room, self.anchor.batch)
+                part = imgs[i:i + todo]
                 if self.vectorised:
-                    done = self._track_batch(imgs[i:i + todo], specs[i:i + todo])
+                    done = self._track_batch(part, None if specs is None else specs[i:i + todo])
                 else:
-                    done = self._track_each(imgs[i:i + todo], specs[i:i + todo])
+                    done = self._track_each(part, self._spectra(part) if specs is None
+                                            else specs[i:i + todo])
                 for m in done:
                     self.since_decoded += 1
                     self.previous = m
@@ -353,7 +359,8 @@ class _Stream:
                 if len(done) == todo:
                     continue
             # The frame to read in full: due, after a doubt, or with nothing to track from.
-            m = self.detector._measure(imgs[i], spectrum=specs[i])
+            spec = self._spectra(imgs[i:i + 1])[0] if specs is None else specs[i]
+            m = self.detector._measure(imgs[i], spectrum=spec)
             self._decoded(imgs[i], m)
             yield m
             i += 1
@@ -361,6 +368,9 @@ class _Stream:
     def next(self, img: np.ndarray, spec: np.ndarray) -> Measurement:
         """The measurement of one more frame (its image and prepared spectrum)."""
         return next(iter(self.run(img[None], spec[None])))
+
+    def _spectra(self, imgs: np.ndarray) -> np.ndarray:
+        return sfft.rfft2(prepare_batch(imgs), axes=(-2, -1), workers=self.detector.workers)
 
     def _can_track(self, img) -> bool:
         prev = self.previous
@@ -418,7 +428,8 @@ class _Stream:
     def _track_batch(self, imgs, specs) -> list[Measurement]:
         """:meth:`_track_each`, the lobes, fits and code checks of the frames at once."""
         det, anchor, cfg = self.detector, self.anchor, self.detector.config
-        fit = anchor.fit(specs, cfg.phase_model)
+        fit = anchor.fit_frames(imgs, cfg.phase_model, det.workers) if specs is None \
+            else anchor.fit(specs, cfg.phase_model)
         bound = 2 * math.pi * cfg.max_step
         doubt = self.rule.step_doubt * bound
         res_bound = self._residual_bound()
@@ -489,10 +500,24 @@ class _Anchor:
         samples = sum(lf.mu * lf.mv for lf in self.lobes)
         #: Frames tracked together (:data:`TRACK_SAMPLES`).
         self.batch = max(4, TRACK_SAMPLES // samples)
+        #: The spectrum's columns that the lobes read (sorted), and where each column
+        #: is among them (-1: not read).
+        self.columns = np.unique(np.concatenate([lf.columns() for lf in self.lobes]))
+        self.where = np.full(w // 2 + 1, -1)
+        self.where[self.columns] = np.arange(self.columns.size)
 
     def fit(self, specs: np.ndarray, model: str) -> "_BatchFit":
         return _fit_batch([lf.fields(specs) for lf in self.lobes], self.lobes, self.shape,
                           model)
+
+    def fit_frames(self, imgs: np.ndarray, model: str, workers=None) -> "_BatchFit":
+        """:meth:`fit` of frames ``imgs``, their spectra computed at the lobes' columns
+        only: ``rfft2`` is a real transform of the rows, then a complex one of each
+        column, so the columns kept are those of the whole spectrum, bit for bit."""
+        rows = sfft.rfft(prepare_batch(imgs), axis=-1, workers=workers)
+        cols = sfft.fft(rows[:, :, self.columns], axis=-2, workers=workers)
+        return _fit_batch([lf.fields(cols, self.where) for lf in self.lobes], self.lobes,
+                          self.shape, model)
 
     def measurements(self, det: "Detector", prev: Measurement, fit: "_BatchFit", n: int,
                      cs: np.ndarray, shape, agreement: np.ndarray) -> list[Measurement]:
@@ -634,26 +659,39 @@ class _LobeFilter:
                 carrier_u=np.exp(2j * np.pi * self.ku * u_grid / w))
         return self._designs[key]
 
-    def values(self, specs: np.ndarray) -> np.ndarray:
-        """The spectra at the box's bins (complex128), as ``phase._box_values``."""
-        box, h = self.box, self.h
+    def columns(self) -> np.ndarray:
+        """The columns of the half spectrum that :meth:`values` reads."""
+        us, w = self.box.us, self.w
+        if us[0] >= 0 and us[-1] <= w // 2:
+            return np.arange(us[0], us[-1] + 1)
+        cu = np.unique(np.abs(us))
+        return cu[cu <= w // 2]
+
+    def values(self, specs: np.ndarray, where: np.ndarray | None = None) -> np.ndarray:
+        """The spectra at the box's bins (complex128), as ``phase._box_values``.
+
+        ``where``: ``specs`` holds only some columns of the half spectrum, column
+        ``u`` at ``where[u]`` (:meth:`_Anchor.fit_frames`)."""
+        box, h, half = self.box, self.h, self.w // 2 + 1
         us, vs = box.us, box.vs
         rows = vs % h
-        if us[0] >= 0 and us[-1] < specs.shape[2]:
-            return specs[:, rows, us[0]:us[-1] + 1].astype(np.complex128)
+        if us[0] >= 0 and us[-1] < half:
+            u0 = us[0] if where is None else where[us[0]]
+            return specs[:, rows, u0:u0 + us.size].astype(np.complex128)
         uu, vv = np.meshgrid(us, vs)
         neg = uu < 0
         cu = np.where(neg, -uu, uu)
         cv = np.where(neg, -vv, vv)
-        ok = cu < specs.shape[2]
+        ok = cu < half
         vals = np.zeros((len(specs), *uu.shape), dtype=np.complex128)
-        src = specs[:, cv[ok] % h, cu[ok]]
+        src = specs[:, cv[ok] % h, cu[ok] if where is None else where[cu[ok]]]
         vals[:, ok] = np.where(neg[ok], np.conj(src), src)
         return vals
 
-    def fields(self, specs: np.ndarray) -> np.ndarray:
-        """The lobes' fields (B, mv, mu), as ``phase.lobe_from_values`` gives each."""
-        vals = self.values(specs) * self.gauss
+    def fields(self, specs: np.ndarray, where: np.ndarray | None = None) -> np.ndarray:
+        """The lobes' fields (B, mv, mu), as ``phase.lobe_from_values`` gives each
+        (``where``: :meth:`values`)."""
+        vals = self.values(specs, where) * self.gauss
         if self.transfer is not None:
             vals /= self.transfer
         grid = np.zeros((len(specs), self.mv, self.mu), dtype=np.complex128)

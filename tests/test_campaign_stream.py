@@ -242,3 +242,40 @@ def test_chunk_lengths():
     assert chunks.chunk_length(None) == chunks.FILE_CHUNK
     assert chunks.chunk_length(1 << 30) == chunks.MIN_CHUNK
     assert chunks.chunk_length(1) == chunks.MAX_CHUNK
+
+
+def test_the_workers_read_a_stacks_frames_from_its_block_of_pixels(data, tmp_path):
+    from phasepose.campaign.sources import FrameSource
+    from phasepose.io import ImageReadError
+
+    tasks = list(FrameSource([str(data["stack"])], blocks=True))
+    assert len(tasks) == N and all(t.image is None and t.block is not None for t in tasks)
+    pairs = [(t, None) for t in tasks]
+    chunk, block = next(chunks.chunked(pairs))
+    assert isinstance(block, chunks.FileBlock) and len(chunk) == len(block) == 16
+    assert np.array_equal(block.load(), data["frames"][:16])
+    # Without blocks, the frames are read here, the same pixels.
+    read = list(FrameSource([str(data["stack"])]))
+    assert all(t.block is None for t in read)
+    assert np.array_equal(np.stack([t.image for t in read]), data["frames"])
+    # A big-endian stack: read in native order, the same values.
+    big = tmp_path / "big.tif"
+    tifffile.imwrite(big, data["frames"][:5].astype(">u2"), byteorder=">",
+                     photometric="minisblack")
+    tasks = list(FrameSource([str(big)], blocks=True))
+    assert all(t.block is not None for t in tasks)
+    _, block = next(chunks.chunked([(t, None) for t in tasks]))
+    got = block.load()
+    assert got.dtype.isnative and np.array_equal(got, data["frames"][:5])
+    # The file cut short after the chunk was made: its frames get rows that say so.
+    cut = tmp_path / "cut.tif"
+    cut.write_bytes(data["stack"].read_bytes())
+    chunk, block = next(chunks.chunked([(t, None)
+                                        for t in FrameSource([str(cut)], blocks=True)]))
+    with open(cut, "r+b") as fh:
+        fh.truncate(block.offset + 1000)
+    with pytest.raises(ImageReadError, match="truncated"):
+        block.load()
+    rows = chunks.measure_chunk(chunks.ChunkWork(cp.FrameWork(Detector(TARGET))), chunk, block)
+    assert len(rows) == 16
+    assert all(r["reason"].startswith("unreadable:") and not r["valid"] for r, _ in rows)

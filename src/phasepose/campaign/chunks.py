@@ -22,9 +22,11 @@ frame by frame, and the frames after it start a new stream.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Iterator
 
+import numpy as np
 
 from ..io import ImageReadError, read_image
 from ..runners import Frames
@@ -32,8 +34,8 @@ from ..stages import as_image
 from ..tables import ERROR, UNREADABLE, fault_row, measurement_row
 from .frames import FrameWork, detector_measure
 
-__all__ = ["FrameChunk", "ChunkWork", "CHUNK_BYTES", "chunk_length", "chunked",
-           "measure_chunk"]
+__all__ = ["FrameChunk", "ChunkWork", "FileBlock", "CHUNK_BYTES", "chunk_length",
+           "chunked", "measure_chunk"]
 
 #: Pixels a chunk holds (the frames' own dtype), between :data:`MIN_CHUNK` and
 #: :data:`MAX_CHUNK` frames: 128 frames of 256 x 256 in 16 bits, 16 of 1024 x 1024.
@@ -72,6 +74,37 @@ class FrameChunk:
 
 
 @dataclass(frozen=True)
+class FileBlock:
+    """Consecutive frames of a TIFF stack's one block of pixels, as the worker reads them:
+    the file, the first frame's offset, the frames, their dtype and shape.  It travels
+    to the worker in place of the pixels (no read and copy in the campaign's process)."""
+
+    path: str
+    offset: int
+    count: int
+    dtype: str
+    shape: tuple
+
+    def __len__(self) -> int:
+        return self.count
+
+    def load(self) -> np.ndarray:
+        """The frames (count, H, W), in native byte order; ImageReadError if cut short."""
+        dtype = np.dtype(self.dtype)
+        out = np.empty((self.count, *self.shape), dtype=dtype)
+        try:
+            with open(self.path, "rb") as fh:
+                fh.seek(self.offset)
+                got = fh.readinto(memoryview(out).cast("B"))
+        except OSError as exc:
+            raise ImageReadError(f"{self.path}: {exc.strerror or exc}") from None
+        if got != out.nbytes:
+            raise ImageReadError(f"{self.path}: truncated (the file ends inside frames "
+                                 f"of this chunk)")
+        return out if dtype.isnative else out.astype(dtype.newbyteorder("="))
+
+
+@dataclass(frozen=True)
 class ChunkWork:
     """What each worker holds when it measures chunks: the frame work, the continuity rule
     (None: the default :class:`~phasepose.stack.ContinuityRule`)."""
@@ -100,8 +133,13 @@ def chunked(pairs, *, single: bool = False) -> Iterator[tuple]:
     block = None
 
     def flush():
-        # Not stacked here: a worker process receives them stacked in its slot.
-        array = Frames(images) if images else None
+        # Not stacked here: a worker process receives them stacked in its slot, or reads
+        # them from the file (frames of one block of pixels).
+        if tasks[0].block is not None:
+            path, offset, dtype, shape = tasks[0].block
+            array = FileBlock(path, offset, len(tasks), dtype, shape)
+        else:
+            array = Frames(images) if images else None
         out = (FrameChunk(tuple(tasks), tuple(flags)), array)
         tasks.clear()
         images.clear()
@@ -114,16 +152,21 @@ def chunked(pairs, *, single: bool = False) -> Iterator[tuple]:
                        and task.sequence == tasks[-1].sequence
                        and task.position == tasks[-1].position + 1
                        and _key_of(task, length) == block
+                       and (task.block is None) == (tasks[-1].block is None)
                        and (image is None or not images
                             or (image.shape == images[0].shape
                                 and image.dtype == images[0].dtype)))
             if not follows:
                 yield flush()
         if not tasks:
-            length = FILE_CHUNK if image is None else chunk_length(image.nbytes)
+            if task.block is not None:
+                frame_bytes = np.dtype(task.block[2]).itemsize * math.prod(task.block[3])
+                length = chunk_length(frame_bytes)
+            else:
+                length = FILE_CHUNK if image is None else chunk_length(image.nbytes)
             block = _key_of(task, length) if task.sequence is not None else None
         tasks.append(task)
-        flags.append(image is not None)
+        flags.append(image is not None or task.block is not None)
         if image is not None:
             images.append(image)
     if tasks:
@@ -142,6 +185,12 @@ def measure_chunk(state: ChunkWork, chunk: FrameChunk, array=None) -> list:
     work = state.work
     detector = work.detector
     unit = detector.target.unit
+    if isinstance(array, FileBlock):
+        try:
+            array = array.load()
+        except ImageReadError as exc:
+            return [(fault_row(t.file, t.frame, t.time, f"{UNREADABLE}: {exc}", unit), None)
+                    for t in chunk.tasks]
     rows_of = iter(range(0 if array is None else len(array)))
     out: list = [None] * len(chunk.tasks)
     run: list = []  # (index, task, image, row of array or None) of consecutive readable frames

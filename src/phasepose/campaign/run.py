@@ -23,7 +23,7 @@ from ..runners import (DaskRunner, InlineRunner, ProcessRunner, WorkerDied, chec
                        progress_bar)
 from ..tables import (ERROR, UNREADABLE_STATUS, VALID, WORKER_DIED, TableError, fault_row,
                       row_status)
-from .chunks import ChunkWork, FrameChunk, chunked, measure_chunk
+from .chunks import ChunkWork, FileBlock, FrameChunk, chunked, measure_chunk
 from .frames import FrameWork, detector_measure, measure_frame
 from .sources import FrameSource, expand_inputs
 
@@ -176,10 +176,11 @@ def _frames(outcomes) -> Iterator[tuple]:
         if not isinstance(o.item, FrameChunk):
             yield o.item, o.array, o.value, o.error, None
             continue
-        images = iter(() if o.array is None else o.array)
+        # A FileBlock's frames were read by the worker: none here.
+        images = iter(() if o.array is None or isinstance(o.array, FileBlock) else o.array)
         values = o.value if o.error is None else [None] * len(o.item)
         for task, has_image, value in zip(o.item.tasks, o.item.has_image, values, strict=True):
-            yield task, next(images) if has_image else None, value, o.error, o.item
+            yield task, next(images, None) if has_image else None, value, o.error, o.item
 
 
 def _triples(outcomes, unit: str) -> Iterator[tuple]:
@@ -294,8 +295,12 @@ def run_campaign(inputs, detector, *, tables=(), jobs: int | None = None,
             summary.skipped += 1
             summary._count(done.status(key))
 
+        # The workers read a whole TIFF stack's frames from its block of pixels
+        # themselves, when they measure it in chunks on this machine (the tracker
+        # needs the pixels here).
+        blocks = continuity and dask is None and not track and measure is detector_measure
         source = FrameSource(expand_inputs(inputs), done, load_files=dask is not None,
-                             on_skip=on_skip)
+                             on_skip=on_skip, blocks=blocks)
         work = FrameWork(detector, measure, keep=bool(track))
         if continuity:
             work = ChunkWork(work, rule)

@@ -35,8 +35,10 @@ class FrameTask:
     """One frame to measure.
 
     Exactly one of ``image`` (pixels already read), ``path`` (an image file
-    for the worker to read) or ``fault`` (why there is nothing to measure)
-    is set.  ``sequence`` and ``position`` place the frame in its sequence,
+    for the worker to read), ``block`` (where the frame's pixels lie in a
+    TIFF stack's one block of pixels, for the worker to read:
+    ``(path, offset, dtype, shape)``) or ``fault`` (why there is nothing to
+    measure) is set.  ``sequence`` and ``position`` place the frame in its sequence,
     for tracking: the frames of a stack or a video follow on from each
     other by frame index; single images, by their place in the list of
     files, when they lie in the same folder.
@@ -50,6 +52,7 @@ class FrameTask:
     fault: str | None = None
     sequence: str | None = None
     position: int = 0
+    block: tuple | None = None
 
     @property
     def key(self) -> tuple[str, int]:
@@ -141,6 +144,10 @@ class FrameSource:
     load_files : bool
         Read single image files here (for a cluster whose workers may not
         see this file system) instead of leaving them to the workers.
+    blocks : bool
+        The frames of a whole TIFF stack stored as one block of pixels are
+        not read here: their tasks say where their pixels lie (``block``),
+        and the workers read them (:class:`~.chunks.FileBlock`).
     on_skip : callable, optional
         Called with the key of every frame skipped.
 
@@ -155,10 +162,11 @@ class FrameSource:
     _COUNT_UP_FRONT = 256
 
     def __init__(self, paths: list[str], done=(), *, load_files: bool = False,
-                 on_skip: Callable | None = None):
+                 on_skip: Callable | None = None, blocks: bool = False):
         self.paths = list(paths)
         self.done = done
         self.load_files = load_files
+        self.blocks = blocks
         self.on_skip = on_skip
         self._counts: dict[str, int] = {}
         seqs = [p for p in self.paths if _is_sequence_file(p)]
@@ -191,6 +199,19 @@ class FrameSource:
             elif not self._skip((path, 0)):
                 yield self._single(path, place)
 
+    def _block(self, seq):
+        """``(offset, frame bytes, dtype, shape, frame interval)`` of a whole TIFF stack
+        whose frames lie in one block of pixels (as its reader reads them), or None."""
+        block = getattr(seq, "_contiguous", None)
+        if not self.blocks or block is None or getattr(seq, "_lost", None) \
+                or not seq.n_frames:
+            return None
+        offset, nbytes, dtype, shape = block
+        if len(shape) != 2 or np.dtype(dtype).kind not in "iu":
+            return None
+        return int(offset), int(nbytes), np.dtype(dtype).str, tuple(shape), \
+            getattr(seq, "_interval", None)
+
     def _single(self, path: str, place: int) -> FrameTask:
         t = _file_time(path)
         where = dict(sequence=os.path.dirname(path) or ".", position=place)
@@ -221,6 +242,15 @@ class FrameSource:
                     yield self._single(path, place)
                 return
             h, w = seq.shape
+            block = self._block(seq)
+            if block is not None:
+                offset, nbytes, dtype, shape, interval = block
+                for index in range(seq.n_frames):
+                    if not self._skip((path, index)):
+                        yield FrameTask(path, index, None if interval is None
+                                        else index * interval, sequence=path, position=index,
+                                        block=(path, offset + index * nbytes, dtype, shape))
+                return
             seen = 0
             for index, t, image in seq.frames():
                 seen = index + 1

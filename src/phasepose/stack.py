@@ -514,8 +514,14 @@ class _Anchor:
         """:meth:`fit` of frames ``imgs``, their spectra computed at the lobes' columns
         only: ``rfft2`` is a real transform of the rows, then a complex one of each
         column, so the columns kept are those of the whole spectrum, bit for bit."""
-        rows = sfft.rfft(prepare_batch(imgs), axis=-1, workers=workers)
-        cols = sfft.fft(rows[:, :, self.columns], axis=-2, workers=workers)
+        # Frame by frame, the rows' transform in the caches (measured at 256 x 256: 1.5
+        # rfft2 a frame, against 2.8 to 5 for the rows of 13 frames at once).
+        h, w = self.shape
+        cols = np.empty((len(imgs), h, self.columns.size), dtype=np.complex64)
+        for j in range(len(imgs)):
+            rows = sfft.rfft(prepare_batch(imgs[j:j + 1])[0], axis=-1, workers=workers)
+            cols[j] = rows[:, self.columns]
+        cols = sfft.fft(cols, axis=-2, workers=workers, overwrite_x=True)
         return _fit_batch([lf.fields(cols, self.where) for lf in self.lobes], self.lobes,
                           self.shape, model)
 

@@ -827,10 +827,10 @@ def _fit_batch(fields, lobes, shape, model: str, iterations: int = 3) -> _BatchF
         if v_grid.size > 1:
             b += np.where(np.abs(sum_v) > 0, np.angle(sum_v), 0.0) / (v_grid[1] - v_grid[0])
         # The phase at the centre, demodulated by the start gradient: separable sums.
-        c = np.angle(np.einsum("bvu,bv,bu->b", z * fm,
-                               np.exp(-1j * b[:, None] * (v_grid - cv)[None, :]),
-                               np.exp(-1j * a[:, None] * (u_grid - cu)[None, :]),
-                               optimize=True))
+        # (one matrix product per frame, then a dot: no contraction path to plan)
+        along_u = np.matmul(z * fm, np.exp(-1j * a[:, None] * (u_grid - cu)[None, :])[:, :, None])
+        c = np.angle(np.einsum("bv,bv->b", along_u[:, :, 0],
+                               np.exp(-1j * b[:, None] * (v_grid - cv)[None, :])))
         coef = np.zeros((b_count, n_free))
         coef[:, 0], coef[:, 1], coef[:, 2] = a, b, c
         axes.append(dict(mag=mag, mag2=mag * mag, basis=basis, products=design["products"],

@@ -2,9 +2,9 @@
 
 :func:`measure_stack` takes a 3-D array ``(frames, H, W)`` or any iterable of
 2-D frames and yields one :class:`~phasepose.Measurement` per frame, in order.
-Frames are prepared and transformed in batches (one ``scipy.fft.rfft2`` over
-a 3-D batch); each frame is then measured from its own spectrum by the
-detector's stages, so that with ``track=False`` every result is that of
+With ``track=False``, frames are prepared and transformed in batches (one
+``scipy.fft.rfft2`` over a 3-D batch); each frame is then measured from its
+own spectrum by the detector's stages, so that every result is that of
 :meth:`phasepose.Detector.measure` on the frame alone.
 
 With ``track=True`` (continuity), a frame that follows a valid one is
@@ -16,8 +16,12 @@ above ``TRACK_MIN_AMPLITUDE`` of the previous frame's); its lobes are
 filtered at the decoded frame's lattice frequencies, so that the frames
 tracked from one decoded frame share their filters, and are tracked
 together: one batch of lobes, one batched least-squares fit (the same design
-matrix, each frame's own weights) and one batched code check, with the
-results of tracking them one by one (to rounding; ``tests/test_stack.py``).
+matrix, each frame's own weights), one batched code check and their poses in
+whole arrays, with the results of tracking them one by one (to rounding;
+``tests/test_stack.py``).  A tracked frame's spectrum is only computed at the
+columns its lobes read (the rows' real transform, frame by frame, then the
+complex transform of those columns: the whole spectrum's, bit for bit); a
+frame measured in full gets its whole spectrum.
 The code is read again (a full measurement) when:
 
 * :attr:`ContinuityRule.reread_every` frames have passed since the last

@@ -4,7 +4,9 @@ With continuity (``run_campaign(..., continuity=True)``, the default of
 ``phasepose measure``), the frames of a campaign do not travel to the
 workers one by one: :func:`chunked` groups the consecutive frames of each
 sequence (a TIFF stack, a video, the images of a folder) into a
-:class:`FrameChunk`, whose pixels travel as one 3-D array, and
+:class:`FrameChunk`, whose pixels travel as one 3-D array (those of a TIFF
+stack stored as one block of pixels do not travel: the worker reads them from
+the file, :class:`FileBlock`), and
 :func:`measure_chunk`, in the worker, measures them with one call of
 :meth:`phasepose.Detector.measure_stack` (one stream per chunk, its
 continuity state kept from frame to frame; :mod:`phasepose.stack`).

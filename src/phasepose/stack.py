@@ -2,9 +2,9 @@
 
 :func:`measure_stack` takes a 3-D array ``(frames, H, W)`` or any iterable of
 2-D frames and yields one :class:`~phasepose.Measurement` per frame, in order.
-Frames are prepared and transformed in batches (one ``scipy.fft.rfft2`` over
-a 3-D batch); each frame is then measured from its own spectrum by the
-detector's stages, so that with ``track=False`` every result is that of
+With ``track=False``, frames are prepared and transformed in batches (one
+``scipy.fft.rfft2`` over a 3-D batch); each frame is then measured from its
+own spectrum by the detector's stages, so that every result is that of
 :meth:`phasepose.Detector.measure` on the frame alone.
 
 With ``track=True`` (continuity), a frame that follows a valid one is
@@ -16,8 +16,12 @@ above ``TRACK_MIN_AMPLITUDE`` of the previous frame's); its lobes are
 filtered at the decoded frame's lattice frequencies, so that the frames
 tracked from one decoded frame share their filters, and are tracked
 together: one batch of lobes, one batched least-squares fit (the same design
-matrix, each frame's own weights) and one batched code check, with the
-results of tracking them one by one (to rounding; ``tests/test_stack.py``).
+matrix, each frame's own weights), one batched code check and their poses in
+whole arrays, with the results of tracking them one by one (to rounding;
+``tests/test_stack.py``).  A tracked frame's spectrum is only computed at the
+columns its lobes read (the rows' real transform, frame by frame, then the
+complex transform of those columns: the whole spectrum's, bit for bit); a
+frame measured in full gets its whole spectrum.
 The code is read again (a full measurement) when:
 
 * :attr:`ContinuityRule.reread_every` frames have passed since the last
@@ -51,7 +55,8 @@ from .stages import as_image
 
 if TYPE_CHECKING:  # the detector calls this module: no import at run time
     from .detector import Detector
-from .measurement import Measurement
+from .measurement import Measurement, Uncertainty
+from .pose import wrap_angle
 
 __all__ = ["ContinuityRule", "MIN_SEPARATION", "BATCH_BYTES", "measure_stack",
            "prepare_batch", "code_agreement"]
@@ -307,12 +312,14 @@ def measure_stack(detector: "Detector", frames, *, track: bool = True, batch: in
         raise ValueError(f"rule must be a ContinuityRule, got {type(rule).__name__}")
     stream = _Stream(detector, rule) if track else None
     for chunk in _batches(frames, batch):
-        spectra = sfft.rfft2(prepare_batch(chunk), axes=(-2, -1), workers=detector.workers)
         if stream is None:
+            spectra = sfft.rfft2(prepare_batch(chunk), axes=(-2, -1), workers=detector.workers)
             for img, spec in zip(chunk, spectra, strict=True):
                 yield detector._measure(img, spectrum=spec)
         else:
-            yield from stream.run(chunk, spectra)
+            # Spectra as the frames need them: the lobes' columns only for the tracked
+            # ones (_Anchor.fit_frames), the whole spectrum for those measured in full.
+            yield from stream.run(chunk)
 
 
 class _Stream:
@@ -334,16 +341,20 @@ class _Stream:
         self.min_lines = getattr(detector.target, "bits", 0) + detector.config.policy.min_extra_bits
 
     # -- the frames of a batch --------------------------------------------------------
-    def run(self, imgs: np.ndarray, specs: np.ndarray) -> Iterator[Measurement]:
+    def run(self, imgs: np.ndarray, specs: np.ndarray | None = None) -> Iterator[Measurement]:
+        """The measurements of ``imgs`` (B, H, W); ``specs``: their prepared spectra
+        (None: each computed where needed, and for a tracked frame only at its lobes)."""
         i, n = 0, len(imgs)
         while i < n:
             room = self.rule.reread_every - 1 - self.since_decoded
             if self._can_track(imgs[i]) and room > 0:
                 todo = min(n - i, room, self.anchor.batch)
+                part = imgs[i:i + todo]
                 if self.vectorised:
-                    done = self._track_batch(imgs[i:i + todo], specs[i:i + todo])
+                    done = self._track_batch(part, None if specs is None else specs[i:i + todo])
                 else:
-                    done = self._track_each(imgs[i:i + todo], specs[i:i + todo])
+                    done = self._track_each(part, self._spectra(part) if specs is None
+                                            else specs[i:i + todo])
                 for m in done:
                     self.since_decoded += 1
                     self.previous = m
@@ -352,7 +363,8 @@ class _Stream:
                 if len(done) == todo:
                     continue
             # The frame to read in full: due, after a doubt, or with nothing to track from.
-            m = self.detector._measure(imgs[i], spectrum=specs[i])
+            spec = self._spectra(imgs[i:i + 1])[0] if specs is None else specs[i]
+            m = self.detector._measure(imgs[i], spectrum=spec)
             self._decoded(imgs[i], m)
             yield m
             i += 1
@@ -360,6 +372,9 @@ class _Stream:
     def next(self, img: np.ndarray, spec: np.ndarray) -> Measurement:
         """The measurement of one more frame (its image and prepared spectrum)."""
         return next(iter(self.run(img[None], spec[None])))
+
+    def _spectra(self, imgs: np.ndarray) -> np.ndarray:
+        return sfft.rfft2(prepare_batch(imgs), axes=(-2, -1), workers=self.detector.workers)
 
     def _can_track(self, img) -> bool:
         prev = self.previous
@@ -417,7 +432,8 @@ class _Stream:
     def _track_batch(self, imgs, specs) -> list[Measurement]:
         """:meth:`_track_each`, the lobes, fits and code checks of the frames at once."""
         det, anchor, cfg = self.detector, self.anchor, self.detector.config
-        fit = anchor.fit(specs, cfg.phase_model)
+        fit = anchor.fit_frames(imgs, cfg.phase_model, det.workers) if specs is None \
+            else anchor.fit(specs, cfg.phase_model)
         bound = 2 * math.pi * cfg.max_step
         doubt = self.rule.step_doubt * bound
         res_bound = self._residual_bound()
@@ -447,15 +463,19 @@ class _Stream:
         agreement = _agreements(imgs[:n], fit.grad[:n] / (2 * np.pi), cs[:n], anchor.state,
                                 det.target, period_px, self.min_lines)
         threshold = self._threshold()
-        out = []
-        for j in range(n):
-            if not agreement[j] >= threshold:
-                break
-            m = anchor.measurement(det, self.previous if j == 0 else out[-1], fit, j, cs[j],
-                                   imgs[j], period_px[j])
-            m.diagnostics["code_agreement"] = float(agreement[j])
-            out.append(m)
-        return out
+        passed = ~(agreement >= threshold)
+        n = int(np.argmax(passed)) if passed.any() else n
+        if n == 0:
+            return []
+        if det.config.profile:  # each frame's planes refined on its image: one by one
+            out = []
+            for j in range(n):
+                m = anchor.measurement(det, self.previous if j == 0 else out[-1], fit, j,
+                                       cs[j], imgs[j], period_px[j])
+                m.diagnostics["code_agreement"] = float(agreement[j])
+                out.append(m)
+            return out
+        return anchor.measurements(det, self.previous, fit, n, cs, imgs.shape[1:], agreement)
 
 
 def _track_bounds() -> tuple[float, float]:
@@ -484,10 +504,97 @@ class _Anchor:
         samples = sum(lf.mu * lf.mv for lf in self.lobes)
         #: Frames tracked together (:data:`TRACK_SAMPLES`).
         self.batch = max(4, TRACK_SAMPLES // samples)
+        #: The spectrum's columns that the lobes read (sorted), and where each column
+        #: is among them (-1: not read).
+        self.columns = np.unique(np.concatenate([lf.columns() for lf in self.lobes]))
+        self.where = np.full(w // 2 + 1, -1)
+        self.where[self.columns] = np.arange(self.columns.size)
 
     def fit(self, specs: np.ndarray, model: str) -> "_BatchFit":
         return _fit_batch([lf.fields(specs) for lf in self.lobes], self.lobes, self.shape,
                           model)
+
+    def fit_frames(self, imgs: np.ndarray, model: str, workers=None) -> "_BatchFit":
+        """:meth:`fit` of frames ``imgs``, their spectra computed at the lobes' columns
+        only: ``rfft2`` is a real transform of the rows, then a complex one of each
+        column, so the columns kept are those of the whole spectrum, bit for bit."""
+        # Frame by frame, the rows' transform in the caches (measured at 256 x 256: 1.5
+        # rfft2 a frame, against 2.8 to 5 for the rows of 13 frames at once).
+        h, w = self.shape
+        cols = np.empty((len(imgs), h, self.columns.size), dtype=np.complex64)
+        for j in range(len(imgs)):
+            rows = sfft.rfft(prepare_batch(imgs[j:j + 1])[0], axis=-1, workers=workers)
+            cols[j] = rows[:, self.columns]
+        cols = sfft.fft(cols, axis=-2, workers=workers, overwrite_x=True)
+        return _fit_batch([lf.fields(cols, self.where) for lf in self.lobes], self.lobes,
+                          self.shape, model)
+
+    def measurements(self, det: "Detector", prev: Measurement, fit: "_BatchFit", n: int,
+                     cs: np.ndarray, shape, agreement: np.ndarray) -> list[Measurement]:
+        """:meth:`measurement` of the first ``n`` frames of ``fit`` (no profile fit),
+        their poses computed in whole arrays (:func:`phasepose.stages.estimate_pose`
+        and the bias correction of each, to rounding)."""
+        cfg, target, state = det.config, det.target, self.state
+        frame, offsets, corr = state.frame, state.offsets, state.correction
+        period = target.period
+        g = fit.mean_gradients()[:n]                               # (n, 2, 2)
+        ax_x, ax_y = frame.x_axis, frame.y_axis
+        dx = frame.sign[ax_x] * g[:, ax_x]
+        dy = frame.sign[ax_y] * g[:, ax_y]
+        theta_x = np.arctan2(dx[:, 1], dx[:, 0])
+        turn = math.pi / 2 if frame.mirrored else -math.pi / 2
+        theta_y = np.arctan2(dy[:, 1], dy[:, 0]) + turn
+        theta = wrap_angle(theta_x + 0.5 * wrap_angle(theta_y - theta_x))
+        period_px = np.pi / np.linalg.norm(dx, axis=1) + np.pi / np.linalg.norm(dy, axis=1)
+        pixel_size = period / period_px
+        cov = fit.cov[:n]
+        c = cs[:n]
+        pos, unc = {}, {}
+        for name, ax in frame.axes():
+            t_centre = frame.sign[ax] * (c[:, ax] / (2 * np.pi) - frame.shift - frame.corner[ax])
+            off = offsets.get(name)
+            pos[name] = np.full(n, math.nan) if off is None else period * (t_centre + 3 * off)
+            unc[name] = period / (2 * np.pi) * np.sqrt(np.maximum(cov[:, ax, 2, 2], 0.0))
+        # stages._theta_uncertainty, of each frame
+        a, b = fit.coef[:n, :, 0], fit.coef[:n, :, 1]                  # (n, 2)
+        g2 = a * a + b * b
+        ja, jb = -b / g2, a / g2
+        var = (ja * (cov[:, :, 0, 0] * ja + cov[:, :, 0, 1] * jb)
+               + jb * (cov[:, :, 1, 0] * ja + cov[:, :, 1, 1] * jb))
+        u_theta = 0.5 * np.sqrt(var.sum(axis=1))
+        x, y = pos["x"], pos["y"]
+        if corr:
+            x, y = x - corr["x"], y - corr["y"]
+            pixel_size = pixel_size - corr["pixel_size"]
+            theta = wrap_angle(theta - corr["theta"])
+            fine_x, fine_y = x % (3 * period), y % (3 * period)
+        else:
+            fine_x = period * ((frame.sign[ax_x] * (c[:, ax_x] / (2 * np.pi) - frame.shift
+                                                    - frame.corner[ax_x])) % 3.0)
+            fine_y = period * ((frame.sign[ax_y] * (c[:, ax_y] / (2 * np.pi) - frame.shift
+                                                    - frame.corner[ax_y])) % 3.0)
+        u_pixel = prev.uncertainty.pixel_size
+        freqs = fit.coef[:n, :, :2] / (2 * np.pi)
+        rows = zip(x.tolist(), y.tolist(), theta.tolist(), pixel_size.tolist(),
+                   fine_x.tolist(), fine_y.tolist(), unc["x"].tolist(), unc["y"].tolist(),
+                   u_theta.tolist(), fit.period_px[:n].tolist(), c.tolist(),
+                   fit.rms[:n].tolist(), fit.amplitude[:n].tolist(),
+                   np.asarray(agreement[:n], dtype=float).tolist(), strict=True)
+        unit, mirrored, bits = target.unit, cfg.mirrored, prev.bits
+        out = []
+        for j, (xj, yj, tj, pj, fxj, fyj, uxj, uyj, utj, ppj, cj, rmsj, ampj, agj) \
+                in enumerate(rows):
+            ts = stages.TrackState(shape, (freqs[j, 0], freqs[j, 1]), tuple(cj), frame,
+                                   offsets, corr, tuple(ampj))
+            out.append(Measurement(
+                True, True, x=xj, y=yj, theta=tj, pixel_size=pj, unit=unit,
+                mirrored=mirrored,
+                uncertainty=Uncertainty(x=uxj, y=uyj, theta=utj, pixel_size=u_pixel),
+                bits=bits, fine=(fxj, fyj), period_px=ppj, image_shape=shape, tracked=True,
+                diagnostics={"fit_rms": tuple(rmsj), "refine_correction": corr,
+                             "code_agreement": agj},
+                track_state=ts))
+        return out
 
     def measurement(self, det: "Detector", prev: Measurement, fit: "_BatchFit", j: int,
                     c, img, period_px: float) -> Measurement:
@@ -562,26 +669,39 @@ class _LobeFilter:
                 carrier_u=np.exp(2j * np.pi * self.ku * u_grid / w))
         return self._designs[key]
 
-    def values(self, specs: np.ndarray) -> np.ndarray:
-        """The spectra at the box's bins (complex128), as ``phase._box_values``."""
-        box, h = self.box, self.h
+    def columns(self) -> np.ndarray:
+        """The columns of the half spectrum that :meth:`values` reads."""
+        us, w = self.box.us, self.w
+        if us[0] >= 0 and us[-1] <= w // 2:
+            return np.arange(us[0], us[-1] + 1)
+        cu = np.unique(np.abs(us))
+        return cu[cu <= w // 2]
+
+    def values(self, specs: np.ndarray, where: np.ndarray | None = None) -> np.ndarray:
+        """The spectra at the box's bins (complex128), as ``phase._box_values``.
+
+        ``where``: ``specs`` holds only some columns of the half spectrum, column
+        ``u`` at ``where[u]`` (:meth:`_Anchor.fit_frames`)."""
+        box, h, half = self.box, self.h, self.w // 2 + 1
         us, vs = box.us, box.vs
         rows = vs % h
-        if us[0] >= 0 and us[-1] < specs.shape[2]:
-            return specs[:, rows, us[0]:us[-1] + 1].astype(np.complex128)
+        if us[0] >= 0 and us[-1] < half:
+            u0 = us[0] if where is None else where[us[0]]
+            return specs[:, rows, u0:u0 + us.size].astype(np.complex128)
         uu, vv = np.meshgrid(us, vs)
         neg = uu < 0
         cu = np.where(neg, -uu, uu)
         cv = np.where(neg, -vv, vv)
-        ok = cu < specs.shape[2]
+        ok = cu < half
         vals = np.zeros((len(specs), *uu.shape), dtype=np.complex128)
-        src = specs[:, cv[ok] % h, cu[ok]]
+        src = specs[:, cv[ok] % h, cu[ok] if where is None else where[cu[ok]]]
         vals[:, ok] = np.where(neg[ok], np.conj(src), src)
         return vals
 
-    def fields(self, specs: np.ndarray) -> np.ndarray:
-        """The lobes' fields (B, mv, mu), as ``phase.lobe_from_values`` gives each."""
-        vals = self.values(specs) * self.gauss
+    def fields(self, specs: np.ndarray, where: np.ndarray | None = None) -> np.ndarray:
+        """The lobes' fields (B, mv, mu), as ``phase.lobe_from_values`` gives each
+        (``where``: :meth:`values`)."""
+        vals = self.values(specs, where) * self.gauss
         if self.transfer is not None:
             vals /= self.transfer
         grid = np.zeros((len(specs), self.mv, self.mu), dtype=np.complex128)
@@ -612,16 +732,35 @@ class _BatchFit:
         """(B, 2 planes, (a, b)) rad / pixel."""
         return self.coef[:, :, :2]
 
+    def mean_gradients(self) -> np.ndarray:
+        """(B, 2 planes, 2): :meth:`phasepose.phase.PhasePlane.mean_gradient` of each
+        frame's planes (the central half), in whole arrays."""
+        g = self.coef[:, :, :2].copy()
+        su, sv = self.half_size
+        mom2 = 0.5**2 / 3  # the mean of t^2 over [-1/2, 1/2]
+        if self.radial:
+            r2 = su * su + sv * sv
+            mu2, mv2 = mom2 * su * su, mom2 * sv * sv
+            kk = self.k[:, None]
+            g[:, :, 0] += kk * self.coef[:, :, 0] * ((3 * mu2 + mv2) / r2)
+            g[:, :, 1] += kk * self.coef[:, :, 1] * ((mu2 + 3 * mv2) / r2)
+        higher = self.coef[:, :, 3:]
+        if higher.shape[2]:
+            def mom(k):
+                return 0.0 if k % 2 else 0.5**k / (k + 1)
+            for col, (i, j) in enumerate(phase._HIGHER_TERMS):
+                if i:
+                    g[:, :, 0] += higher[:, :, col] * (i * mom(i - 1) * mom(j) / su)
+                if j:
+                    g[:, :, 1] += higher[:, :, col] * (j * mom(i) * mom(j - 1) / sv)
+        return g
+
     @property
     def period_px(self) -> np.ndarray:
         """:attr:`phasepose.stages.PhaseFit.period_px` of each frame, for planes: the
-        mean gradient of a radial model is the planes' over the central half
-        (computed exactly, by the planes, when a measurement is made)."""
-        out = np.empty(len(self.ok))
-        for j in range(len(self.ok)):
-            out[j] = sum(np.pi / np.linalg.norm(self.plane(j, ax, 0.0).mean_gradient())
-                         for ax in range(2)) if self.ok[j] else math.nan
-        return out
+        mean gradient of a radial model is the planes' over the central half."""
+        out = (np.pi / np.linalg.norm(self.mean_gradients(), axis=2)).sum(axis=1)
+        return np.where(self.ok, out, math.nan)
 
     def plane(self, j: int, ax: int, c: float) -> phase.PhasePlane:
         co = self.coef[j, ax]
@@ -692,10 +831,10 @@ def _fit_batch(fields, lobes, shape, model: str, iterations: int = 3) -> _BatchF
         if v_grid.size > 1:
             b += np.where(np.abs(sum_v) > 0, np.angle(sum_v), 0.0) / (v_grid[1] - v_grid[0])
         # The phase at the centre, demodulated by the start gradient: separable sums.
-        c = np.angle(np.einsum("bvu,bv,bu->b", z * fm,
-                               np.exp(-1j * b[:, None] * (v_grid - cv)[None, :]),
-                               np.exp(-1j * a[:, None] * (u_grid - cu)[None, :]),
-                               optimize=True))
+        # (one matrix product per frame, then a dot: no contraction path to plan)
+        along_u = np.matmul(z * fm, np.exp(-1j * a[:, None] * (u_grid - cu)[None, :])[:, :, None])
+        c = np.angle(np.einsum("bv,bv->b", along_u[:, :, 0],
+                               np.exp(-1j * b[:, None] * (v_grid - cv)[None, :])))
         coef = np.zeros((b_count, n_free))
         coef[:, 0], coef[:, 1], coef[:, 2] = a, b, c
         axes.append(dict(mag=mag, mag2=mag * mag, basis=basis, products=design["products"],

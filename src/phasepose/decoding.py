@@ -34,7 +34,7 @@ import numpy as np
 from scipy import ndimage
 
 from .phase import PhasePlane, median
-from .sequence import CodeMatch, locate_run
+from .sequence import CodeMatch, code_bits, locate_run
 
 __all__ = [
     "Thumbnails",
@@ -59,6 +59,13 @@ __all__ = [
     "ARTEFACT",
     "CROSSING_LLR_CLIP",
     "UNDECIDED_LLR",
+    "DARK_LINE_BONUS",
+    "DARK_LINE_BRIGHTEST",
+    "DARK_LINE_FROM",
+    "corner_contrast",
+    "REVERSED_CORNER_Z",
+    "REVERSED_CORNER_RATIO",
+    "reversed_contrast",
 ]
 
 #: Largest |LLR| (nats) one coding dot may contribute to its line's decision.
@@ -77,6 +84,20 @@ CROSSING_LLR_CLIP = 6.0
 #: with the 12-bit code at 40 periods across (every run of 13 to 17 lines
 #: has a place one bit away) one wrong bit refuses the image.
 UNDECIDED_LLR = 2.0
+
+#: Nats added to the evidence for 0 of a line whose dots all read dark (none
+#: above :data:`DARK_LINE_BRIGHTEST` nats) and sum to at least
+#: :data:`DARK_LINE_FROM` nats for 0.  The dots' LLRs are summed as if each
+#: were hidden independently; on the simulator's occlusion masks (paper's
+#: discs, 50 to 70 % occluded, both scenes, 144 000 lines) a line that would
+#: code 1 was hidden all along far less often than that sum claims: with sums
+#: of 1 to 8 nats, at ``e^-(sum + 2.06)`` or less in every bin with data
+#: (``docs/ROBUSTNESS.md``, section 0).
+DARK_LINE_BONUS = 1.5
+#: See :data:`DARK_LINE_BONUS`.
+DARK_LINE_BRIGHTEST = 0.5
+#: See :data:`DARK_LINE_BONUS`.
+DARK_LINE_FROM = 2.0
 
 _CENTRE_SITE = math.pi / 3  # eq. (4)
 _BACKGROUND_SITE = 3 * math.pi / 4  # eq. (5)
@@ -401,6 +422,59 @@ def global_cell(th: Thumbnails) -> GlobalCell | None:
     return GlobalCell(cell, best[1], best[2], best[0], best[0] - second[0])
 
 
+#: An image whose always-missing corners (0, 0) read brighter than their
+#: background, by more than :data:`REVERSED_CORNER_RATIO` of the
+#: always-present dots' contrast and with a z-score (the mean over its
+#: standard error) above :data:`REVERSED_CORNER_Z`, is not the target the
+#: decoder reads.  An absent dot reads at most its background: blur makes it
+#: darker than the cell corners around it, which catch more of the dots'
+#: light.  Beyond the disc blur's first transfer zero (radius 0.61 period) the
+#: lattice's contrast is reversed: the corners read 2 to 74 % of the
+#: references, with z-scores of 4 to 300, and every axis placed there was
+#: wrong, some by margins of 42 nats.  Legitimate images (sharp, blurred,
+#: occluded, in noise and uneven light) gave z-scores of at most 2.5.
+REVERSED_CORNER_Z = 4.0
+#: See :data:`REVERSED_CORNER_Z`.
+REVERSED_CORNER_RATIO = 0.01
+
+
+def corner_contrast(th: Thumbnails, sync: GlobalCell) -> tuple[float, float]:
+    """Mean contrast of the always-missing corners (0, 0), as a fraction of the
+    always-present dots', and its z-score.
+
+    The contrast of a site is its centre minus the mean of its cell corners
+    (as :func:`global_cell` reads it); the z-score is the corners' mean
+    over its standard error (from their own spread).  ``(nan, nan)`` with
+    fewer than 8 corners or references in view.
+    """
+    a = sync.site(0, th.k1)[:, None]
+    b = sync.site(1, th.k2)[None, :]
+    with np.errstate(invalid="ignore"):
+        x = th.mean_fg - th.mean_bg
+    seen = np.isfinite(x)
+    corners = x[(a == 0) & (b == 0) & seen]
+    refs = x[(a != 1) & (b != 1) & ((a == 2) | (b == 2)) & seen]
+    if corners.size < 8 or refs.size < 8:
+        return math.nan, math.nan
+    mean = float(corners.mean())
+    level = float(refs.mean())
+    ratio = mean / level if level > 0 else math.inf
+    spread = float(corners.std(ddof=1))
+    if spread <= 0.0:
+        return ratio, math.copysign(math.inf, mean) if mean else 0.0
+    return ratio, mean * math.sqrt(corners.size) / spread
+
+
+def reversed_contrast(th: Thumbnails, sync: GlobalCell) -> str | None:
+    """Why the lattice's contrast reads reversed (:data:`REVERSED_CORNER_Z`), or None."""
+    ratio, z = corner_contrast(th, sync)
+    if z > REVERSED_CORNER_Z and ratio > REVERSED_CORNER_RATIO:
+        return (f"the always-missing dots read brighter than their background ({ratio:.0%} "
+                f"of the present dots' contrast, z = {z:.1f}): reversed contrast, e.g. a "
+                f"defocus beyond the blur's first transfer zero")
+    return None
+
+
 @dataclass(frozen=True)
 class CodingLines:
     """The coding lines of one axis and their decisions (eqs. 16-17).
@@ -446,16 +520,27 @@ class CodingLines:
         return np.abs(self.llr) >= UNDECIDED_LLR
 
     def locate(self, depth: int) -> CodeMatch | None:
-        """Place the run in the code by maximum likelihood (None if too few lines)."""
+        """Place the run in the code by maximum likelihood (None if too few lines).
+
+        Every line weighs its |LLR|, the undecided ones included: the margin
+        is the log-odds of all that was read.  Its ``disagreements`` count
+        the decided lines only (an undecided line that disagrees is a coin
+        flip, not an error of the code).
+        """
         if self.groups.size == 0:
             return None
         span = int(self.groups[-1] - self.groups[0]) + 1
         run = np.zeros(span, dtype=np.uint8)
         weight = np.zeros(span)
+        decided = np.zeros(span, dtype=bool)
         idx = self.groups - self.groups[0]
         run[idx] = self.bits
-        weight[idx] = np.where(self.decided, np.abs(self.llr), 0.0)
-        return locate_run(run, depth, weight)
+        weight[idx] = np.where(np.isfinite(self.llr), np.abs(self.llr), 0.0)
+        decided[idx] = self.decided
+        match = locate_run(run, depth, weight)
+        code = code_bits(depth)[match.start:match.start + span]
+        wrong = int(np.count_nonzero((run != code) & decided))
+        return CodeMatch(match.start, wrong, match.score, match.margin)
 
 
 def _cells(th: Thumbnails, sync: GlobalCell, *extra: np.ndarray):
@@ -517,8 +602,15 @@ def _axis_lines(coding, coding_n, dot_llr, fg_ref, bg_ref, g_min, sign, corner, 
         ratio_dot = (coding - bg_ref[..., None]) / contrast[..., None]
     llr_line = np.where(seen, dot_llr, 0.0).sum(axis=(1, 2))
     dots = seen.sum(axis=(1, 2))
+    brightest = np.where(seen, dot_llr, -np.inf).max(axis=(1, 2), initial=-np.inf)
     if centre is not None:
         llr_line = llr_line + np.where(np.isfinite(centre), centre, 0.0).sum(axis=1)
+        brightest = np.maximum(brightest, np.where(np.isfinite(centre), centre, -np.inf)
+                               .max(axis=1, initial=-np.inf))
+    # A line that reads dark all along is less likely a hidden 1 than the sum
+    # of its dots says (:data:`DARK_LINE_BONUS`).
+    dark = (brightest < DARK_LINE_BRIGHTEST) & (llr_line <= -DARK_LINE_FROM)
+    llr_line = np.where(dark, llr_line - DARK_LINE_BONUS, llr_line)
     pixels = np.where(ok, coding_n, 0).sum(axis=(1, 2))
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = np.where(ok, ratio_dot * coding_n, 0).sum(axis=(1, 2)) / pixels
@@ -609,10 +701,15 @@ class DotEvidence:
 
 def _box_sum(a: np.ndarray, r: int) -> np.ndarray:
     """Sums of ``a`` over the ``(2 r + 1)`` square windows centred on each element
-    (zero beyond the edges)."""
-    c = np.pad(a, ((r + 1, r), (r + 1, r))).cumsum(axis=0).cumsum(axis=1)
+    (zero beyond the edges); ``a`` may be a stack ``[k, n1, n2]`` of arrays,
+    summed plane by plane in one pass (the same sums, in the same order)."""
     w = 2 * r + 1
-    return c[w:, w:] - c[:-w, w:] - c[w:, :-w] + c[:-w, :-w]
+    *lead, n1, n2 = a.shape
+    c = np.zeros((*lead, n1 + w, n2 + w))
+    c[..., r + 1:r + 1 + n1, r + 1:r + 1 + n2] = a
+    np.cumsum(c, axis=-2, out=c)
+    np.cumsum(c, axis=-1, out=c)
+    return c[..., w:, w:] - c[..., :-w, w:] - c[..., w:, :-w] + c[..., :-w, :-w]
 
 
 def _shifted(a: np.ndarray, d1: int, d2: int, fill) -> np.ndarray:
@@ -737,8 +834,9 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell) -> DotEvidence:
     # under blur catch light from the dots around them as an absent coding
     # dot does (0 on a sharp image).
     missing = (a == 0) & (b == 0) & seen
-    n_missing = _box_sum(missing.astype(float), LIT_WINDOW)
-    dark = _box_sum(np.where(missing, x, 0.0), LIT_WINDOW) / np.maximum(n_missing, 1.0)
+    n_missing, dark = _box_sum(np.stack([missing.astype(float), np.where(missing, x, 0.0)]),
+                               LIT_WINDOW)
+    dark = dark / np.maximum(n_missing, 1.0)
     x = x - np.maximum(dark, 0.0)
     ref = present & seen
     xz = np.where(seen, x, 0.0)
@@ -747,40 +845,51 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell) -> DotEvidence:
     sigma = max(_contrast_noise(x, ref), 0.02 * abs(top), 1e-12)
 
     refs = ref.astype(float)
-    n_win = _box_sum(refs, LIT_WINDOW)
-    lit = _box_sum(refs * xz, LIT_WINDOW) / np.maximum(n_win, 1.0)
+    n_win, lit = _box_sum(np.stack([refs, refs * xz]), LIT_WINDOW)
+    lit = lit / np.maximum(n_win, 1.0)
+    x_ref = xz[ref]
+    inv_var = 1.0 / sigma**2
+
+    def lit_chance(level):
+        # Chance that each reference is lit, given the lit level (0 elsewhere).
+        out = np.zeros(ref.shape)
+        at = level[ref]
+        out[ref] = _sigmoid(at * (x_ref - 0.5 * at) * inv_var)
+        return out
+
     for _ in range(4):
-        p_lit = np.where(ref, _sigmoid(lit * (xz - 0.5 * lit) / sigma**2), 0.0)
-        weight = _box_sum(p_lit, LIT_WINDOW)
+        p_lit = lit_chance(lit)
+        weight, total = _box_sum(np.stack([p_lit, p_lit * xz]), LIT_WINDOW)
         # Fewer than one lit reference in the window: keep the plain mean.
-        lit = np.where(weight >= 1.0, _box_sum(p_lit * xz, LIT_WINDOW)
-                       / np.maximum(weight, 1e-12), lit)
+        lit = np.where(weight >= 1.0, total / np.maximum(weight, 1e-12), lit)
     lit = np.maximum(lit, 0.0)
-    p_lit = np.where(ref, _sigmoid(lit * (xz - 0.5 * lit) / sigma**2), 0.0)
+    p_lit = lit_chance(lit)
     # The image's lit level: the references over half their 90th percentile.
     bright = values[values > 0.5 * top]
     lit_image = median(bright) if bright.size else 0.0
     dark_region = lit < LIT_FLOOR * lit_image
 
-    refs_dark = np.where(ref, 1.0 - p_lit, 0.0)
-    n_in, dark_in, n_out, dark_out = (
-        ndimage.correlate(v, k, mode="constant")
-        for k in (_INNER_RING, _OUTER_RING) for v in (refs, refs_dark))
+    both = np.stack([refs, np.where(ref, 1.0 - p_lit, 0.0)])
+    n_in, dark_in = ndimage.correlate(both, _INNER_RING[None], mode="constant")
+    n_out, dark_out = ndimage.correlate(both, _OUTER_RING[None], mode="constant")
     # Inner references out of view count as dark; the outer ring is scaled
     # to 5 when 3 or more of its references are in view, else as dark too.
     inner = np.clip(dark_in + 3.0 - n_in, 0.0, 3.0)
     outer = np.clip(np.where(n_out >= 3, 5.0 * dark_out / np.maximum(n_out, 1.0),
                              dark_out + 5.0 - n_out), 0.0, 5.0)
     eps = _bilinear(np.asarray(HIDDEN_GIVEN_REFERENCES), inner, outer)
-    llr = _presence_llr(xz, lit, sigma, eps)
+    # The LLR of the sites in view only (NaN elsewhere).
+    eps_seen = eps[seen]
+    at = _presence_llr(xz[seen], lit[seen], sigma, eps_seen)
     # Among mostly dark references a dark site is an erasure: the dots of a
     # line under one occluder are not independent votes.  A lit one still counts.
-    llr = np.where(eps >= ERASURE_HIDDEN, np.maximum(llr, 0.0), llr)
+    at = np.where(eps_seen >= ERASURE_HIDDEN, np.maximum(at, 0.0), at)
     # Where the window holds no lit reference, its lit level is whatever
     # the dark reads (an occluder darker than the background, or its edge
     # across the cell corners, reads a few percent): no evidence at all.
-    llr = np.where(dark_region, 0.0, llr)
-    llr = np.where(seen, np.clip(llr, -DOT_LLR_CLIP, DOT_LLR_CLIP), np.nan)
+    at = np.where(dark_region[seen], 0.0, at)
+    llr = np.full(seen.shape, np.nan)
+    llr[seen] = np.clip(at, -DOT_LLR_CLIP, DOT_LLR_CLIP)
     return DotEvidence(np.where(seen, x, np.nan), lit, p_lit, eps, llr, sigma)
 
 

@@ -326,6 +326,11 @@ def synchronise(image: np.ndarray, fit: PhaseFit, polarity: str) -> Synchronisat
 def cell_check(sync: Synchronisation, policy: IntegrityPolicy) -> str | None:
     """Why the synchronisation cannot be trusted, or None.
 
+    The global cell must match its pattern clearly, and the always-missing
+    corners must not read brighter than their background
+    (:func:`phasepose.decoding.reversed_contrast`: a reversed contrast, as
+    beyond the disc blur's first transfer zero, is read consistently wrong).
+
     Parameters
     ----------
     sync : Synchronisation
@@ -341,7 +346,7 @@ def cell_check(sync: Synchronisation, policy: IntegrityPolicy) -> str | None:
         return "the global cell could not be formed"
     if cell.score < policy.min_cell_score or cell.margin < policy.min_cell_margin:
         return f"the global cell is ambiguous (score {cell.score:.2f}, margin {cell.margin:.2f})"
-    return None
+    return decoding.reversed_contrast(sync.thumbnails, cell)
 
 
 # -- 4. the codes -------------------------------------------------------------

@@ -40,9 +40,11 @@ def test_margin_calibration_on_a_small_occlusion_run(tmp_path):
     table = margin_table(samples)
     assert is_calibrated(table), table
     # The check has something to bite on: placements below the decision
-    # rule, wrong ones among them, and right ones above it.
+    # rule and right ones above it.  (Wrong best places below it are rare
+    # now: none in this run since the undecided lines weigh in the margin;
+    # that the check fails on them is the test above.)
     low = [w for m, w in samples if m < 12.0]
-    assert len(low) >= 20 and sum(low) >= 1
+    assert len(low) >= 20
     high = [w for m, w in samples if m >= 12.0]
     assert len(high) >= 100 and not any(high)
     # And the decoder does not get there by refusing: most images up to 40 %

@@ -682,11 +682,13 @@ class DotEvidence:
     p_lit : ndarray
         Chance that each always-present dot is lit (0 elsewhere).
     hidden : ndarray
-        Chance that a dot would be hidden, from the always-present dots
-        near it (:data:`HIDDEN_GIVEN_REFERENCES`).
+        Chance that a coding dot would be hidden, from the always-present
+        dots near it (:data:`HIDDEN_GIVEN_REFERENCES`); NaN at the other
+        sites and out of view.
     llr : ndarray
-        Log-likelihood ratio (nats) of "a dot is drawn here" against "no dot",
-        clipped to :data:`DOT_LLR_CLIP`; NaN out of view.
+        Log-likelihood ratio (nats) of "a dot is drawn here" against "no dot"
+        at each coding site, clipped to :data:`DOT_LLR_CLIP`; NaN at the
+        other sites and out of view.
     sigma : float
         Noise (standard deviation) of one contrast.
     """
@@ -702,14 +704,10 @@ class DotEvidence:
 def _box_sum(a: np.ndarray, r: int) -> np.ndarray:
     """Sums of ``a`` over the ``(2 r + 1)`` square windows centred on each element
     (zero beyond the edges); ``a`` may be a stack ``[k, n1, n2]`` of arrays,
-    summed plane by plane in one pass (the same sums, in the same order)."""
+    summed plane by plane.  Two running sums (separable), a pass each."""
     w = 2 * r + 1
-    *lead, n1, n2 = a.shape
-    c = np.zeros((*lead, n1 + w, n2 + w))
-    c[..., r + 1:r + 1 + n1, r + 1:r + 1 + n2] = a
-    np.cumsum(c, axis=-2, out=c)
-    np.cumsum(c, axis=-1, out=c)
-    return c[..., w:, w:] - c[..., :-w, w:] - c[..., w:, :-w] + c[..., :-w, :-w]
+    size = (1,) * (a.ndim - 2) + (w, w)
+    return ndimage.uniform_filter(a, size, mode="constant") * float(w * w)
 
 
 def _shifted(a: np.ndarray, d1: int, d2: int, fill) -> np.ndarray:
@@ -877,19 +875,22 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell) -> DotEvidence:
     inner = np.clip(dark_in + 3.0 - n_in, 0.0, 3.0)
     outer = np.clip(np.where(n_out >= 3, 5.0 * dark_out / np.maximum(n_out, 1.0),
                              dark_out + 5.0 - n_out), 0.0, 5.0)
-    eps = _bilinear(np.asarray(HIDDEN_GIVEN_REFERENCES), inner, outer)
-    # The LLR of the sites in view only (NaN elsewhere).
-    eps_seen = eps[seen]
-    at = _presence_llr(xz[seen], lit[seen], sigma, eps_seen)
+    # The chance of being hidden and the LLR of the coding sites in view
+    # only (NaN elsewhere): the lines read nothing else.
+    coding = seen & ((a == 1) | (b == 1))
+    eps_at = _bilinear(np.asarray(HIDDEN_GIVEN_REFERENCES), inner[coding], outer[coding])
+    at = _presence_llr(xz[coding], lit[coding], sigma, eps_at)
     # Among mostly dark references a dark site is an erasure: the dots of a
     # line under one occluder are not independent votes.  A lit one still counts.
-    at = np.where(eps_seen >= ERASURE_HIDDEN, np.maximum(at, 0.0), at)
+    at = np.where(eps_at >= ERASURE_HIDDEN, np.maximum(at, 0.0), at)
     # Where the window holds no lit reference, its lit level is whatever
     # the dark reads (an occluder darker than the background, or its edge
     # across the cell corners, reads a few percent): no evidence at all.
-    at = np.where(dark_region[seen], 0.0, at)
+    at = np.where(dark_region[coding], 0.0, at)
     llr = np.full(seen.shape, np.nan)
-    llr[seen] = np.clip(at, -DOT_LLR_CLIP, DOT_LLR_CLIP)
+    llr[coding] = np.clip(at, -DOT_LLR_CLIP, DOT_LLR_CLIP)
+    eps = np.full(seen.shape, np.nan)
+    eps[coding] = eps_at
     return DotEvidence(np.where(seen, x, np.nan), lit, p_lit, eps, llr, sigma)
 
 

@@ -208,3 +208,38 @@ def test_no_cell_without_contrast():
     p1, p2 = planes_of(coverage(TARGET, pose, shape))
     th = decoding.thumbnails(decoding.sample_sites(np.full(shape, 0.5), p1, p2, p1.period))
     assert decoding.global_cell(th) is None
+
+
+@pytest.mark.parametrize("k", range(len(CASES)))
+def test_reversed_contrast_is_refused(k):
+    """Behind a disc blur beyond its first transfer zero (radius 0.8 period) the
+    lattice's contrast is reversed: the always-missing corners read brighter
+    than their background and the synchronisation is refused, while the same
+    pose sharp or blurred short of the zero passes the check."""
+    shape, pose = CASES[k]
+    ppp = TARGET.period / pose.pixel_size
+    reasons = {}
+    for radius in (0.0, 0.5, 0.8):
+        camera = replace(CAMERA, blur_radius=radius * ppp) if radius else CAMERA
+        image = render(TARGET, pose, shape, camera, seed=k)
+        planes = planes_of(image)
+        th = decoding.thumbnails(decoding.sample_sites(image, *planes, planes[0].period))
+        sync = decoding.global_cell(th)
+        ratio, z = decoding.corner_contrast(th, sync)
+        reasons[radius] = (decoding.reversed_contrast(th, sync), ratio, z)
+    assert reasons[0.0][0] is None and reasons[0.5][0] is None
+    assert reasons[0.5][1] < 0.0  # blur darkens the absent corner against its background
+    why, ratio, z = reasons[0.8]
+    assert ratio > 0.1 and z > decoding.REVERSED_CORNER_Z
+    assert "reversed contrast" in why
+
+
+def test_a_dark_line_gains_its_bonus_only_when_dark_all_along():
+    """DARK_LINE_BONUS goes to a line whose dots all read dark and sum to at
+    least DARK_LINE_FROM nats for 0; a line with one lit dot, or a weak
+    one, keeps the plain sum."""
+    dots = np.array([[[-1.5, -1.5]], [[-1.5, 3.0]], [[-0.5, -0.5]]])  # [line, cell, dot]
+    n = np.ones_like(dots)
+    ref = np.ones((3, 1))
+    ln = decoding._axis_lines(np.zeros_like(dots), n, dots, ref, 0 * ref, 0, 1, 0)
+    np.testing.assert_allclose(ln.llr, [-3.0 - decoding.DARK_LINE_BONUS, 1.5, -1.0])

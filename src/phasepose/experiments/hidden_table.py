@@ -9,10 +9,18 @@ of its inner ring (within sqrt(2) periods, 3 of them) and outer ring (sqrt(2)
 to sqrt(5), 4 or 5) is counted.  The result is the observed chance that the
 dot is hidden, per (inner dark, outer dark) count.
 
+:func:`measure_lines` measures what is behind
+:data:`phasepose.decoding.DARK_LINE_BONUS`: on the same masks, the decoder's
+evidence for 0 of a coding line that reads dark all along (its dots' LLRs
+from the table, summed as the decoder sums them) against how often a line
+that codes 1 there would be hidden all along.
+
 From the shell::
 
     python -m phasepose.experiments.hidden_table --scene paper --size 1024 \\
         --fractions 0.1 0.4 0.7 --plot docs/images/robustness-hidden-table.png
+    python -m phasepose.experiments.hidden_table --lines --scene paper --size 1024 \\
+        --fractions 0.5 0.6 0.7 --masks 200
 """
 
 from __future__ import annotations
@@ -20,11 +28,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy import ndimage
 
 from ..simulator import occlusion_mask
 from .common import scene as get_scene
 
-__all__ = ["measure", "main"]
+__all__ = ["measure", "measure_lines", "LINE_BINS", "main"]
 
 _PRESENT = {(0, 2), (2, 0), (2, 2)}
 _CODING = ((1, 0), (1, 2), (0, 1), (2, 1))
@@ -93,6 +102,81 @@ def measure(fraction: float, *, scene_name: str = "paper", size: int = 1024, mas
     return dots, hidden
 
 
+#: Bins (nats) of a dark line's summed evidence for 0, for :func:`measure_lines`.
+LINE_BINS = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 12.0, math.inf)
+
+
+def measure_lines(fraction: float, *, scene_name: str = "paper", size: int = 1024,
+                  masks: int = 200, placements: int = 4, seed: int = 1):
+    """Counts ``(lines, hidden)`` per bin of :data:`LINE_BINS` of the decoder's
+    evidence for 0 of a coding line that reads dark all along.
+
+    For every coding line of a lattice laid at random on each mask (``placements``
+    times), each of its dots in view reads dark (as under an occluder or as an
+    absent dot); its LLR is the decoder's (:func:`phasepose.decoding._presence_llr`
+    for a reading of 0, at a lit level of 3754 with the noise floor of 2 %, and
+    ``eps`` from the table for its references' state on the mask, with the
+    erasure and dark-window rules), and the line's evidence for 0 is minus their
+    sum, the centre dots included where the crossing line (drawn at random)
+    codes 1.  ``hidden`` counts the lines whose dots (those a line coding 1 would
+    draw) are all covered: how often a 1 would read so.
+    """
+    from .. import decoding as dec
+
+    view = get_scene(scene_name)
+    period = view.period_px(size)
+    rng = np.random.default_rng(seed)
+    n = int(0.75 * size / period) + 4
+    i, j = np.meshgrid(np.arange(-n, n), np.arange(-n, n), indexing="ij")
+    a, b = i % 3, j % 3
+    present = (a != 1) & (b != 1) & ((a == 2) | (b == 2))
+    table = np.asarray(dec.HIDDEN_GIVEN_REFERENCES)
+    lit, sigma = 3754.0, 0.02 * 3754.0
+    edges = np.asarray(LINE_BINS)
+    lines = np.zeros(edges.size - 1, dtype=np.int64)
+    hidden = np.zeros(edges.size - 1, dtype=np.int64)
+    for _ in range(masks):
+        mask = occlusion_mask((size, size), fraction, radius=view.occlusion_radius,
+                              seed=int(rng.integers(2**31)))
+        for _ in range(placements):
+            theta = rng.uniform(0, math.pi)
+            offset = rng.uniform(0, 3 * period, 2)
+            c, s = math.cos(theta), math.sin(theta)
+            x = size / 2 + (i * period + offset[0]) * c - (j * period + offset[1]) * s
+            y = size / 2 + (i * period + offset[0]) * s + (j * period + offset[1]) * c
+            edge = period / 6
+            view_ = (x >= edge) & (x < size - edge) & (y >= edge) & (y < size - edge)
+            xi = np.clip(np.rint(x).astype(int), 0, size - 1)
+            yi = np.clip(np.rint(y).astype(int), 0, size - 1)
+            cov = mask[yi, xi] & view_
+            ref = present & view_
+            refs, dark = ref.astype(float), (ref & cov).astype(float)
+            n_in, d_in, n_out, d_out = (ndimage.correlate(v, k, mode="constant")
+                                        for k in (dec._INNER_RING, dec._OUTER_RING)
+                                        for v in (refs, dark))
+            inner = np.clip(d_in + 3.0 - n_in, 0.0, 3.0)
+            outer = np.clip(np.where(n_out >= 3, 5.0 * d_out / np.maximum(n_out, 1.0),
+                                     d_out + 5.0 - n_out), 0.0, 5.0)
+            eps = dec._bilinear(table, inner, outer)
+            llr = dec._presence_llr(np.zeros_like(eps), np.full_like(eps, lit), sigma, eps)
+            llr = np.where(eps >= dec.ERASURE_HIDDEN, np.maximum(llr, 0.0), llr)
+            lit_refs = dec._box_sum((ref & ~cov).astype(float), dec.LIT_WINDOW)
+            llr = np.clip(np.where(lit_refs < 0.5, 0.0, llr), -dec.DOT_LLR_CLIP,
+                          dec.DOT_LLR_CLIP)
+            for sites, along, ev, covered, seen in ((a, b, llr, cov, view_),
+                                                    (b.T, a.T, llr.T, cov.T, view_.T)):
+                crossing = rng.integers(0, 2, size=ev.shape[1]) == 1
+                for r in np.flatnonzero(sites[:, 0] == 1):
+                    drawn = seen[r] & ((along[r] != 1) | crossing)
+                    if np.count_nonzero(seen[r]) < 6:
+                        continue
+                    k = np.searchsorted(edges, -float(ev[r][drawn].sum()), side="right") - 1
+                    if 0 <= k < lines.size:
+                        lines[k] += 1
+                        hidden[k] += bool(np.all(covered[r][drawn]))
+    return lines, hidden
+
+
 def main(argv=None) -> int:
     import argparse
 
@@ -105,7 +189,28 @@ def main(argv=None) -> int:
     p.add_argument("--fractions", type=float, nargs="+", default=[0.1, 0.4, 0.7])
     p.add_argument("--masks", type=int, default=40)
     p.add_argument("--plot", help="PNG of the observed rates beside the decoder's table")
+    p.add_argument("--lines", action="store_true",
+                   help="measure the dark lines' evidence instead (measure_lines)")
     args = p.parse_args(argv)
+    if args.lines:
+        total_lines = np.zeros(len(LINE_BINS) - 1, dtype=np.int64)
+        total_hidden = np.zeros_like(total_lines)
+        for f in args.fractions:
+            lines, hidden = measure_lines(f, scene_name=args.scene, size=args.size,
+                                          masks=args.masks)
+            total_lines += lines
+            total_hidden += hidden
+        print(f"scene {args.scene}, {args.size} px, {args.masks} masks per level at "
+              f"{', '.join(f'{f:.0%}' for f in args.fractions)}: dark lines' evidence for 0")
+        print("| evidence (nats) | lines | hidden all along | rate | -ln(rate) - lower edge |")
+        print("|---|---|---|---|---|")
+        for k in range(total_lines.size):
+            n, h = int(total_lines[k]), int(total_hidden[k])
+            rate = h / n if n else math.nan
+            room = -math.log(rate) - LINE_BINS[k] if h else math.inf
+            print(f"| {LINE_BINS[k]:g} - {LINE_BINS[k + 1]:g} | {n} | {h} | {rate:.2e} | "
+                  f"{room:.2f} |")
+        return 0
     results = {}
     for f in args.fractions:
         dots, hidden = measure(f, scene_name=args.scene, size=args.size, masks=args.masks)

@@ -65,6 +65,7 @@ __all__ = [
     "corner_contrast",
     "REVERSED_CORNER_Z",
     "REVERSED_CORNER_RATIO",
+    "MAX_NOISE_TO_LIT",
     "reversed_contrast",
 ]
 
@@ -436,6 +437,14 @@ def global_cell(th: Thumbnails) -> GlobalCell | None:
 REVERSED_CORNER_Z = 4.0
 #: See :data:`REVERSED_CORNER_Z`.
 REVERSED_CORNER_RATIO = 0.01
+#: Largest noise of a dot contrast, as a fraction of the image's lit level,
+#: at which the codes are read.  Decodable images (noise and uneven light,
+#: Gaussian blur to 0.55 period, both scenes) read at most 0.54; behind a
+#: disc blur near its second transfer zero (radius 1.05 period), where the
+#: corners no longer read bright, 0.90 to 0.95, and their runs were placed
+#: wrong by margins of up to 11 nats: the blur's pattern taken for noise, the
+#: dots' LLRs are no log-odds there.
+MAX_NOISE_TO_LIT = 0.75
 
 
 def corner_contrast(th: Thumbnails, sync: GlobalCell) -> tuple[float, float]:
@@ -691,6 +700,9 @@ class DotEvidence:
         other sites and out of view.
     sigma : float
         Noise (standard deviation) of one contrast.
+    lit_image : float
+        The image's lit level: the median of the references' contrasts over
+        half their 90th percentile.
     """
 
     contrast: np.ndarray
@@ -699,6 +711,12 @@ class DotEvidence:
     hidden: np.ndarray
     llr: np.ndarray
     sigma: float
+    lit_image: float = math.nan
+
+    @property
+    def noisy(self) -> bool:
+        """Whether the noise reaches :data:`MAX_NOISE_TO_LIT` of the lit level."""
+        return not self.sigma < MAX_NOISE_TO_LIT * self.lit_image
 
 
 def _box_sum(a: np.ndarray, r: int) -> np.ndarray:
@@ -708,15 +726,6 @@ def _box_sum(a: np.ndarray, r: int) -> np.ndarray:
     w = 2 * r + 1
     size = (1,) * (a.ndim - 2) + (w, w)
     return ndimage.uniform_filter(a, size, mode="constant") * float(w * w)
-
-
-def _shifted(a: np.ndarray, d1: int, d2: int, fill) -> np.ndarray:
-    """``a[i + d1, j + d2]`` at every ``(i, j)``, ``fill`` beyond the edges."""
-    out = np.full(a.shape, fill, dtype=a.dtype)
-    n1, n2 = a.shape
-    out[max(0, -d1):n1 - max(0, d1), max(0, -d2):n2 - max(0, d2)] = \
-        a[max(0, d1):n1 - max(0, -d1), max(0, d2):n2 - max(0, -d2)]
-    return out
 
 
 def _bilinear(table: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
@@ -745,12 +754,11 @@ def _contrast_noise(x: np.ndarray, ref: np.ndarray) -> float:
         return 0.0
     top = float(np.percentile(values, 90))
     diffs = []
-    for d1, d2 in ((1, 0), (0, 1)):
-        other = _shifted(x, d1, d2, np.nan)
-        both = ref & _shifted(ref, d1, d2, False)
-        mean = 0.5 * (x + other)
-        keep = both & (mean > 0.5 * top)
-        diffs.append((x - other)[keep])
+    # Each site against its next neighbour down, then across (views, no copies).
+    for here, other, both in ((x[:-1], x[1:], ref[:-1] & ref[1:]),
+                              (x[:, :-1], x[:, 1:], ref[:, :-1] & ref[:, 1:])):
+        keep = both & (0.5 * (here + other) > 0.5 * top)
+        diffs.append((here - other)[keep])
     d = np.concatenate(diffs)
     if d.size < 8:
         return 0.0
@@ -891,7 +899,7 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell) -> DotEvidence:
     llr[coding] = np.clip(at, -DOT_LLR_CLIP, DOT_LLR_CLIP)
     eps = np.full(seen.shape, np.nan)
     eps[coding] = eps_at
-    return DotEvidence(np.where(seen, x, np.nan), lit, p_lit, eps, llr, sigma)
+    return DotEvidence(np.where(seen, x, np.nan), lit, p_lit, eps, llr, sigma, lit_image)
 
 
 def coding_lines(th: Thumbnails, sync: GlobalCell) -> tuple[CodingLines, CodingLines, dict]:

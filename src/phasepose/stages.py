@@ -429,6 +429,18 @@ def read_codes(sync: Synchronisation, fit: PhaseFit, target: Target, mirrored: b
     lines1, lines2, refs = decoding.coding_lines(sync.thumbnails, sync.cell)
     lines = (lines1, lines2)
     axes, offsets, reasons = {}, {}, []
+    ev = refs["evidence"]
+    if ev.noisy:
+        # The dots hardly stand out of the noise (or of a pattern taken for
+        # it): the lines' LLRs are no log-odds, no run is placed.
+        why = (f"the dots' contrast is hardly above the noise (noise "
+               f"{ev.sigma / ev.lit_image if ev.lit_image > 0 else math.inf:.2f} of the lit "
+               f"level, at most {decoding.MAX_NOISE_TO_LIT:g})")
+        for name, ax in frame.axes():
+            code = _locate(name, lines[ax], target.bits, policy)[0]
+            axes[name], offsets[name] = AxisCode(name, code.bits, code.coding_ratios,
+                                                 code.llr), None
+        return Codes(frame, lines, refs, axes["x"], axes["y"], offsets, (why,))
     for name, ax in frame.axes():
         axes[name], why, offsets[name] = _locate(name, lines[ax], target.bits, policy)
         if why:

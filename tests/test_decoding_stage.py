@@ -243,3 +243,27 @@ def test_a_dark_line_gains_its_bonus_only_when_dark_all_along():
     ref = np.ones((3, 1))
     ln = decoding._axis_lines(np.zeros_like(dots), n, dots, ref, 0 * ref, 0, 1, 0)
     np.testing.assert_allclose(ln.llr, [-3.0 - decoding.DARK_LINE_BONUS, 1.5, -1.0])
+
+
+def test_noise_against_the_lit_level():
+    """DotEvidence.noisy from MAX_NOISE_TO_LIT; a detector reading an image whose
+    dots hardly stand out of the noise places no run (and says why)."""
+    from phasepose.detector import Detector
+    from phasepose.experiments.common import TARGET as PAPER_TARGET
+    from phasepose.experiments.common import random_pose, trial_rng
+
+    grid = np.zeros((2, 2))
+    limit = decoding.MAX_NOISE_TO_LIT
+
+    def evidence(sigma, lit):
+        return decoding.DotEvidence(grid, grid, grid, grid, grid, sigma, lit)
+
+    assert evidence(0.9 * limit, 1.0).noisy is False
+    assert evidence(limit, 1.0).noisy and evidence(1.0, 0.0).noisy
+    pose = random_pose(trial_rng(3, 0), 384)
+    image = render(PAPER_TARGET, pose, (384, 384),
+                   Degradations(black=0.0, white=3754.0, bit_depth=16, read_noise=12000.0),
+                   seed=0)
+    m = Detector(PAPER_TARGET, mirrored=pose.mirrored).measure(image)
+    assert not m.valid and "hardly above the noise" in m.reason
+    assert all(code.margin is None and code.start is None for code in m.bits)

@@ -353,6 +353,11 @@ def synchronise(image: np.ndarray, fit: PhaseFit, polarity: str) -> Synchronisat
 def cell_check(sync: Synchronisation, policy: IntegrityPolicy) -> str | None:
     """Why the synchronisation cannot be trusted, or None.
 
+    The global cell must match its pattern clearly, and the always-missing
+    corners must not read brighter than their background
+    (:func:`phasepose.decoding.reversed_contrast`: a reversed contrast, as
+    beyond the disc blur's first transfer zero, is read consistently wrong).
+
     Parameters
     ----------
     sync : Synchronisation
@@ -368,7 +373,7 @@ def cell_check(sync: Synchronisation, policy: IntegrityPolicy) -> str | None:
         return "the global cell could not be formed"
     if cell.score < policy.min_cell_score or cell.margin < policy.min_cell_margin:
         return f"the global cell is ambiguous (score {cell.score:.2f}, margin {cell.margin:.2f})"
-    return None
+    return decoding.reversed_contrast(sync.thumbnails, cell)
 
 
 # -- 4. the codes -------------------------------------------------------------
@@ -451,6 +456,18 @@ def read_codes(sync: Synchronisation, fit: PhaseFit, target: Target, mirrored: b
     lines1, lines2, refs = decoding.coding_lines(sync.thumbnails, sync.cell)
     lines = (lines1, lines2)
     axes, offsets, reasons = {}, {}, []
+    ev = refs["evidence"]
+    if ev.noisy:
+        # The dots hardly stand out of the noise (or of a pattern taken for
+        # it): the lines' LLRs are no log-odds, no run is placed.
+        why = (f"the dots' contrast is hardly above the noise (noise "
+               f"{ev.sigma / ev.lit_image if ev.lit_image > 0 else math.inf:.2f} of the lit "
+               f"level, at most {decoding.MAX_NOISE_TO_LIT:g})")
+        for name, ax in frame.axes():
+            code = _locate(name, lines[ax], target.bits, policy)[0]
+            axes[name], offsets[name] = AxisCode(name, code.bits, code.coding_ratios,
+                                                 code.llr), None
+        return Codes(frame, lines, refs, axes["x"], axes["y"], offsets, (why,))
     for name, ax in frame.axes():
         axes[name], why, offsets[name] = _locate(name, lines[ax], target.bits, policy)
         if why:

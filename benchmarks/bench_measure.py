@@ -82,6 +82,16 @@ def rates(sizes, frames: int, passes: int, seed: int, before=None) -> None:
         _row(size, frames, passes, rng, Rendered, before)
 
 
+def _transforms(f32, n: int) -> None:
+    """``n`` float32 rfft2 of ``f32`` one after the other, each result dropped before the
+    next, as a caller measuring one frame at a time would see it.  (Keeping the ``n``
+    results alive, as this benchmark did before 15 December 2026, allocates fresh pages
+    for each and made the unit 1.6 to 2.4 times larger than one transform: 4.8 against
+    2.9 ms at 1024 px, so every ratio came out that much too small.)"""
+    for _ in range(n):
+        sfft.rfft2(f32)
+
+
 def _row(size, frames, passes, rng, Rendered, before=None):
     """Measure and print one size's row of :func:`rates`."""
     from phasepose import Detector, Pose
@@ -115,7 +125,7 @@ def _row(size, frames, passes, rng, Rendered, before=None):
             prev = dets["default"].track(img, prev)
 
     work = {
-        "rfft2": lambda: [sfft.rfft2(f32) for _ in range(frames)],
+        "rfft2": lambda: _transforms(f32, frames),
         "default": lambda: [dets["default"].measure(im) for im in images],
         "before": lambda: [dets["before"].measure(im) for im in images],
         "fast": lambda: [dets["fast"].measure(im) for im in images],

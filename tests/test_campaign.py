@@ -518,7 +518,7 @@ def test_resume_with_other_settings_is_refused(data, tmp_path, capsys, ext):
     # Another polarity, or the profile step, would mix two kinds of rows: refused.
     for extra, name in ((["--polarity", "dark"], "polarity"), (["--profile"], "profile"),
                         (["--min-margin", "15"], "policy"), (["--no-refine"], "refine"),
-                        (["--period", "8"], "target")):
+                        (["--period", "8"], "target"), (["--focal-px", "2500"], "camera")):
         assert main(argv + extra) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and name in err and "--overwrite" in err
@@ -528,3 +528,10 @@ def test_resume_with_other_settings_is_refused(data, tmp_path, capsys, ext):
     assert main(argv + ["--profile", "--overwrite"]) == 0
     settings = json.loads((tmp_path / f"t.{ext}.settings.json").read_text(encoding="utf-8"))
     assert settings["detector"]["profile"] is True
+    # A table measured with a camera, resumed without one: the camera is named too (a
+    # setting recorded on one side only).
+    assert main(argv + ["--focal-px", "2500", "--overwrite"]) in (0, 1)
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "(camera differ" in err

@@ -60,11 +60,12 @@ def claim_table(table, detector, *, track: bool = False, continuity: bool = Fals
         except (OSError, ValueError):
             old = None
     if isinstance(old, dict) and old != record:
-        names = [k for k in record if old.get(k) != record[k]] or ["format"]
-        if "detector" in names and isinstance(old.get("detector"), dict):
+        names = _differing(old, record)
+        if "detector" in names and isinstance(old.get("detector"), dict) \
+                and isinstance(record.get("detector"), dict):
             names.remove("detector")
-            names += [k for k in record["detector"]
-                      if old["detector"].get(k) != record["detector"][k]]
+            names += _differing(old["detector"], record["detector"])
+        names = names or ["format"]
         raise TableError(f"{table.path} holds measurements made with other settings "
                          f"({', '.join(names)} differ, see {side.name}): give the same "
                          "options, another table, or --overwrite")
@@ -75,6 +76,13 @@ def claim_table(table, detector, *, track: bool = False, continuity: bool = Fals
                                       ensure_ascii=False) + "\n")
     except OSError as exc:
         raise TableError(f"cannot write {side}: {exc.strerror or exc}") from None
+
+
+def _differing(old: dict, new: dict) -> list[str]:
+    """The keys whose values differ between two settings records, those present in only
+    one of them included (a camera recorded on one side only, say)."""
+    keys = list(new) + [k for k in old if k not in new]
+    return [k for k in keys if old.get(k) != new.get(k)]
 
 
 @dataclass

@@ -366,7 +366,7 @@ class Detector:
         state = previous.track_state if previous is not None and previous.valid else None
         if state is None or state.shape != img.shape:
             return self._measure(img, spectrum=spectrum)
-        cfg, target = self.config, self.target
+        cfg = self.config
         if spectrum is None:
             prepared, _ = phase.prepare(img)
             spectrum = phase.spectrum(prepared, workers=self.workers)
@@ -386,7 +386,15 @@ class Detector:
                     or not pl.rms <= cfg.policy.max_fit_rms):
                 return self._measure(img, spectrum=spec)
             moved.append(replace(pl, c=c_prev + step))
-        planes = tuple(moved)
+        return self._tracked(img, previous, tuple(moved))
+
+    def _tracked(self, img: np.ndarray, previous: Measurement,
+                 planes: tuple) -> Measurement:
+        """The tracked measurement of ``img`` from its phase ``planes``, unwrapped along
+        ``previous``'s (valid, with a planar tracking state): refined by the dot profile
+        when configured, posed in ``previous``'s frame and code, with its bias correction.
+        Shared by :meth:`_track` and the one-by-one path of :mod:`phasepose.stack`."""
+        cfg, target, state = self.config, self.target, previous.track_state
         if cfg.profile:
             planes, _ = stages.profile_planes(img, planes, state.frame, state.offsets, target,
                                               radial=cfg.phase_model == "radial")

@@ -471,7 +471,7 @@ class _Stream:
             out = []
             for j in range(n):
                 m = anchor.measurement(det, self.previous if j == 0 else out[-1], fit, j,
-                                       cs[j], imgs[j], period_px[j])
+                                       cs[j], imgs[j])
                 m.diagnostics["code_agreement"] = float(agreement[j])
                 out.append(m)
             return out
@@ -597,27 +597,11 @@ class _Anchor:
         return out
 
     def measurement(self, det: "Detector", prev: Measurement, fit: "_BatchFit", j: int,
-                    c, img, period_px: float) -> Measurement:
-        """The tracked measurement of frame ``j`` of ``fit``, its phases unwrapped to ``c``."""
-        cfg, target, state = det.config, det.target, self.state
+                    c, img) -> Measurement:
+        """The tracked measurement of frame ``j`` of ``fit``, its phases unwrapped to ``c``
+        (:meth:`Detector._tracked`, as one-by-one tracking makes it)."""
         planes = tuple(fit.plane(j, ax, float(c[ax])) for ax in range(2))
-        if cfg.profile:
-            planes, _ = stages.profile_planes(img, planes, state.frame, state.offsets, target,
-                                              radial=cfg.phase_model == "radial")
-        pose = stages.estimate_pose(planes, state.frame, target.period, state.offsets,
-                                    pixel_size_uncertainty=prev.uncertainty.pixel_size)
-        if state.correction:
-            pose = pose.corrected(state.correction, target.period)
-        diag = {"fit_rms": (planes[0].rms, planes[1].rms), "refine_correction": state.correction}
-        return Measurement(True, True, x=pose.x, y=pose.y, theta=pose.theta,
-                           pixel_size=pose.pixel_size, unit=target.unit,
-                           mirrored=cfg.mirrored, uncertainty=pose.uncertainty,
-                           bits=prev.bits, fine=pose.fine,
-                           period_px=float(period_px) if not cfg.profile
-                           else stages.PhaseFit((), planes).period_px,
-                           image_shape=img.shape, tracked=True, diagnostics=diag,
-                           track_state=stages.TrackState.of(img.shape, planes, state.frame,
-                                                            state.offsets, state.correction))
+        return det._tracked(img, prev, planes)
 
 
 class _LobeFilter:

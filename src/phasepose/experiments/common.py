@@ -182,6 +182,17 @@ def rate(values) -> float:
     return float(np.mean(values)) if values else math.nan
 
 
+def all_right_up_to(table, key: str) -> float:
+    """The largest ``level[key]`` of a curve (levels in increasing order, each with its
+    ``success`` rate) up to which every image was right; NaN if the first level was not."""
+    best = math.nan
+    for level in table:
+        if level["success"] < 1.0:
+            break
+        best = level[key]
+    return best
+
+
 # -- shared by the summaries ------------------------------------------------------------
 def reason_kind(reason: str) -> str:
     """A reason without its numbers, to count failures by kind."""

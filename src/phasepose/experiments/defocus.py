@@ -24,8 +24,8 @@ import numpy as np
 
 from ..detector import Detector
 from ..simulator import Degradations, render
-from .common import TARGET, measurement_fields, measurement_row, pose_fields, random_pose, rate, \
-    scene, trial_rng
+from .common import TARGET, all_right_up_to, measurement_fields, measurement_row, pose_fields, \
+    random_pose, rate, scene, trial_rng
 from .runner import Experiment, Summary
 
 __all__ = ["EXPERIMENT", "GAUSS_SIGMAS", "DISC_RADII", "run_trial", "summarise",
@@ -94,15 +94,6 @@ def first_failures(rows, psf: str) -> list[float]:
     return out
 
 
-def _all_right_up_to(table) -> float:
-    best = math.nan
-    for lv in table:
-        if lv["success"] < 1.0:
-            break
-        best = lv["blur"]
-    return best
-
-
 def summarise(rows, config, trials) -> Summary:
     fig = {"trials": trials, "wrong_valid": sum(bool(r["wrong_valid"]) for r in rows)}
     lines = [f"{trials} trials, {config.size} x {config.size} px, "
@@ -112,7 +103,7 @@ def summarise(rows, config, trials) -> Summary:
         table = curve(rows, psf)
         ff = first_failures(rows, psf)
         finite = [f for f in ff if math.isfinite(f)]
-        fig[psf] = {"curve": table, "all_right_up_to": _all_right_up_to(table),
+        fig[psf] = {"curve": table, "all_right_up_to": all_right_up_to(table, "blur"),
                     "first_failure_min": min(ff) if ff else math.nan,
                     "first_failure_median": float(np.median(ff)) if ff else math.nan,
                     "never_failed": len(ff) - len(finite)}

@@ -28,7 +28,7 @@ import numpy as np
 from ..camera import Camera, TiltedPose, rotation_from_rvec
 from ..detector import Detector
 from ..simulator import render
-from .common import TARGET, camera, pixel_size, rate, reason_kind, scene, trial_rng
+from .common import TARGET, all_right_up_to, camera, pixel_size, rate, reason_kind, scene, trial_rng
 from .runner import Experiment, Summary
 
 __all__ = ["EXPERIMENT", "TILTS_DEG", "FOCALS_PX", "tilts_for", "rotation_error", "run_trial",
@@ -159,15 +159,6 @@ def curve(rows, focal: float) -> list[dict]:
     return out
 
 
-def _all_right_up_to(table) -> float:
-    best = math.nan
-    for lv in table:
-        if lv["success"] < 1.0:
-            break
-        best = lv["tilt"]
-    return best
-
-
 def summarise(rows, config, trials) -> Summary:
     fig = {"trials": trials, "wrong_valid": sum(bool(r["wrong_valid"]) for r in rows),
            "lenses": {}}
@@ -182,8 +173,9 @@ def summarise(rows, config, trials) -> Summary:
     for focal in FOCALS_PX:
         table = curve(rows, focal)
         tables[focal] = table
-        fig["lenses"][_lens(focal)] = {"curve": table, "all_right_up_to": _all_right_up_to(table)}
-        lines.append(f"| {_lens(focal)} | {_all_right_up_to(table):g} | "
+        up_to = all_right_up_to(table, "tilt")
+        fig["lenses"][_lens(focal)] = {"curve": table, "all_right_up_to": up_to}
+        lines.append(f"| {_lens(focal)} | {up_to:g} | "
                      f"{sum(lv['wrong_valid'] for lv in table)} |")
     lines += ["", "Per lens and tilt: success, views reported `ambiguous` (of the valid "
               "ones), and the errors of the right solutions, median / largest: rotation "

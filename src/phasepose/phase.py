@@ -1173,8 +1173,7 @@ def fit_phase_planes(lobes, *, model: str = "radial", iterations: int = 3,
                 basis[row] = x**i * y**j
         coef = np.zeros(n_cols)
         coef[:3] = a, b, c
-        per_axis.append(dict(mag=mag, mag2=mag * mag, basis=basis, edge=near is not None,
-                             boundary=boundary,
+        per_axis.append(dict(mag=mag, mag2=mag * mag, basis=basis, boundary=boundary,
                              blocks=_blocks(lb, h, w) if near is not None else None,
                              coef=coef, robust=np.ones(du.size), lb=lb,
                              angle=np.angle(z).ravel(), rho=(du * du + dv * dv) / r2))
@@ -1253,7 +1252,7 @@ def fit_phase_planes(lobes, *, model: str = "radial", iterations: int = 3,
             cov = np.linalg.inv(normal)[:3, :3] * s2 * inflation
         except np.linalg.LinAlgError:
             return None
-        if ax["edge"]:
+        if ax["blocks"] is not None:  # the lobe has a hole
             cov = _with_jackknife(cov, basis, wt, res, ax["blocks"], normal)
         co = ax["coef"]
         planes.append(PhasePlane(
@@ -1264,7 +1263,6 @@ def fit_phase_planes(lobes, *, model: str = "radial", iterations: int = 3,
             higher=tuple(float(v) for v in co[3:n_free]), half_size=(su, sv),
             boundary=ax["boundary"]))
     return planes[0], planes[1]
-
 
 
 def _near_boundary(lb: Lobe, mag: np.ndarray) -> np.ndarray | None:

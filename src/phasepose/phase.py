@@ -922,13 +922,21 @@ def lobe_from_values(box: LobeBox, vals: np.ndarray,
     du, dv = us - box.ku0, vs - box.kv0
     mu = sfft.next_fast_len(us.size)
     mv = sfft.next_fast_len(vs.size)
-    vals = vals * _box_filter(h, w, float(box.f[0]), float(box.f[1]), box.sigma_f,
-                              int(us[0]), us.size, int(vs[0]), vs.size, dot_fraction)
+    vals = vals * _box_weights(box, dot_fraction)
     grid = np.zeros((mv, mu), dtype=np.complex128)
     grid[np.ix_(dv % mv, du % mu)] = vals
     field = sfft.ifft2(grid) * (mu * mv / (w * h))
     return Lobe(field, np.arange(mu) * (w / mu), np.arange(mv) * (h / mv), box.ku0, box.kv0,
                 (h, w), box.sigma_f)
+
+
+def _box_weights(box: LobeBox, dot_fraction: float | None) -> np.ndarray:
+    """The weights (read-only, the box's shape) by which :func:`lobe_from_values`
+    multiplies a box's spectrum values: the Gaussian band-pass divided by the
+    dot's transfer (none when ``dot_fraction`` is None).  Cached."""
+    h, w = box.shape
+    return _box_filter(h, w, float(box.f[0]), float(box.f[1]), box.sigma_f,
+                       int(box.us[0]), box.us.size, int(box.vs[0]), box.vs.size, dot_fraction)
 
 
 @functools.lru_cache(maxsize=8)

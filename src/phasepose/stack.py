@@ -609,13 +609,10 @@ class _LobeFilter:
 
     def __init__(self, box, dot_fraction):
         h, w = box.shape
-        f, sigma_f, us, vs = box.f, box.sigma_f, box.us, box.vs
+        sigma_f, us, vs = box.sigma_f, box.us, box.vs
         self.box, self.h, self.w = box, h, w
         self.mu, self.mv = sfft.next_fast_len(us.size), sfft.next_fast_len(vs.size)
-        self.gauss = (np.exp(-((vs / h - f[1]) ** 2) / (2 * sigma_f**2))[:, None]
-                      * np.exp(-((us / w - f[0]) ** 2) / (2 * sigma_f**2))[None, :])
-        self.transfer = None if dot_fraction is None else \
-            phase._transfer(us[None, :] / w, vs[:, None] / h, f, dot_fraction)
+        self.weights = phase._box_weights(box, dot_fraction)  # lobe_from_values' own
         self.rows = ((vs - box.kv0) % self.mv)[:, None]
         self.cols = ((us - box.ku0) % self.mu)[None, :]
         self.u_grid = np.arange(self.mu) * (w / self.mu)
@@ -685,9 +682,7 @@ class _LobeFilter:
     def fields(self, specs: np.ndarray, where: np.ndarray | None = None) -> np.ndarray:
         """The lobes' fields (B, mv, mu), as ``phase.lobe_from_values`` gives each
         (``where``: :meth:`values`)."""
-        vals = self.values(specs, where) * self.gauss
-        if self.transfer is not None:
-            vals /= self.transfer
+        vals = self.values(specs, where) * self.weights
         grid = np.zeros((len(specs), self.mv, self.mu), dtype=np.complex128)
         grid[:, self.rows, self.cols] = vals
         return sfft.ifft2(grid, axes=(-2, -1)) * (self.mu * self.mv / (self.w * self.h))

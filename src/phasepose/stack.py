@@ -225,6 +225,11 @@ TRACK_SAMPLES = 1 << 15
 BATCH_BYTES = 16 << 20
 
 
+def _spectra(frames: np.ndarray, workers) -> np.ndarray:
+    """The prepared spectra of ``frames`` (B, H, W): :func:`prepare_batch`, one ``rfft2``."""
+    return sfft.rfft2(prepare_batch(frames), axes=(-2, -1), workers=workers)
+
+
 def _batch_size(batch: int | None, shape) -> int:
     if batch is not None:
         return batch
@@ -313,8 +318,7 @@ def measure_stack(detector: "Detector", frames, *, track: bool = True, batch: in
     stream = _Stream(detector, rule) if track else None
     for chunk in _batches(frames, batch):
         if stream is None:
-            spectra = sfft.rfft2(prepare_batch(chunk), axes=(-2, -1), workers=detector.workers)
-            for img, spec in zip(chunk, spectra, strict=True):
+            for img, spec in zip(chunk, _spectra(chunk, detector.workers), strict=True):
                 yield detector._measure(img, spectrum=spec)
         else:
             # Spectra as the frames need them: the lobes' columns only for the tracked
@@ -374,7 +378,7 @@ class _Stream:
         return next(iter(self.run(img[None], spec[None])))
 
     def _spectra(self, imgs: np.ndarray) -> np.ndarray:
-        return sfft.rfft2(prepare_batch(imgs), axes=(-2, -1), workers=self.detector.workers)
+        return _spectra(imgs, self.detector.workers)
 
     def _can_track(self, img) -> bool:
         prev = self.previous

@@ -115,6 +115,41 @@ def test_the_cli_measures_a_stack_with_continuity_by_default(data, tmp_path):
                  str(tmp_path / "cold.csv")]) == 2
 
 
+def test_a_custom_continuity_rule_is_recorded_and_checked_on_resume(data, tmp_path):
+    from phasepose.stack import ContinuityRule
+
+    table = tmp_path / "rule.csv"
+    rule = ContinuityRule(reread_every=8)
+    seen = []
+
+    def stop(row):
+        seen.append(row)
+        if len(seen) == 10:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        cp.run_campaign([data["stack"]], Detector(TARGET), tables=[cp.CsvTable(table)],
+                        jobs=1, rule=rule, on_row=stop)
+    settings = json.loads((tmp_path / "rule.csv.settings.json").read_text())
+    assert settings["continuity_rule"]["reread_every"] == 8
+    # Resumed with the default rule: the two halves would not be measured alike.
+    with pytest.raises(cp.TableError, match="continuity_rule"):
+        cp.run_campaign([data["stack"]], Detector(TARGET), tables=[cp.CsvTable(table)], jobs=1)
+    summary = cp.run_campaign([data["stack"]], Detector(TARGET), tables=[cp.CsvTable(table)],
+                              jobs=1, rule=rule)
+    assert summary.skipped == 10 and summary.measured == N - 10
+    rows = cp.read_table(table)
+    assert all(right(r, p) for r, p in zip(rows, data["truth"], strict=True))
+    # A full measurement at least every 8 frames of each chunk.
+    full = [r["frame"] for r in rows if not r["tracked"]]
+    assert all(b - a <= 8 for a, b in zip(full, full[1:], strict=False))
+    # The default rule is not written: tables from before the rule was recorded resume.
+    code, _ = measure(tmp_path, "default.csv", data["stack"], flags=["--jobs", "1"])
+    assert code == 0
+    assert "continuity_rule" not in json.loads(
+        (tmp_path / "default.csv.settings.json").read_text())
+
+
 def test_a_folder_of_images_is_a_sequence_too(data, tmp_path):
     code, rows = measure(tmp_path, "folder.csv", data["folder"], flags=["--jobs", "2"])
     assert code == 0

@@ -14,13 +14,14 @@ import json
 import signal
 import threading
 import time
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Callable, Iterator
 
 from .._files import atomic_write
 from ..runners import (DaskRunner, InlineRunner, ProcessRunner, WorkerDied, check_jobs,
                        progress_bar)
+from ..stack import ContinuityRule
 from ..tables import (ERROR, UNREADABLE_STATUS, VALID, WORKER_DIED, TableError, fault_row,
                       row_status)
 from .chunks import ChunkWork, FileBlock, FrameChunk, chunked, measure_chunk
@@ -30,15 +31,24 @@ from .sources import FrameSource, expand_inputs
 __all__ = ["settings_record", "claim_table", "CampaignSummary", "run_campaign"]
 
 
-def settings_record(detector, *, track: bool = False, continuity: bool = False) -> dict:
+def settings_record(detector, *, track: bool = False, continuity: bool = False,
+                    rule: ContinuityRule | None = None) -> dict:
     """What a table's rows are measured with: the target's descriptor, the
     detector's whole configuration, whether sequences are tracked through
-    occlusions (``track``) and measured with continuity (``continuity``)."""
-    return {"target": detector.target.to_descriptor(), "detector": detector.config.to_dict(),
-            "track": bool(track), "continuity": bool(continuity)}
+    occlusions (``track``) and measured with continuity (``continuity``).
+
+    A continuity ``rule`` other than the default :class:`ContinuityRule` is
+    recorded too, as ``continuity_rule`` (its fields); the default one is
+    not, so that tables written before the rule was recorded resume."""
+    record = {"target": detector.target.to_descriptor(), "detector": detector.config.to_dict(),
+              "track": bool(track), "continuity": bool(continuity)}
+    if continuity and rule is not None and rule != ContinuityRule():
+        record["continuity_rule"] = asdict(rule)
+    return record
 
 
-def claim_table(table, detector, *, track: bool = False, continuity: bool = False) -> None:
+def claim_table(table, detector, *, track: bool = False, continuity: bool = False,
+                rule: ContinuityRule | None = None) -> None:
     """Record beside a table the settings it is measured with, or check them on resume.
 
     The settings (:func:`settings_record`: the target descriptor, every
@@ -51,8 +61,8 @@ def claim_table(table, detector, *, track: bool = False, continuity: bool = Fals
     """
     side = Path(str(table.path) + ".settings.json")
     # Through JSON, so that tuples compare equal to the lists read back.
-    record = json.loads(json.dumps(settings_record(detector, track=track,
-                                                   continuity=continuity), ensure_ascii=False))
+    record = json.loads(json.dumps(settings_record(detector, track=track, continuity=continuity,
+                                                   rule=rule), ensure_ascii=False))
     old = None
     if table.rows_written and side.exists():
         try:
@@ -296,7 +306,7 @@ def run_campaign(inputs, detector, *, tables=(), jobs: int | None = None,
     try:
         continuity = bool(continuity)
         for t in tables:
-            claim_table(t, detector, track=bool(track), continuity=continuity)
+            claim_table(t, detector, track=bool(track), continuity=continuity, rule=rule)
         done = _Done(tables)
 
         def on_skip(key):

@@ -150,6 +150,29 @@ def test_a_custom_continuity_rule_is_recorded_and_checked_on_resume(data, tmp_pa
         (tmp_path / "default.csv.settings.json").read_text())
 
 
+def test_a_video_is_measured_with_continuity_in_chunks(data, tmp_path):
+    av = pytest.importorskip("av")
+    path = tmp_path / "clip.mkv"
+    with av.open(str(path), "w") as out:
+        stream = out.add_stream("ffv1", rate=100)
+        stream.width, stream.height = SIZE, SIZE
+        stream.pix_fmt = "gray16le"
+        for im in data["frames"]:
+            for packet in stream.encode(av.VideoFrame.from_ndarray(im, format="gray16le")):
+                out.mux(packet)
+        for packet in stream.encode():
+            out.mux(packet)
+    code, rows = measure(tmp_path, "video.csv", path, flags=["--jobs", "2"])
+    assert code == 0
+    assert [r["frame"] for r in rows] == list(range(N))
+    assert all(right(r, p) for r, p in zip(rows, data["truth"], strict=True))
+    assert [r["frame"] for r in rows if not r["tracked"]] == [0, 16, 32]
+    assert [r["time"] for r in rows] == pytest.approx([i / 100 for i in range(N)])
+    code, cold = measure(tmp_path, "video-cold.csv", path, flags=["--no-continuity"])
+    assert code == 0
+    compare_with_frame_by_frame(rows, cold)
+
+
 def test_a_folder_of_images_is_a_sequence_too(data, tmp_path):
     code, rows = measure(tmp_path, "folder.csv", data["folder"], flags=["--jobs", "2"])
     assert code == 0

@@ -267,3 +267,37 @@ def test_noise_against_the_lit_level():
     m = Detector(PAPER_TARGET, mirrored=pose.mirrored).measure(image)
     assert not m.valid and "hardly above the noise" in m.reason
     assert all(code.margin is None and code.start is None for code in m.bits)
+
+
+@pytest.mark.parametrize("whole", [0, 10**9])
+@pytest.mark.parametrize("theta", [0.0, 1e-13, math.pi / 2, math.pi / 4, -2.9, 0.7])
+def test_every_site_in_view_is_sampled_and_none_beyond(theta, whole, monkeypatch):
+    # Against every point of the half-grid solved for on its own: the sites
+    # sampled are those whose box lies in the image, at any angle (along
+    # the pixel axes the rows of the half-grid are flat), with distortion;
+    # the half-grid's rows as intervals (larger images) or tested whole.
+    monkeypatch.setattr(decoding, "_WHOLE_HALF_GRID", whole)
+    rng = np.random.default_rng(7)
+    h, w = 150, 230
+    g = 2 * math.pi / 7.3
+    common = dict(cov=np.zeros((3, 3)), rms=0.0, amplitude=1.0, samples=1, radial=2e-3,
+                  half_size=(w / 2, h / 2))
+    p1 = phase.PhasePlane(g * math.cos(theta), g * math.sin(theta), 3.1, **common)
+    p2 = phase.PhasePlane(-g * math.sin(theta), g * math.cos(theta), -40.2, **common)
+    image = rng.integers(0, 4096, (h, w)).astype(np.uint16)
+    samples = decoding.sample_sites(image, p1, p2, 7.3)
+    box = decoding.site_box(7.3)
+    n1, n2 = samples.values.shape
+    i1, i2 = np.meshgrid(np.arange(n1), np.arange(n2), indexing="ij")
+    du, dv = decoding.lattice_points(p1, p2, samples.t1_lo + i1 / 2, samples.t2_lo + i2 / 2)
+    u, v = du + (w - 1) / 2 - (box - 1) / 2, dv + (h - 1) / 2 - (box - 1) / 2
+    u0, v0 = np.rint(u).astype(int), np.rint(v).astype(int)
+    fits = (u0 >= 0) & (u0 <= w - box) & (v0 >= 0) & (v0 <= h - box) & ((i1 + i2) % 2 == 0)
+    # The sampling solves for the points to 0.01 pixel: a point that close
+    # to halfway between two pixels may take either.
+    sure = (np.abs(u - u0) < 0.49) & (np.abs(v - v0) < 0.49)
+    assert fits.sum() > 500 and fits.sum() < 0.5 * n1 * n2 and sure.mean() > 0.9
+    np.testing.assert_array_equal(samples.inside[sure], fits[sure])
+    both = fits & sure
+    sums = [image[y:y + box, x:x + box].sum() for x, y in zip(u0[both], v0[both], strict=True)]
+    np.testing.assert_allclose(samples.values[both], np.array(sums) / box**2, rtol=1e-12)

@@ -184,6 +184,12 @@ def _solve_lattice(plane1, plane2, inv, t1, t2, steps):
     r2 = phase2 - plane2.c
     du = inv[0, 0] * r1 + inv[0, 1] * r2
     dv = inv[1, 0] * r1 + inv[1, 1] * r2
+    return _newton(plane1, plane2, inv, phase1, phase2, du, dv, steps)
+
+
+def _newton(plane1, plane2, inv, phase1, phase2, du, dv, steps):
+    """``steps`` Newton steps from ``(du, dv)`` towards the points where the
+    planes' phases are ``phase1`` and ``phase2`` (none without distortion terms)."""
     if plane1.radial or plane1.higher or plane2.radial or plane2.higher:
         for _ in range(steps):
             e1 = phase1 - plane1(du, dv)
@@ -211,6 +217,12 @@ class SiteSamples:
     area: float
 
 
+# Half-grids of up to this many points (images of about 600 x 600 pixels
+# at 10 pixels per period) are tested whole in :func:`sample_sites`: for
+# larger ones, the intervals of :func:`_sites_near` cost less.
+_WHOLE_HALF_GRID = 40_000
+
+
 def sample_sites(image: np.ndarray, plane1: PhasePlane, plane2: PhasePlane,
                  period_px: float) -> SiteSamples:
     """Average the image over a site box at every lattice point and cell corner in view.
@@ -234,18 +246,25 @@ def sample_sites(image: np.ndarray, plane1: PhasePlane, plane2: PhasePlane,
     box = site_box(period_px)
     half = (box - 1) / 2.0
     inv = _linear_inverse(plane1, plane2)
-    # The affine part on the whole half-grid (two broadcast sums) to find
-    # the points in view, then the exact points (below) there only.  The bounds are
-    # symmetric about the centre, so one |du| test replaces two.
-    du, dv = _solve_lattice(plane1, plane2, inv, t1_lo + 0.5 * np.arange(n1)[:, None],
-                            t2_lo + 0.5 * np.arange(n2)[None, :], 0)
     slack = 2.0
-    near = (np.abs(du) <= cu - half + slack) & (np.abs(dv) <= cv - half + slack)
-    near[0::2, 1::2] = False  # i + j odd: neither a lattice point nor a cell corner
-    near[1::2, 0::2] = False
-    # Flat half-grid indices: one nonzero pass, and one index for both outputs.
-    grid = np.flatnonzero(near)
-    i1, i2 = np.divmod(grid, n2)
+    projective = getattr(plane1, "solve_pair", None) is not None
+    if not projective and n1 * n2 > _WHOLE_HALF_GRID:
+        # The phases of the half-grid's rows and columns.
+        phase1 = 2 * np.pi * (t1_lo + 0.5 * np.arange(n1))
+        phase2 = 2 * np.pi * (t2_lo + 0.5 * np.arange(n2))
+        i1, i2, du, dv = _sites_near(phase1 - plane1.c, phase2 - plane2.c, inv,
+                                     cu - half + slack, cv - half + slack)
+        grid = i1 * n2 + i2
+    else:
+        # A model with its own inverse, or a small half-grid: all of it.  The
+        # bounds are symmetric about the centre, so one |du| test replaces two.
+        du, dv = _solve_lattice(plane1, plane2, inv, t1_lo + 0.5 * np.arange(n1)[:, None],
+                                t2_lo + 0.5 * np.arange(n2)[None, :], 0)
+        near = (np.abs(du) <= cu - half + slack) & (np.abs(dv) <= cv - half + slack)
+        near[0::2, 1::2] = False  # i + j odd: neither a lattice point nor a cell corner
+        near[1::2, 0::2] = False
+        grid = np.flatnonzero(near)
+        i1, i2 = np.divmod(grid, n2)
     # The boxes need the points to a hundredth of a pixel.  The distortion
     # terms move them from the affine ones by at most ``moved`` pixels, and
     # each Newton step shrinks what is left by at least ``rate``: as many
@@ -254,7 +273,10 @@ def sample_sites(image: np.ndarray, plane1: PhasePlane, plane2: PhasePlane,
     moved = norm * max(plane1.distortion_bound(), plane2.distortion_bound())
     rate = norm * max(plane1.distortion_slope(), plane2.distortion_slope())
     steps = 0 if moved < 0.01 else 1 if moved * rate < 0.01 else 2
-    du, dv = _solve_lattice(plane1, plane2, inv, t1_lo + 0.5 * i1, t2_lo + 0.5 * i2, steps)
+    if projective or n1 * n2 <= _WHOLE_HALF_GRID:
+        du, dv = _solve_lattice(plane1, plane2, inv, t1_lo + 0.5 * i1, t2_lo + 0.5 * i2, steps)
+    elif steps:
+        du, dv = _newton(plane1, plane2, inv, phase1[i1], phase2[i2], du, dv, steps)
     u0 = np.rint(du + cu - half).astype(np.intp)  # first column of the box
     v0 = np.rint(dv + cv - half).astype(np.intp)
     ok = (u0 >= 0) & (u0 <= w - box) & (v0 >= 0) & (v0 <= h - box)
@@ -267,6 +289,67 @@ def sample_sites(image: np.ndarray, plane1: PhasePlane, plane2: PhasePlane,
     inside[grid] = True
     return SiteSamples(values.reshape(n1, n2), inside.reshape(n1, n2), t1_lo, t2_lo,
                        float(box * box))
+
+
+def _sites_near(r1, r2, inv, lim_u, lim_v):
+    """Half-grid indices ``(i1, i2)``, ``i1 + i2`` even, in row-major order, of
+    the points whose affine position ``(du, dv)`` has ``|du| <= lim_u`` and
+    ``|dv| <= lim_v``, and that position.
+
+    ``r1`` and ``r2`` are the phases (rad) of the half-grid's rows and
+    columns less the planes' phases at the centre: ``du = inv[0, 0] r1 +
+    inv[0, 1] r2``.  It is linear along a row, so each row's points in view
+    are an interval of ``i2``: the intervals are solved for (widened by a
+    point each way), and their ends tested, with the values a test of the
+    whole half-grid would compute.  The half-grid is about four times the
+    points in view.
+    """
+    n1, n2 = r1.size, r2.size
+    au, av = inv[0, 0] * r1, inv[1, 0] * r1  # per row
+    bu, bv = inv[0, 1] * r2, inv[1, 1] * r2  # per column
+    lo = np.zeros(n1)
+    hi = np.full(n1, n2 - 1.0)
+    step = r2[1] - r2[0] if n2 > 1 else 1.0  # r2 = r2[0] + step * i2
+    for a_row, coef, lim in ((au, inv[0, 1], lim_u), (av, inv[1, 1], lim_v)):
+        slope = coef * step
+        base = a_row + coef * r2[0]
+        if abs(slope) * n2 <= 1e-9 * (lim + 1.0):  # flat along the rows: all or none
+            lo = np.where(np.abs(base) > lim + 1e-6 * (lim + 1.0), float(n2), lo)
+            continue
+        ends = np.sort(np.stack([(-lim - base) / slope, (lim - base) / slope]), axis=0)
+        lo = np.maximum(lo, np.floor(ends[0]) - 1.0)
+        hi = np.minimum(hi, np.ceil(ends[1]) + 1.0)
+    lo = np.clip(lo, 0, n2).astype(np.intp)
+    hi = np.clip(hi, -1, n2 - 1).astype(np.intp)
+    rows = np.arange(n1)
+    lo += (lo + rows) % 2  # the first point with i1 + i2 even
+    hi -= (hi + rows) % 2
+
+    def fails(j):  # the test at one point of each row
+        j = np.clip(j, 0, n2 - 1)
+        return (np.abs(au + bu[j]) > lim_u) | (np.abs(av + bv[j]) > lim_v)
+
+    # ``du`` and ``dv`` are monotonic along a row (so is each rounding), so
+    # the points that pass are an interval of each row: move the ends in
+    # until they pass (a few steps at most; else test every point).
+    exact = False
+    for _ in range(4):
+        out_lo, out_hi = (lo <= hi) & fails(lo), (lo <= hi) & fails(hi)
+        if not (out_lo.any() or out_hi.any()):
+            exact = True
+            break
+        lo += 2 * out_lo
+        hi -= 2 * out_hi
+    counts = np.maximum((hi - lo) // 2 + 1, 0)
+    i1 = np.repeat(rows, counts)
+    first = np.cumsum(counts) - counts
+    i2 = np.repeat(lo - 2 * first, counts) + 2 * np.arange(i1.size)
+    du = au[i1] + bu[i2]
+    dv = av[i1] + bv[i2]
+    if exact:
+        return i1, i2, du, dv
+    near = (np.abs(du) <= lim_u) & (np.abs(dv) <= lim_v)
+    return i1[near], i2[near], du[near], dv[near]
 
 
 def _box_sums(flat: np.ndarray, starts: np.ndarray, box: int, width: int) -> np.ndarray:

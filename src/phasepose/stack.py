@@ -120,16 +120,11 @@ def prepare_batch(frames: np.ndarray) -> np.ndarray:
     out = np.empty((b, h, w), dtype=np.float32)
     if frames.dtype.kind not in "iu":
         frames = frames.astype(np.float32, copy=False)
-    # Each frame's mean as its own prepare takes it (the same float32 sum), then
-    # one subtraction for the batch.
-    means = np.array([f.mean(dtype=np.float32) for f in frames], dtype=np.float32)
+    # Each frame's mean as its own prepare takes it, then one subtraction and
+    # one taper for the batch.
+    means = np.array([phase._image_mean(f) for f in frames], dtype=np.float32)
     np.subtract(frames, means[:, None, None], out=out, dtype=np.float32, casting="unsafe")
-    tv, tu = phase._taper(h, phase.TAPER), phase._taper(w, phase.TAPER)
-    mv, mu = max(1, int(round(phase.TAPER * h))), max(1, int(round(phase.TAPER * w)))
-    out[:, :mv] *= tv[:mv, None]
-    out[:, h - mv:] *= tv[h - mv:, None]
-    out[:, :, :mu] *= tu[None, :mu]
-    out[:, :, w - mu:] *= tu[None, w - mu:]
+    phase._taper_borders(out)
     return out
 
 

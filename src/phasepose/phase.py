@@ -960,9 +960,20 @@ def lobe_from_values(box: LobeBox, vals: np.ndarray,
     du, dv = us - box.ku0, vs - box.kv0
     mu = sfft.next_fast_len(us.size)
     mv = sfft.next_fast_len(vs.size)
-    vals = vals * _box_weights(box, dot_fraction)
+    weights = _box_weights(box, dot_fraction)
     grid = np.zeros((mv, mu), dtype=np.complex128)
-    grid[np.ix_(dv % mv, du % mu)] = vals
+    if du[0] <= 0 <= du[-1] and dv[0] <= 0 <= dv[-1]:
+        # The box's bins wrap round the grid: four blocks (quadrants about
+        # the centre bin), each filtered into its place, not a scattered copy.
+        ju, jv = -int(du[0]), -int(dv[0])  # the centre bin's index in the box
+        for src_v, dst_v in ((slice(jv, None), slice(0, dv[-1] + 1)),
+                             (slice(0, jv), slice(mv - jv, mv))):
+            for src_u, dst_u in ((slice(ju, None), slice(0, du[-1] + 1)),
+                                 (slice(0, ju), slice(mu - ju, mu))):
+                np.multiply(vals[src_v, src_u], weights[src_v, src_u],
+                            out=grid[dst_v, dst_u])
+    else:
+        grid[np.ix_(dv % mv, du % mu)] = vals * weights
     field = sfft.ifft2(grid) * (mu * mv / (w * h))
     return Lobe(field, np.arange(mu) * (w / mu), np.arange(mv) * (h / mv), box.ku0, box.kv0,
                 (h, w), box.sigma_f)
@@ -987,40 +998,66 @@ def _box_filter(h: int, w: int, fu: float, fv: float, sigma_f: float, u0: int, n
     us, vs = np.arange(u0, u0 + nu), np.arange(v0, v0 + nv)
     gv = np.exp(-((vs / h - f[1]) ** 2) / (2 * sigma_f**2))
     gu = np.exp(-((us / w - f[0]) ** 2) / (2 * sigma_f**2))
-    weights = gv[:, None] * gu[None, :]
-    if dot_fraction is not None:
-        weights = weights / _transfer(us[None, :] / w, vs[:, None] / h, f, dot_fraction)
+    if dot_fraction is None:
+        weights = gv[:, None] * gu[None, :]
+    else:
+        weights = np.multiply.outer(gv, gu)
+        weights /= _transfer(us / w, vs / h, f, dot_fraction)
     weights.flags.writeable = False
     return weights
 
 
-def _transfer(fu, fv, f, dot_fraction):
-    """Transfer of one square dot (sides along the lattice axes) and one
-    pixel at frequencies ``(fu, fv)``, relative to its value at ``f``.
+def _sinc(x: float) -> float:
+    """``np.sinc`` of one number."""
+    if x == 0.0:
+        return 1.0
+    y = math.pi * x
+    return math.sin(y) / y
 
-    ``fu`` is a row (1, n) and ``fv`` a column (m, 1) of the box.  The dot's
-    sinc arguments are linear in ``(fu, fv)``, so their sines are products
-    of a row and a column of phasors: no sine over the whole box (the time
-    saved is in ``docs/BENCHMARKS.md``, "What was tried").
+
+def _transfer(fu: np.ndarray, fv: np.ndarray, f, dot_fraction: float) -> np.ndarray:
+    """Transfer of one square dot (sides along the lattice axes) and one
+    pixel at frequencies ``(fu, fv)`` (a box's columns and rows: the result
+    is ``(fv.size, fu.size)``), relative to its value at ``f``, and never
+    below :data:`MIN_TRANSFER` of it in magnitude.
+
+    The dot's sinc arguments are linear in ``(fu, fv)``, so their sines are
+    sums of products of a column's and a row's sines and cosines, and the
+    pixel's sincs ride on the first of them: no sine over the whole box
+    (the time saved is in ``docs/BENCHMARKS.md``, "What was tried").
     """
     radius = math.hypot(*f)
     d = dot_fraction / radius  # dot side in pixels
     ex = f / radius
-    t = np.sinc(fu) * np.sinc(fv)
+    pu, pv = np.sinc(fu), np.sinc(fv)
+    t = None
     for cu, cv in ((ex[0], ex[1]), (-ex[1], ex[0])):  # along, then across the axis
         arg_u, arg_v = np.pi * d * cu * fu, np.pi * d * cv * fv
-        sine = (np.exp(1j * arg_u) * np.exp(1j * arg_v)).imag
-        arg = arg_u + arg_v
-        # Near a zero of the argument the phasors' sine has lost its
-        # relative precision: there, the series.
+        su, cos_u, sv, cos_v = np.sin(arg_u), np.cos(arg_u), np.sin(arg_v), np.cos(arg_v)
+        if t is None:  # the pixel's sincs with the first sine
+            su, cos_u, sv, cos_v = su * pu, cos_u * pu, sv * pv, cos_v * pv
+        sine = np.multiply.outer(cos_v, su)
+        sine += np.multiply.outer(sv, cos_u)
+        arg = np.add.outer(arg_v, arg_u)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sine /= arg
+        # Near a zero of the argument the sine has lost its relative
+        # precision (the across-axis argument crosses zero at the lobe's
+        # centre line): there, the series.
         small = np.abs(arg) < 1e-4
-        t = t * np.where(small, 1 - arg * arg / 6,
-                         np.divide(sine, arg, out=np.ones_like(sine), where=~small))
-    t0 = np.sinc(d * radius) * np.sinc(f[0]) * np.sinc(f[1])
+        if small.any():
+            a = arg[small]
+            scale = 1.0 if t is not None else (pv[:, None] * pu[None, :])[small]
+            sine[small] = scale * (1 - a * a / 6)
+        if t is None:
+            t = sine
+        else:
+            t *= sine
+    t0 = _sinc(d * radius) * _sinc(f[0]) * _sinc(f[1])
+    t *= 1.0 / t0
     # Far from the band centre the transfer may cross zero: never divide by
     # less than MIN_TRANSFER of its central value.
-    return np.where(np.abs(t) > MIN_TRANSFER * abs(t0), t / t0,
-                    MIN_TRANSFER * np.sign(t0 * t + 1e-300))
+    return np.copysign(np.maximum(np.abs(t), MIN_TRANSFER), t, out=t)
 
 
 def start_gradient(lb: Lobe, reach: float | None = None) -> tuple[float, float]:

@@ -1106,8 +1106,13 @@ def start_gradient(lb: Lobe, reach: float | None = None) -> tuple[float, float]:
         du = lb.u_grid - (w - 1) / 2.0
         dv = lb.v_grid - (h - 1) / 2.0
         mag = mag * ((du[None, :] ** 2 + dv[:, None] ** 2) <= reach**2 * (w * w + h * h) / 4.0)
-    su = np.sum(z[:, 1:] * np.conj(z[:, :-1]) * np.sqrt(mag[:, 1:] * mag[:, :-1]))
-    sv = np.sum(z[1:, :] * np.conj(z[:-1, :]) * np.sqrt(mag[1:, :] * mag[:-1, :]))
+    # Each product weighted by sqrt(|z1| |z0|): the sums of y1 conj(y0) with
+    # y = z sqrt(|z|), two dot products over the rows (the pairs across a
+    # row's end, in the first, taken off again).
+    y = z * np.sqrt(mag)
+    flat = y.ravel()
+    su = np.vdot(flat[:-1], flat[1:]) - np.vdot(y[:-1, -1], y[1:, 0])
+    sv = np.vdot(y[:-1], y[1:])
     a = 2 * np.pi * lb.ku / w
     b = 2 * np.pi * lb.kv / h
     if lb.u_grid.size > 1 and abs(su) > 0:
@@ -1245,9 +1250,8 @@ def fit_phase_planes(lobes, *, model: str = "radial", iterations: int = 3,
         a, b = start_gradient(lb)
         # The phase at the centre, demodulated by the start gradient
         # (separable: one exponential per row and one per column).
-        demod = (z * np.exp(-1j * b * (lb.v_grid - cv))[:, None]
-                 * np.exp(-1j * a * (lb.u_grid - cu))[None, :])
-        c = float(np.angle(np.sum(demod.ravel() * mag)))
+        c = float(np.angle(np.exp(-1j * b * (lb.v_grid - cv))
+                           @ ((z * mag.reshape(z.shape)) @ np.exp(-1j * a * (lb.u_grid - cu)))))
         basis = np.empty((n_cols, du.size))
         basis[0], basis[1], basis[2] = du, dv, 1.0
         if model == "cubic":
@@ -1270,7 +1274,10 @@ def fit_phase_planes(lobes, *, model: str = "radial", iterations: int = 3,
             np.multiply(co[0] * basis[0] + co[1] * basis[1], ax["rho"], out=basis[-1])
             co[-1] = k
         res = ax["angle"] - co @ basis
-        res -= (2 * np.pi) * np.rint(res * (0.5 / np.pi))
+        turns = np.multiply(res, 0.5 / np.pi)
+        np.rint(turns, out=turns)
+        turns *= 2 * np.pi
+        res -= turns
         return res
 
     size = 2 * n_free + radial
@@ -1280,16 +1287,21 @@ def fit_phase_planes(lobes, *, model: str = "radial", iterations: int = 3,
         for i, ax in enumerate(per_axis):
             res = residual(ax)
             if it > 0:
-                scaled = res * ax["mag"]
+                scaled = np.abs(res)  # |res mag|: the biweight is even
+                scaled *= ax["mag"]
                 used = ax["robust"] > 0
-                scale = 1.4826 * median(np.abs(scaled[used])) if np.any(used) else 0.0
+                scale = 1.4826 * median(scaled[used]) if np.any(used) else 0.0
                 if scale > 0:
-                    xr = scaled * (1.0 / (4.685 * scale))
-                    ax["robust"] = np.where(np.abs(xr) < 1, (1 - xr**2) ** 2, 0.0)
+                    # (1 - xr^2)^2 where |xr| < 1, else 0.
+                    scaled *= 1.0 / (4.685 * scale)
+                    np.multiply(scaled, scaled, out=scaled)
+                    np.subtract(1.0, scaled, out=scaled)
+                    np.maximum(scaled, 0.0, out=scaled)
+                    ax["robust"] = np.multiply(scaled, scaled, out=scaled)
             # Weighted normal equations, solved directly: small and well posed
             # (coordinates are in pixels, so scale the columns for conditioning).
             basis = ax["basis"]
-            wc = basis * (ax["mag2"] * ax["robust"])
+            wc = basis * (ax["mag2"] * ax["robust"] if it > 0 else ax["mag2"])
             nn = wc @ basis.T
             nr = wc @ res
             sl = slice(i * n_free, (i + 1) * n_free)

@@ -723,9 +723,14 @@ def _abs_at(spec: np.ndarray, h: int, uu: np.ndarray, vv: np.ndarray) -> np.ndar
     """``|spec|`` at integer bins ``(uu, vv)`` of the full plane (``uu < 0``: the
     conjugate half), 0 beyond the half-spectrum's last column."""
     neg = uu < 0
-    cu, cv = np.where(neg, -uu, uu), np.where(neg, -vv, vv)
-    ok = cu < spec.shape[1]
-    return np.where(ok, np.abs(spec[cv % h, np.minimum(cu, spec.shape[1] - 1)]), 0.0)
+    cu, cv = np.abs(uu), np.where(neg, -vv, vv)
+    n = spec.shape[1]
+    ok = cu < n
+    if not spec.flags.c_contiguous:
+        return np.where(ok, np.abs(spec[cv % h, np.minimum(cu, n - 1)]), 0.0)
+    # One gather at flat indices: a third of the time of the 2-D one.
+    flat = (cv % h) * n + np.minimum(cu, n - 1)
+    return np.where(ok, np.abs(spec.ravel().take(flat)), 0.0)
 
 
 def _refine_peak(spec: np.ndarray, shape, f: np.ndarray, reach: int = 1) -> np.ndarray:

@@ -783,8 +783,9 @@ class Lobe:
         """The band-passed image with its carrier put back: its angle is the lattice phase."""
         h, w = self.shape
         # The carrier is separable: two 1-D complex exponentials.
-        return (self.field * np.exp(2j * np.pi * self.kv * self.v_grid / h)[:, None]
-                * np.exp(2j * np.pi * self.ku * self.u_grid / w)[None, :])
+        out = self.field * np.exp(2j * np.pi * self.kv * self.v_grid / h)[:, None]
+        out *= np.exp(2j * np.pi * self.ku * self.u_grid / w)[None, :]
+        return out
 
 
 def lobe(spec: np.ndarray, shape, f: np.ndarray, sigma_f: float, *,
@@ -1236,8 +1237,11 @@ def fit_phase_planes(lobes, *, model: str = "radial", iterations: int = 3,
             lb = replace(lb, field=lb.field[::2, ::2], u_grid=lb.u_grid[::2],
                          v_grid=lb.v_grid[::2])
         mv, mu = lb.field.shape
-        du = np.tile(lb.u_grid - cu, mv)
-        dv = np.repeat(lb.v_grid - cv, mu)
+        basis = np.empty((n_cols, mv * mu))
+        du, dv = basis[0], basis[1]  # the offsets of every sample, by rows
+        du.reshape(mv, mu)[:] = lb.u_grid - cu
+        dv.reshape(mv, mu)[:] = (lb.v_grid - cv)[:, None]
+        basis[2] = 1.0
         z = lb.with_carrier()
         mag = np.abs(z).ravel()
         if not np.isfinite(mag).all() or mag.sum() <= 0:
@@ -1255,10 +1259,9 @@ def fit_phase_planes(lobes, *, model: str = "radial", iterations: int = 3,
         a, b = start_gradient(lb)
         # The phase at the centre, demodulated by the start gradient
         # (separable: one exponential per row and one per column).
-        c = float(np.angle(np.exp(-1j * b * (lb.v_grid - cv))
-                           @ ((z * mag.reshape(z.shape)) @ np.exp(-1j * a * (lb.u_grid - cu)))))
-        basis = np.empty((n_cols, du.size))
-        basis[0], basis[1], basis[2] = du, dv, 1.0
+        demod = (z * np.exp(-1j * b * (lb.v_grid - cv))[:, None]
+                 * np.exp(-1j * a * (lb.u_grid - cu))[None, :])
+        c = float(np.angle(np.sum(demod.ravel() * mag)))
         if model == "cubic":
             x, y = du / su, dv / sv
             for row, (i, j) in enumerate(_HIGHER_TERMS, start=3):
@@ -1377,10 +1380,9 @@ def _near_boundary(lb: Lobe, mag: np.ndarray) -> np.ndarray | None:
     h, w = lb.shape
     if lb.u_grid.size < 2 or lb.v_grid.size < 2:
         return None
-    t = (np.interp(lb.v_grid, np.arange(h), _taper(h, TAPER))[:, None]
-         * np.interp(lb.u_grid, np.arange(w), _taper(w, TAPER))[None, :])
-    inside = t > 0.5
-    comp = np.where(inside, mag / np.maximum(t, 0.5), 0.0)
+    inside, floor = _taper_grid(h, w, lb.u_grid.tobytes(), lb.v_grid.tobytes())
+    comp = mag / floor
+    comp *= inside
     if not inside.any() or comp[inside].min() >= EDGE_FRACTION * comp.max():
         # No hole anywhere: most images.
         return None
@@ -1396,6 +1398,20 @@ def _near_boundary(lb: Lobe, mag: np.ndarray) -> np.ndarray | None:
     padded = np.pad(hole, ((pv, pv), (pu, pu)), mode="wrap")
     dist = ndimage.distance_transform_edt(~padded, sampling=(sv, su))[pv:-pv, pu:-pu]
     return dist <= reach
+
+
+@functools.lru_cache(maxsize=8)
+def _taper_grid(h: int, w: int, u_grid: bytes, v_grid: bytes):
+    """Where :func:`prepare`'s window is over one half at a lobe's samples
+    (``u_grid`` and ``v_grid``, float64 bytes), and the window there, at least
+    one half.  Cached: one per image size and lobe grid."""
+    u, v = np.frombuffer(u_grid), np.frombuffer(v_grid)
+    t = (np.interp(v, np.arange(h), _taper(h, TAPER))[:, None]
+         * np.interp(u, np.arange(w), _taper(w, TAPER))[None, :])
+    inside, floor = t > 0.5, np.maximum(t, 0.5)
+    inside.flags.writeable = False
+    floor.flags.writeable = False
+    return inside, floor
 
 
 def _blocks(lb: Lobe, h: int, w: int) -> np.ndarray:

@@ -847,7 +847,7 @@ def lobe(spec: np.ndarray, shape, f: np.ndarray, sigma_f: float, *,
     ((54, 54), (54, 54))
     """
     box = lobe_box(shape, f, sigma_f, cut)
-    return lobe_from_values(box, _box_values(spec, box), dot_fraction)
+    return lobe_from_values(box, _box_values(spec, box, widen=False), dot_fraction)
 
 
 @dataclass(frozen=True)
@@ -910,13 +910,16 @@ def lobe_box(shape, f: np.ndarray, sigma_f: float, cut: float = 3.5) -> LobeBox:
                    kv0 + np.arange(-hv, hv + 1))
 
 
-def _box_values(spec: np.ndarray, box: LobeBox) -> np.ndarray:
-    """The spectrum at the box's bins (complex128), from the half-spectrum ``spec``."""
+def _box_values(spec: np.ndarray, box: LobeBox, widen: bool = True) -> np.ndarray:
+    """The spectrum at the box's bins (complex128), from the half-spectrum ``spec``;
+    without ``widen``, in the spectrum's own precision where the box lies in it
+    (:func:`lobe` filters them into complex128: the same values, one copy less)."""
     h = box.shape[0]
     us, vs = box.us, box.vs
     rows = vs % h
     if us[0] >= 0 and us[-1] < spec.shape[1]:
-        return spec[rows, us[0]:us[-1] + 1].astype(np.complex128)
+        vals = spec[rows, us[0]:us[-1] + 1]
+        return vals.astype(np.complex128) if widen else vals
     # The box crosses fu = 0 (or Nyquist): take the conjugate half.
     uu, vv = np.meshgrid(us, vs)
     neg = uu < 0

@@ -566,9 +566,9 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     # radius, not above the median of the whole annulus.
     ring_level = _medians(bamp.ravel(), grid.ring, 32, clutter) + 1e-30
 
-    def clutter_at(f):
+    def clutter_at(f):  # (np.digitize's bin, by its searchsorted)
         r = np.hypot(f[..., 0], f[..., 1])
-        return ring_level[np.clip(np.digitize(r, ring_edges) - 1, 0, 31)]
+        return ring_level[np.clip(np.searchsorted(ring_edges, r, side="right") - 1, 0, 31)]
 
     def amplitude_at(f):  # f: (..., 2) frequencies; the largest |spec| within a bin of it
         f = np.where((f[..., :1] < 0), -f, f)
@@ -706,12 +706,13 @@ def _medians(values: np.ndarray, labels: np.ndarray, n: int, empty: float) -> np
     top = float(values.max()) if values.size else 0.0
     unit = top * (1 + 1e-9) if top > 0 else 1.0
     key = np.sort(labels + values / unit)
-    ordered = (key - np.floor(key)) * unit
     counts = np.bincount(labels, minlength=n)[:n]
     start = np.cumsum(counts) - counts
     lo = np.minimum(start + (counts - 1) // 2, values.size - 1)
     hi = np.minimum(start + counts // 2, values.size - 1)
-    return np.where(counts > 0, 0.5 * (ordered[np.maximum(lo, 0)] + ordered[hi]), empty)
+    middle = key[np.concatenate([np.maximum(lo, 0), hi])]  # the two middle keys of each label
+    ordered = (middle - np.floor(middle)) * unit
+    return np.where(counts > 0, 0.5 * (ordered[:n] + ordered[n:]), empty)
 
 
 # The bins within one of a bin, (du, dv) by rows.
@@ -733,6 +734,21 @@ def _abs_at(spec: np.ndarray, h: int, uu: np.ndarray, vv: np.ndarray) -> np.ndar
     return np.where(ok, np.abs(spec.ravel().take(flat)), 0.0)
 
 
+# A bin and its four neighbours, (du, dv).
+_CROSS_U = np.array([0, -1, 1, 0, 0])
+_CROSS_V = np.array([0, 0, 0, -1, 1])
+
+
+@functools.lru_cache(maxsize=4)
+def _square(reach: int) -> tuple[np.ndarray, np.ndarray]:
+    """The offsets ``(du, dv)``, by rows, of a square of ``2 reach + 1`` bins."""
+    side = 2 * reach + 1
+    out = np.tile(np.arange(side), side), np.repeat(np.arange(side), side)
+    for a in out:
+        a.flags.writeable = False
+    return out
+
+
 def _refine_peak(spec: np.ndarray, shape, f: np.ndarray, reach: int = 1) -> np.ndarray:
     """Sub-bin peak position near ``f``: the largest bin within ``reach``
     bins, then a parabola through log-amplitudes."""
@@ -746,16 +762,16 @@ def _refine_peak(spec: np.ndarray, shape, f: np.ndarray, reach: int = 1) -> np.n
 
     ku, kv = int(round(f[0] * w)), int(round(f[1] * h))
     side = 2 * reach + 1
-    j = int(np.argmax(amp(ku - reach + np.tile(np.arange(side), side),
-                          kv - reach + np.repeat(np.arange(side), side))))
+    near_u, near_v = _square(reach)
+    j = int(np.argmax(amp(ku - reach + near_u, kv - reach + near_v)))
     ku, kv = ku - reach + j % side, kv - reach + j // side
-    around = amp([ku, ku - 1, ku + 1, ku, ku], [kv, kv, kv, kv - 1, kv + 1])
+    around = amp(ku + _CROSS_U, kv + _CROSS_V)
     c = math.log(around[0] + 1e-30)
 
     def offset(m, p):
         lm, lp = math.log(m + 1e-30), math.log(p + 1e-30)
         den = lm - 2 * c + lp
-        return 0.0 if den >= 0 else float(np.clip(0.5 * (lm - lp) / den, -0.5, 0.5))
+        return 0.0 if den >= 0 else max(-0.5, min(0.5, 0.5 * (lm - lp) / den))
 
     du = offset(around[1], around[2])
     dv = offset(around[3], around[4])

@@ -8,9 +8,11 @@ Run from the repository root:
 For each size it renders the benchmark's images (``phasepose.bench``: a 12-bit
 target, 10 pixels per period, 6.5 at 256), runs the stages of
 :mod:`phasepose.stages` one after the other, as ``Detector.measure`` composes
-them, and prints each stage's median wall time in milliseconds and in units
-of one ``scipy.fft.rfft2`` of a float32 image of the same size.  A profiler
-adds 10 to 50 % to the small steps; this does not.  "rest" is the whole
+them, and prints each stage's median CPU time (``time.process_time``: the
+machine is shared, and the wall clock counts the time the process waited) in
+milliseconds and in units of one ``scipy.fft.rfft2`` of a float32 image of
+the same size, timed the same way.  A profiler adds 10 to 50 % to the small
+steps; this does not.  "rest" is the whole
 fast-mode ``measure`` less the stages (the checks and the result); "bias
 refinement" is the default mode's :func:`~phasepose.stages.bias_correction`,
 and "measure, default" the whole default-mode measurement.
@@ -36,6 +38,8 @@ import phasepose  # noqa: E402
 import phasepose.bench  # noqa: E402, F401  (the submodules read below)
 import phasepose.stages  # noqa: E402, F401
 
+_clock = time.process_time  # CPU time of the process (one thread)
+
 STEPS = ("lattice", "phase model", "synchronisation", "codes", "pose")
 ROWS = STEPS + ("rest", "measure", "bias refinement", "measure, default", "rfft2")
 
@@ -49,27 +53,27 @@ def _run(pkg, images, times):
     cfg = det.config
     filters = stages.LobeFilters(cfg.bandwidth, target.dot_size / target.period)
     for img in images:
-        t0 = time.perf_counter()
+        t0 = _clock()
         if not det.measure(img).valid:
             raise RuntimeError(f"a benchmark image of {img.shape} px did not decode")
-        times["measure"].append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
+        times["measure"].append(_clock() - t0)
+        t0 = _clock()
         full.measure(img)
-        times["measure, default"].append(time.perf_counter() - t0)
-        marks = [time.perf_counter()]
+        times["measure, default"].append(_clock() - t0)
+        marks = [_clock()]
         lattice = stages.find_lattice(img, cfg.period_range)
-        marks.append(time.perf_counter())
+        marks.append(_clock())
         fit = stages.fit_phase(lattice, filters, cfg.phase_model)
-        marks.append(time.perf_counter())
+        marks.append(_clock())
         sync = stages.synchronise(img, fit, cfg.polarity)
-        marks.append(time.perf_counter())
+        marks.append(_clock())
         codes = stages.read_codes(sync, fit, target, cfg.mirrored, cfg.policy)
-        marks.append(time.perf_counter())
+        marks.append(_clock())
         pose = stages.estimate_pose(fit.planes, codes.frame, target.period, codes.offsets)
-        marks.append(time.perf_counter())
+        marks.append(_clock())
         stages.bias_correction(target, cfg, filters, pose, fit.planes, lattice, codes.frame,
                                codes.offsets, centres=fit.centres)
-        marks.append(time.perf_counter())
+        marks.append(_clock())
         for name, t_start, t_end in zip(STEPS + ("bias refinement",), marks[:-1], marks[1:],
                                         strict=True):
             times[name].append(t_end - t_start)
@@ -109,9 +113,9 @@ def stage_table(size: int, pkgs, n_images: int = 12, passes: int = 3, seed: int 
         for pkg, tm in zip(pkgs, times, strict=True):
             _run(pkg, images, tm)
             for _ in range(10):
-                t0 = time.perf_counter()
+                t0 = _clock()
                 sfft.rfft2(f32)
-                tm["rfft2"].append(time.perf_counter() - t0)
+                tm["rfft2"].append(_clock() - t0)
     # One unit for every package: the rfft2 of the same image, whichever
     # pass timed it.
     unit = statistics.median([t for tm in times for t in tm["rfft2"]])

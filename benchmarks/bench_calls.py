@@ -37,10 +37,12 @@ CALLS = (("phase", "prepare"), ("phase", "spectrum"), ("phase", "find_lattice_pe
          ("decoding", "dot_evidence"))
 
 
-def _wrap(pkg, totals: dict) -> None:
-    """Put a CPU timer around each function of :data:`CALLS` in ``pkg``."""
+def _wrap(pkg, totals: dict) -> list:
+    """Put a CPU timer around each function of :data:`CALLS` in ``pkg``; the
+    (module, name, function) to put back."""
     import importlib
 
+    undo = []
     for mod_name, name in CALLS:
         mod = importlib.import_module(f"{pkg.__name__}.{mod_name}")
         fn = getattr(mod, name)
@@ -53,12 +55,15 @@ def _wrap(pkg, totals: dict) -> None:
             finally:
                 totals[_key] = totals.get(_key, 0.0) + time.process_time() - t0
 
+        undo.append((mod, name, fn))
         setattr(mod, name, timed)
         # The stages module calls some of them by their module's name, others
         # by name imported into it: both see the timer.
         stages = importlib.import_module(f"{pkg.__name__}.stages")
-        if getattr(stages, name, None) is fn:
+        if stages is not mod and getattr(stages, name, None) is fn:
+            undo.append((stages, name, fn))
             setattr(stages, name, timed)
+    return undo
 
 
 def call_table(size: int, pkgs, n_images: int = 6, passes: int = 5, seed: int = 5):
@@ -71,9 +76,19 @@ def call_table(size: int, pkgs, n_images: int = 6, passes: int = 5, seed: int = 
     images = [render(TARGET, p, (size, size), CAMERA, seed=int(rng.integers(1 << 31)))
               for p in _poses(rng, size, ppp, n_images)]
     totals = [{} for _ in pkgs]
+    undo = []
+    try:
+        return _timed(pkgs, images, totals, undo, n_images, passes)
+    finally:
+        for mod, name, fn in undo:
+            setattr(mod, name, fn)
+
+
+def _timed(pkgs, images, totals, undo, n_images, passes):
+    """:func:`call_table`'s passes, the timers put in ``undo``."""
     dets = []
     for pkg, tot in zip(pkgs, totals, strict=True):
-        _wrap(pkg, tot)
+        undo.extend(_wrap(pkg, tot))
         det = pkg.Detector(pkg.bench.TARGET, refine=False)
         for img in images:
             det.measure(img)

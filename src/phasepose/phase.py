@@ -368,7 +368,8 @@ def prepare(image: np.ndarray, taper: float = TAPER) -> tuple[np.ndarray, float]
     -----
     The taper removes the border discontinuity that a circular FFT would
     otherwise spread along the axes and wrap into the lobes.  Integer grey
-    levels are read as they are: one pass converts and centres.
+    levels are read as they are: one pass converts and centres, after the
+    mean (:func:`_image_mean`).
 
     Examples
     --------
@@ -379,18 +380,55 @@ def prepare(image: np.ndarray, taper: float = TAPER) -> tuple[np.ndarray, float]
     img = np.asarray(image)
     if img.dtype.kind not in "iu":
         img = img.astype(np.float32, copy=False)
-    # Pairwise summation keeps a float32 mean to about 1e-7: the DC term only.
-    mean = float(img.mean(dtype=np.float32))
-    h, w = img.shape
+    mean = _image_mean(img)
     out = np.subtract(img, np.float32(mean), dtype=np.float32, casting="unsafe")
-    # The taper is 1 inside: multiply the border strips only.
+    _taper_borders(out, taper)
+    return out, mean
+
+
+def _image_mean(img: np.ndarray) -> float:
+    """The mean grey level of an image (or of the last two axes' every element),
+    as :func:`prepare` takes it.
+
+    Integer images of up to 16 bits are summed exactly, by rows in 32-bit
+    integers (half the time of a float32 mean); others by numpy's pairwise
+    float32 sum, which keeps the mean to about 1e-7 (the DC term only).
+    Either is rounded to float32, the value :func:`prepare` subtracts.
+    """
+    if img.dtype.kind in "iu" and img.dtype.itemsize <= 2 and img.shape[-1] <= 1 << 16:
+        rows = img.sum(axis=-1, dtype=np.uint32 if img.dtype.kind == "u" else np.int32)
+        return float(np.float32(float(rows.sum(dtype=np.int64)) / img.size))
+    return float(img.mean(dtype=np.float32))
+
+
+def _taper_borders(out: np.ndarray, taper: float = TAPER) -> None:
+    """Multiply the border strips of ``out`` (float32, ``(..., H, W)``) in place
+    by :func:`prepare`'s Tukey window; the window is 1 inside."""
+    h, w = out.shape[-2:]
     tv, tu = _taper(h, taper), _taper(w, taper)
     mv, mu = max(1, int(round(taper * h))), max(1, int(round(taper * w)))
-    out[:mv] *= tv[:mv, None]
-    out[h - mv:] *= tv[h - mv:, None]
-    out[:, :mu] *= tu[None, :mu]
-    out[:, w - mu:] *= tu[None, w - mu:]
-    return out, mean
+    out[..., :mv, :] *= tv[:mv, None]
+    out[..., h - mv:, :] *= tv[h - mv:, None]
+    if 2 * mu > w or out.ndim != 2:
+        out[..., :mu] *= tu[None, :mu]
+        out[..., w - mu:] *= tu[None, w - mu:]
+        return
+    # The right strip of each row and the left strip of the next are
+    # adjacent in memory: one product over both (a fifth less time).
+    flat = out.reshape(-1)
+    flat[w - mu:w - mu + (h - 1) * w].reshape(h - 1, w)[:, :2 * mu] *= _taper_seam(w, taper)
+    out[0, :mu] *= tu[:mu]
+    out[h - 1, w - mu:] *= tu[w - mu:]
+
+
+@functools.lru_cache(maxsize=16)
+def _taper_seam(n: int, fraction: float) -> np.ndarray:
+    """The window's last ``m`` values then its first ``m``, across a row's end."""
+    m = max(1, int(round(fraction * n)))
+    win = _taper(n, fraction)
+    seam = np.concatenate([win[n - m:], win[:m]])
+    seam.flags.writeable = False
+    return seam
 
 
 @functools.lru_cache(maxsize=16)
@@ -528,9 +566,9 @@ def find_lattice_peaks(spec: np.ndarray, shape, *, min_period: float = 4.0,
     # radius, not above the median of the whole annulus.
     ring_level = _medians(bamp.ravel(), grid.ring, 32, clutter) + 1e-30
 
-    def clutter_at(f):
+    def clutter_at(f):  # (np.digitize's bin, by its searchsorted)
         r = np.hypot(f[..., 0], f[..., 1])
-        return ring_level[np.clip(np.digitize(r, ring_edges) - 1, 0, 31)]
+        return ring_level[np.clip(np.searchsorted(ring_edges, r, side="right") - 1, 0, 31)]
 
     def amplitude_at(f):  # f: (..., 2) frequencies; the largest |spec| within a bin of it
         f = np.where((f[..., :1] < 0), -f, f)
@@ -668,12 +706,13 @@ def _medians(values: np.ndarray, labels: np.ndarray, n: int, empty: float) -> np
     top = float(values.max()) if values.size else 0.0
     unit = top * (1 + 1e-9) if top > 0 else 1.0
     key = np.sort(labels + values / unit)
-    ordered = (key - np.floor(key)) * unit
     counts = np.bincount(labels, minlength=n)[:n]
     start = np.cumsum(counts) - counts
     lo = np.minimum(start + (counts - 1) // 2, values.size - 1)
     hi = np.minimum(start + counts // 2, values.size - 1)
-    return np.where(counts > 0, 0.5 * (ordered[np.maximum(lo, 0)] + ordered[hi]), empty)
+    middle = key[np.concatenate([np.maximum(lo, 0), hi])]  # the two middle keys of each label
+    ordered = (middle - np.floor(middle)) * unit
+    return np.where(counts > 0, 0.5 * (ordered[:n] + ordered[n:]), empty)
 
 
 # The bins within one of a bin, (du, dv) by rows.
@@ -685,9 +724,29 @@ def _abs_at(spec: np.ndarray, h: int, uu: np.ndarray, vv: np.ndarray) -> np.ndar
     """``|spec|`` at integer bins ``(uu, vv)`` of the full plane (``uu < 0``: the
     conjugate half), 0 beyond the half-spectrum's last column."""
     neg = uu < 0
-    cu, cv = np.where(neg, -uu, uu), np.where(neg, -vv, vv)
-    ok = cu < spec.shape[1]
-    return np.where(ok, np.abs(spec[cv % h, np.minimum(cu, spec.shape[1] - 1)]), 0.0)
+    cu, cv = np.abs(uu), np.where(neg, -vv, vv)
+    n = spec.shape[1]
+    ok = cu < n
+    if not spec.flags.c_contiguous:
+        return np.where(ok, np.abs(spec[cv % h, np.minimum(cu, n - 1)]), 0.0)
+    # One gather at flat indices: a third of the time of the 2-D one.
+    flat = (cv % h) * n + np.minimum(cu, n - 1)
+    return np.where(ok, np.abs(spec.ravel().take(flat)), 0.0)
+
+
+# A bin and its four neighbours, (du, dv).
+_CROSS_U = np.array([0, -1, 1, 0, 0])
+_CROSS_V = np.array([0, 0, 0, -1, 1])
+
+
+@functools.lru_cache(maxsize=4)
+def _square(reach: int) -> tuple[np.ndarray, np.ndarray]:
+    """The offsets ``(du, dv)``, by rows, of a square of ``2 reach + 1`` bins."""
+    side = 2 * reach + 1
+    out = np.tile(np.arange(side), side), np.repeat(np.arange(side), side)
+    for a in out:
+        a.flags.writeable = False
+    return out
 
 
 def _refine_peak(spec: np.ndarray, shape, f: np.ndarray, reach: int = 1) -> np.ndarray:
@@ -703,16 +762,16 @@ def _refine_peak(spec: np.ndarray, shape, f: np.ndarray, reach: int = 1) -> np.n
 
     ku, kv = int(round(f[0] * w)), int(round(f[1] * h))
     side = 2 * reach + 1
-    j = int(np.argmax(amp(ku - reach + np.tile(np.arange(side), side),
-                          kv - reach + np.repeat(np.arange(side), side))))
+    near_u, near_v = _square(reach)
+    j = int(np.argmax(amp(ku - reach + near_u, kv - reach + near_v)))
     ku, kv = ku - reach + j % side, kv - reach + j // side
-    around = amp([ku, ku - 1, ku + 1, ku, ku], [kv, kv, kv, kv - 1, kv + 1])
+    around = amp(ku + _CROSS_U, kv + _CROSS_V)
     c = math.log(around[0] + 1e-30)
 
     def offset(m, p):
         lm, lp = math.log(m + 1e-30), math.log(p + 1e-30)
         den = lm - 2 * c + lp
-        return 0.0 if den >= 0 else float(np.clip(0.5 * (lm - lp) / den, -0.5, 0.5))
+        return 0.0 if den >= 0 else max(-0.5, min(0.5, 0.5 * (lm - lp) / den))
 
     du = offset(around[1], around[2])
     dv = offset(around[3], around[4])
@@ -740,8 +799,9 @@ class Lobe:
         """The band-passed image with its carrier put back: its angle is the lattice phase."""
         h, w = self.shape
         # The carrier is separable: two 1-D complex exponentials.
-        return (self.field * np.exp(2j * np.pi * self.kv * self.v_grid / h)[:, None]
-                * np.exp(2j * np.pi * self.ku * self.u_grid / w)[None, :])
+        out = self.field * np.exp(2j * np.pi * self.kv * self.v_grid / h)[:, None]
+        out *= np.exp(2j * np.pi * self.ku * self.u_grid / w)[None, :]
+        return out
 
 
 def lobe(spec: np.ndarray, shape, f: np.ndarray, sigma_f: float, *,
@@ -803,7 +863,7 @@ def lobe(spec: np.ndarray, shape, f: np.ndarray, sigma_f: float, *,
     ((54, 54), (54, 54))
     """
     box = lobe_box(shape, f, sigma_f, cut)
-    return lobe_from_values(box, _box_values(spec, box), dot_fraction)
+    return lobe_from_values(box, _box_values(spec, box, widen=False), dot_fraction)
 
 
 @dataclass(frozen=True)
@@ -866,13 +926,16 @@ def lobe_box(shape, f: np.ndarray, sigma_f: float, cut: float = 3.5) -> LobeBox:
                    kv0 + np.arange(-hv, hv + 1))
 
 
-def _box_values(spec: np.ndarray, box: LobeBox) -> np.ndarray:
-    """The spectrum at the box's bins (complex128), from the half-spectrum ``spec``."""
+def _box_values(spec: np.ndarray, box: LobeBox, widen: bool = True) -> np.ndarray:
+    """The spectrum at the box's bins (complex128), from the half-spectrum ``spec``;
+    without ``widen``, in the spectrum's own precision where the box lies in it
+    (:func:`lobe` filters them into complex128: the same values, one copy less)."""
     h = box.shape[0]
     us, vs = box.us, box.vs
     rows = vs % h
     if us[0] >= 0 and us[-1] < spec.shape[1]:
-        return spec[rows, us[0]:us[-1] + 1].astype(np.complex128)
+        vals = spec[rows, us[0]:us[-1] + 1]
+        return vals.astype(np.complex128) if widen else vals
     # The box crosses fu = 0 (or Nyquist): take the conjugate half.
     uu, vv = np.meshgrid(us, vs)
     neg = uu < 0
@@ -922,9 +985,20 @@ def lobe_from_values(box: LobeBox, vals: np.ndarray,
     du, dv = us - box.ku0, vs - box.kv0
     mu = sfft.next_fast_len(us.size)
     mv = sfft.next_fast_len(vs.size)
-    vals = vals * _box_weights(box, dot_fraction)
+    weights = _box_weights(box, dot_fraction)
     grid = np.zeros((mv, mu), dtype=np.complex128)
-    grid[np.ix_(dv % mv, du % mu)] = vals
+    if du[0] <= 0 <= du[-1] and dv[0] <= 0 <= dv[-1]:
+        # The box's bins wrap round the grid: four blocks (quadrants about
+        # the centre bin), each filtered into its place, not a scattered copy.
+        ju, jv = -int(du[0]), -int(dv[0])  # the centre bin's index in the box
+        for src_v, dst_v in ((slice(jv, None), slice(0, dv[-1] + 1)),
+                             (slice(0, jv), slice(mv - jv, mv))):
+            for src_u, dst_u in ((slice(ju, None), slice(0, du[-1] + 1)),
+                                 (slice(0, ju), slice(mu - ju, mu))):
+                np.multiply(vals[src_v, src_u], weights[src_v, src_u],
+                            out=grid[dst_v, dst_u])
+    else:
+        grid[np.ix_(dv % mv, du % mu)] = vals * weights
     field = sfft.ifft2(grid) * (mu * mv / (w * h))
     return Lobe(field, np.arange(mu) * (w / mu), np.arange(mv) * (h / mv), box.ku0, box.kv0,
                 (h, w), box.sigma_f)
@@ -949,40 +1023,66 @@ def _box_filter(h: int, w: int, fu: float, fv: float, sigma_f: float, u0: int, n
     us, vs = np.arange(u0, u0 + nu), np.arange(v0, v0 + nv)
     gv = np.exp(-((vs / h - f[1]) ** 2) / (2 * sigma_f**2))
     gu = np.exp(-((us / w - f[0]) ** 2) / (2 * sigma_f**2))
-    weights = gv[:, None] * gu[None, :]
-    if dot_fraction is not None:
-        weights = weights / _transfer(us[None, :] / w, vs[:, None] / h, f, dot_fraction)
+    if dot_fraction is None:
+        weights = gv[:, None] * gu[None, :]
+    else:
+        weights = np.multiply.outer(gv, gu)
+        weights /= _transfer(us / w, vs / h, f, dot_fraction)
     weights.flags.writeable = False
     return weights
 
 
-def _transfer(fu, fv, f, dot_fraction):
-    """Transfer of one square dot (sides along the lattice axes) and one
-    pixel at frequencies ``(fu, fv)``, relative to its value at ``f``.
+def _sinc(x: float) -> float:
+    """``np.sinc`` of one number."""
+    if x == 0.0:
+        return 1.0
+    y = math.pi * x
+    return math.sin(y) / y
 
-    ``fu`` is a row (1, n) and ``fv`` a column (m, 1) of the box.  The dot's
-    sinc arguments are linear in ``(fu, fv)``, so their sines are products
-    of a row and a column of phasors: no sine over the whole box (the time
-    saved is in ``docs/BENCHMARKS.md``, "What was tried").
+
+def _transfer(fu: np.ndarray, fv: np.ndarray, f, dot_fraction: float) -> np.ndarray:
+    """Transfer of one square dot (sides along the lattice axes) and one
+    pixel at frequencies ``(fu, fv)`` (a box's columns and rows: the result
+    is ``(fv.size, fu.size)``), relative to its value at ``f``, and never
+    below :data:`MIN_TRANSFER` of it in magnitude.
+
+    The dot's sinc arguments are linear in ``(fu, fv)``, so their sines are
+    sums of products of a column's and a row's sines and cosines, and the
+    pixel's sincs ride on the first of them: no sine over the whole box
+    (the time saved is in ``docs/BENCHMARKS.md``, "What was tried").
     """
     radius = math.hypot(*f)
     d = dot_fraction / radius  # dot side in pixels
     ex = f / radius
-    t = np.sinc(fu) * np.sinc(fv)
+    pu, pv = np.sinc(fu), np.sinc(fv)
+    t = None
     for cu, cv in ((ex[0], ex[1]), (-ex[1], ex[0])):  # along, then across the axis
         arg_u, arg_v = np.pi * d * cu * fu, np.pi * d * cv * fv
-        sine = (np.exp(1j * arg_u) * np.exp(1j * arg_v)).imag
-        arg = arg_u + arg_v
-        # Near a zero of the argument the phasors' sine has lost its
-        # relative precision: there, the series.
+        su, cos_u, sv, cos_v = np.sin(arg_u), np.cos(arg_u), np.sin(arg_v), np.cos(arg_v)
+        if t is None:  # the pixel's sincs with the first sine
+            su, cos_u, sv, cos_v = su * pu, cos_u * pu, sv * pv, cos_v * pv
+        sine = np.multiply.outer(cos_v, su)
+        sine += np.multiply.outer(sv, cos_u)
+        arg = np.add.outer(arg_v, arg_u)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sine /= arg
+        # Near a zero of the argument the sine has lost its relative
+        # precision (the across-axis argument crosses zero at the lobe's
+        # centre line): there, the series.
         small = np.abs(arg) < 1e-4
-        t = t * np.where(small, 1 - arg * arg / 6,
-                         np.divide(sine, arg, out=np.ones_like(sine), where=~small))
-    t0 = np.sinc(d * radius) * np.sinc(f[0]) * np.sinc(f[1])
+        if small.any():
+            a = arg[small]
+            scale = 1.0 if t is not None else (pv[:, None] * pu[None, :])[small]
+            sine[small] = scale * (1 - a * a / 6)
+        if t is None:
+            t = sine
+        else:
+            t *= sine
+    t0 = _sinc(d * radius) * _sinc(f[0]) * _sinc(f[1])
+    t *= 1.0 / t0
     # Far from the band centre the transfer may cross zero: never divide by
     # less than MIN_TRANSFER of its central value.
-    return np.where(np.abs(t) > MIN_TRANSFER * abs(t0), t / t0,
-                    MIN_TRANSFER * np.sign(t0 * t + 1e-300))
+    return np.copysign(np.maximum(np.abs(t), MIN_TRANSFER), t, out=t)
 
 
 def start_gradient(lb: Lobe, reach: float | None = None) -> tuple[float, float]:
@@ -1031,8 +1131,13 @@ def start_gradient(lb: Lobe, reach: float | None = None) -> tuple[float, float]:
         du = lb.u_grid - (w - 1) / 2.0
         dv = lb.v_grid - (h - 1) / 2.0
         mag = mag * ((du[None, :] ** 2 + dv[:, None] ** 2) <= reach**2 * (w * w + h * h) / 4.0)
-    su = np.sum(z[:, 1:] * np.conj(z[:, :-1]) * np.sqrt(mag[:, 1:] * mag[:, :-1]))
-    sv = np.sum(z[1:, :] * np.conj(z[:-1, :]) * np.sqrt(mag[1:, :] * mag[:-1, :]))
+    # Each product weighted by sqrt(|z1| |z0|): the sums of y1 conj(y0) with
+    # y = z sqrt(|z|), two dot products over the rows (the pairs across a
+    # row's end, in the first, taken off again).
+    y = z * np.sqrt(mag)
+    flat = y.ravel()
+    su = np.vdot(flat[:-1], flat[1:]) - np.vdot(y[:-1, -1], y[1:, 0])
+    sv = np.vdot(y[:-1], y[1:])
     a = 2 * np.pi * lb.ku / w
     b = 2 * np.pi * lb.kv / h
     if lb.u_grid.size > 1 and abs(su) > 0:
@@ -1151,8 +1256,11 @@ def fit_phase_planes(lobes, *, model: str = "radial", iterations: int = 3,
             lb = replace(lb, field=lb.field[::2, ::2], u_grid=lb.u_grid[::2],
                          v_grid=lb.v_grid[::2])
         mv, mu = lb.field.shape
-        du = np.tile(lb.u_grid - cu, mv)
-        dv = np.repeat(lb.v_grid - cv, mu)
+        basis = np.empty((n_cols, mv * mu))
+        du, dv = basis[0], basis[1]  # the offsets of every sample, by rows
+        du.reshape(mv, mu)[:] = lb.u_grid - cu
+        dv.reshape(mv, mu)[:] = (lb.v_grid - cv)[:, None]
+        basis[2] = 1.0
         z = lb.with_carrier()
         mag = np.abs(z).ravel()
         if not np.isfinite(mag).all() or mag.sum() <= 0:
@@ -1173,8 +1281,6 @@ def fit_phase_planes(lobes, *, model: str = "radial", iterations: int = 3,
         demod = (z * np.exp(-1j * b * (lb.v_grid - cv))[:, None]
                  * np.exp(-1j * a * (lb.u_grid - cu))[None, :])
         c = float(np.angle(np.sum(demod.ravel() * mag)))
-        basis = np.empty((n_cols, du.size))
-        basis[0], basis[1], basis[2] = du, dv, 1.0
         if model == "cubic":
             x, y = du / su, dv / sv
             for row, (i, j) in enumerate(_HIGHER_TERMS, start=3):
@@ -1195,7 +1301,10 @@ def fit_phase_planes(lobes, *, model: str = "radial", iterations: int = 3,
             np.multiply(co[0] * basis[0] + co[1] * basis[1], ax["rho"], out=basis[-1])
             co[-1] = k
         res = ax["angle"] - co @ basis
-        res -= (2 * np.pi) * np.rint(res * (0.5 / np.pi))
+        turns = np.multiply(res, 0.5 / np.pi)
+        np.rint(turns, out=turns)
+        turns *= 2 * np.pi
+        res -= turns
         return res
 
     size = 2 * n_free + radial
@@ -1205,16 +1314,21 @@ def fit_phase_planes(lobes, *, model: str = "radial", iterations: int = 3,
         for i, ax in enumerate(per_axis):
             res = residual(ax)
             if it > 0:
-                scaled = res * ax["mag"]
+                scaled = np.abs(res)  # |res mag|: the biweight is even
+                scaled *= ax["mag"]
                 used = ax["robust"] > 0
-                scale = 1.4826 * median(np.abs(scaled[used])) if np.any(used) else 0.0
+                scale = 1.4826 * median(scaled[used]) if np.any(used) else 0.0
                 if scale > 0:
-                    xr = scaled * (1.0 / (4.685 * scale))
-                    ax["robust"] = np.where(np.abs(xr) < 1, (1 - xr**2) ** 2, 0.0)
+                    # (1 - xr^2)^2 where |xr| < 1, else 0.
+                    scaled *= 1.0 / (4.685 * scale)
+                    np.multiply(scaled, scaled, out=scaled)
+                    np.subtract(1.0, scaled, out=scaled)
+                    np.maximum(scaled, 0.0, out=scaled)
+                    ax["robust"] = np.multiply(scaled, scaled, out=scaled)
             # Weighted normal equations, solved directly: small and well posed
             # (coordinates are in pixels, so scale the columns for conditioning).
             basis = ax["basis"]
-            wc = basis * (ax["mag2"] * ax["robust"])
+            wc = basis * (ax["mag2"] * ax["robust"] if it > 0 else ax["mag2"])
             nn = wc @ basis.T
             nr = wc @ res
             sl = slice(i * n_free, (i + 1) * n_free)
@@ -1285,10 +1399,9 @@ def _near_boundary(lb: Lobe, mag: np.ndarray) -> np.ndarray | None:
     h, w = lb.shape
     if lb.u_grid.size < 2 or lb.v_grid.size < 2:
         return None
-    t = (np.interp(lb.v_grid, np.arange(h), _taper(h, TAPER))[:, None]
-         * np.interp(lb.u_grid, np.arange(w), _taper(w, TAPER))[None, :])
-    inside = t > 0.5
-    comp = np.where(inside, mag / np.maximum(t, 0.5), 0.0)
+    inside, floor = _taper_grid(h, w, lb.u_grid.tobytes(), lb.v_grid.tobytes())
+    comp = mag / floor
+    comp *= inside
     if not inside.any() or comp[inside].min() >= EDGE_FRACTION * comp.max():
         # No hole anywhere: most images.
         return None
@@ -1304,6 +1417,20 @@ def _near_boundary(lb: Lobe, mag: np.ndarray) -> np.ndarray | None:
     padded = np.pad(hole, ((pv, pv), (pu, pu)), mode="wrap")
     dist = ndimage.distance_transform_edt(~padded, sampling=(sv, su))[pv:-pv, pu:-pu]
     return dist <= reach
+
+
+@functools.lru_cache(maxsize=8)
+def _taper_grid(h: int, w: int, u_grid: bytes, v_grid: bytes):
+    """Where :func:`prepare`'s window is over one half at a lobe's samples
+    (``u_grid`` and ``v_grid``, float64 bytes), and the window there, at least
+    one half.  Cached: one per image size and lobe grid."""
+    u, v = np.frombuffer(u_grid), np.frombuffer(v_grid)
+    t = (np.interp(v, np.arange(h), _taper(h, TAPER))[:, None]
+         * np.interp(u, np.arange(w), _taper(w, TAPER))[None, :])
+    inside, floor = t > 0.5, np.maximum(t, 0.5)
+    inside.flags.writeable = False
+    floor.flags.writeable = False
+    return inside, floor
 
 
 def _blocks(lb: Lobe, h: int, w: int) -> np.ndarray:

@@ -1,12 +1,13 @@
 """The bias refinement from the model's spectrum at the lobes' bins (phasepose.bias)."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from phasepose import Detector, Pose, Target, phase, stages
-from phasepose.bias import model_box
+from phasepose.bias import model_box, refit_planes
 from phasepose.model import coverage
 from phasepose.simulator import render
 
@@ -110,3 +111,35 @@ def test_without_finufft_the_rendered_model_serves(monkeypatch):
     for m in (fast, rendered):
         assert m.valid and m.diagnostics["refine_correction"] is not None
         assert max(abs(m.x - pose.x), abs(m.y - pose.y)) / pose.pixel_size < 1e-4
+
+
+@pytest.mark.parametrize("size, ppp, model", [(512, 7.0, "radial"), (768, 11.0, "plane"),
+                                              (1600, 9.0, "cubic")])
+def test_refit_with_the_fits_own_weights_gives_its_planes_back(size, ppp, model):
+    # The image fit's last step is one weighted solve with the weights it keeps:
+    # solved again on the same lobes from its result, it moves by nothing (to
+    # rounding and the radial column).  With other weights it moves: uniform
+    # weights move the planes by far more.
+    rng = np.random.default_rng(size)
+    s = TARGET.period / ppp
+    margin = 0.75 * size * math.sqrt(2) * s + 2 * TARGET.period
+    pose = Pose(*rng.uniform(margin, TARGET.size - margin, 2), rng.uniform(-math.pi, math.pi),
+                s)
+    image = render(TARGET, pose, (size, size))
+    det = Detector(TARGET, phase_model=model)
+    fit = det.measure(image, keep_steps=True).stages.phase
+    again = refit_planes(fit.lobes, fit.planes, model)
+    assert again is not None
+
+    def moved_by(planes):  # rad, at worst over the image (the radial and higher terms aside)
+        return max(abs(m.c - pl.c) + (abs(m.a - pl.a) + abs(m.b - pl.b)) * size / 2
+                   for m, pl in zip(planes, fit.planes, strict=True))
+
+    # Measured: 1.3e-8 rad with the radial term (its column is the last
+    # iterate's), 1e-13 without; 0.08 to 0.14 rad with uniform weights.
+    assert moved_by(again) < 1e-7
+    flat = tuple(replace(pl, weights=np.ones_like(pl.weights)) for pl in fit.planes)
+    assert moved_by(refit_planes(fit.lobes, flat, model)) > 10 * moved_by(again)
+    # Planes without the fit's weights: no refit (the model is fitted anew).
+    assert refit_planes(fit.lobes, tuple(replace(pl, weights=None) for pl in fit.planes),
+                        model) is None

@@ -44,7 +44,7 @@ from __future__ import annotations
 import functools
 import math
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -425,3 +425,85 @@ def _nufft(u, v, shape, size, strengths: np.ndarray, tolerance: float) -> np.nda
     plan.setpts(xs, ys)
     res = plan.execute(np.ascontiguousarray(strengths, dtype=cplx))
     return res.reshape(out.shape).astype(np.complex128, copy=False)
+
+
+def refit_planes(lobes, planes, model: str = "radial"):
+    """The planes that :func:`phasepose.phase.fit_phase_planes` fits to the model's
+    ``lobes``, linearised about the image's ``planes``: one weighted least-squares
+    solve with the weights of the image fit's last solve (``PhasePlane.weights``).
+
+    None when a plane carries no weights or a lobe's grid is not its fit's.
+
+    Notes
+    -----
+    The image's fit ends with ``p = p' + S_W(angle(z) - p')`` (``S_W`` the
+    weighted least-squares solve with its last weights ``W``, ``p'`` the
+    previous iterate), which is ``p = p_t + S_W(angle(z) - p_t)`` for any
+    plane ``p_t``: so its error is ``S_W(angle(z) - p_t)`` with ``p_t`` the
+    true planes.  The model, made at the measured pose, has the true planes
+    ``p``, the image's, and the same phase errors as the image, to first
+    order in the bias: ``S_W(angle(z_model) - p)`` is the image fit's
+    error, whether its reweighting had converged or not.  One solve instead
+    of the model's own three reweighted ones; and on a noisy image it is
+    the bias of the fit with the weights that fit used.
+    """
+    if model not in phase.PHASE_MODELS:
+        raise ValueError(f"phase model must be one of {phase.PHASE_MODELS}, got {model!r}")
+    if any(pl.weights is None for pl in planes):
+        return None
+    h, w = lobes[0].shape
+    cu, cv = (w - 1) / 2.0, (h - 1) / 2.0
+    su, sv = w / 2.0, h / 2.0
+    r2 = su * su + sv * sv
+    n_free = 10 if model == "cubic" else 3
+    radial = model == "radial"
+    size = 2 * n_free + radial
+    normal = np.zeros((size, size))
+    rhs = np.zeros(size)
+    for i, (lb, pl) in enumerate(zip(lobes, planes, strict=True)):
+        wt = pl.weights
+        if wt.size != lb.field.size:  # the fit took every other sample
+            lb = replace(lb, field=lb.field[::2, ::2], u_grid=lb.u_grid[::2],
+                         v_grid=lb.v_grid[::2])
+            if wt.size != lb.field.size:
+                return None
+        mv, mu = lb.field.shape
+        du = np.tile(lb.u_grid - cu, mv)
+        dv = np.repeat(lb.v_grid - cv, mu)
+        basis = np.empty((n_free + radial, du.size))
+        basis[0], basis[1], basis[2] = du, dv, 1.0
+        if model == "cubic":
+            x, y = du / su, dv / sv
+            for row, (p, q) in enumerate(phase._HIGHER_TERMS, start=3):
+                basis[row] = x**p * y**q
+        if radial:
+            basis[-1] = (pl.a * du + pl.b * dv) * ((du * du + dv * dv) / r2)
+        coef = np.concatenate([[pl.a, pl.b, pl.c], pl.higher[:n_free - 3],
+                               [pl.radial] if radial else []])
+        res = np.angle(lb.with_carrier()).ravel() - coef @ basis
+        res -= (2 * np.pi) * np.rint(res * (0.5 / np.pi))
+        wc = basis * wt
+        nn = wc @ basis.T
+        nr = wc @ res
+        sl = slice(i * n_free, (i + 1) * n_free)
+        normal[sl, sl] += nn[:n_free, :n_free]
+        rhs[sl] += nr[:n_free]
+        if radial:
+            normal[sl, -1] += nn[:n_free, -1]
+            normal[-1, sl] += nn[-1, :n_free]
+            normal[-1, -1] += nn[-1, -1]
+            rhs[-1] += nr[-1]
+    scale = np.sqrt(np.maximum(np.diag(normal), 1e-300))
+    try:
+        sol = np.linalg.solve(normal / np.outer(scale, scale), rhs / scale) / scale
+    except np.linalg.LinAlgError:
+        return None
+    out = []
+    for i, pl in enumerate(planes):
+        d = sol[i * n_free:(i + 1) * n_free]
+        higher = tuple(float(v + dv_) for v, dv_ in zip(pl.higher, d[3:], strict=False))
+        out.append(replace(pl, a=pl.a + float(d[0]), b=pl.b + float(d[1]),
+                           c=pl.c + float(d[2]), higher=higher if model == "cubic" else pl.higher,
+                           radial=pl.radial + float(sol[-1]) if radial else pl.radial,
+                           weights=None))
+    return tuple(out)

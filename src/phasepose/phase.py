@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.fft as sfft
@@ -161,6 +161,10 @@ class PhasePlane:
         Fraction of the lobe's weight within :data:`EDGE_REACH` filter
         widths of a boundary between lattice and no lattice (0: none in
         the image; :func:`fit_phase_planes`).
+    weights : ndarray or None
+        The weights of the fit's last solve, one per coarse sample it used
+        (row-major), or None; read by the bias refinement
+        (:mod:`phasepose.bias`), which solves with them once on the model.
 
     References
     ----------
@@ -190,6 +194,7 @@ class PhasePlane:
     higher: tuple = ()
     half_size: tuple = (1.0, 1.0)
     boundary: float = 0.0
+    weights: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
     def frequency(self) -> np.ndarray:
@@ -1269,7 +1274,7 @@ def fit_phase_planes(lobes, *, model: str = "radial", iterations: int = 3,
             float(np.dot(wt, ax["mag"]) / sw_sum), n_used,
             radial=k if radial else 0.0,
             higher=tuple(float(v) for v in co[3:n_free]), half_size=(su, sv),
-            boundary=ax["boundary"]))
+            boundary=ax["boundary"], weights=wt))
     return planes[0], planes[1]
 
 

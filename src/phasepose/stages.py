@@ -839,14 +839,16 @@ def bias_correction(target: Target, config: DetectorConfig, filters: LobeFilters
         analytic = (lattice.shape[0] * lattice.shape[1] >= ANALYTIC_MIN_PIXELS
                     and _nufft_available())
     if analytic and centres and profile_fit is None:
-        from .bias import model_lobes
+        from .bias import model_lobes, refit_planes
 
         sigmas = [filters.bandwidth * math.hypot(*f) / 3.0 for f in centres]
         corr = None
         for _ in range(2):
             lobes = model_lobes(target, model_pose, lattice.shape, centres, sigmas,
                                 filters.dot_fraction, polarity=frame.polarity)
-            m_planes = phase.fit_phase_planes(lobes, model=config.phase_model)
+            m_planes = refit_planes(lobes, planes, config.phase_model)
+            if m_planes is None:
+                m_planes = phase.fit_phase_planes(lobes, model=config.phase_model)
             if m_planes is None:
                 return None
             corr = _pose_bias(target, pose, model_pose, m_planes, planes, frame, offsets)

@@ -59,19 +59,21 @@ __all__ = ["model_box", "model_lobes", "ALIAS_ORDER", "NUFFT_TOLERANCE", "CORREC
 #: model's at 6 pixels per period; with 2, about 1e-5; 3 changed it by less
 #: than 1e-6 pixel, and 5 left the spectrum's error as it was.
 ALIAS_ORDER = 2
-#: Relative tolerance of the non-uniform FFT of the dots' own transforms.
-#: From 1e-7 to 1e-4 the bias of 36 poses (512 to 2048 pixels, 6 to 30
-#: pixels per period) moved by less than 1e-7 pixel (the median of its
-#: difference to the rendered model's, 1.2e-6 pixel, by 5e-8 at 1e-4 in
-#: single precision); 1e-5 takes about half the time of 1e-7 at 2048 pixels
-#: (25 against 46 ms for eight transforms of 24 000 dots).
-NUFFT_TOLERANCE = 1e-5
+#: Relative tolerance of the non-uniform FFT of the dots' own transforms, met
+#: in single precision.  On the 175 poses of ``benchmarks/accuracy.py --poses
+#: 200 --seed 2026`` of 512 x 512 pixels and more, 1e-4 against 1e-5 in
+#: double precision left the default mode's error as it was (median 1.07e-6
+#: against 1.04e-6 pixel, 99 % 2.09e-5 both, max 4.24e-5 and 4.25e-5), at
+#: two thirds of the time (0.7 against 1.0 ms for two transforms of 6 400
+#: dots to 85 x 85 bins).  Sixth session: from 1e-7 to 1e-4 the bias of 36
+#: poses moved by less than 1e-7 pixel.
+NUFFT_TOLERANCE = 1e-4
 #: ... and of the corrections (aliases, taper), a few hundredths of the whole.
-#: 1e-3 against 1e-4 moved the bias of 10 poses (512 to 2048 pixels, 6 to 20
-#: pixels per period) by at most 2.5e-7 pixel (median 1e-8) and left its
-#: difference to the rendered model's as it was; 1e-2 raised that median by a
-#: tenth.
-CORRECTION_TOLERANCE = 1e-3
+#: 1e-2 against 1e-3 left the error of the same 175 poses as it was (median
+#: 1.07e-6, 99 % 2.07e-5, max 3.88e-5 pixel, both tolerances together with
+#: the dots' own at 1e-4: the same digits); 1e-3 against 1e-4 had moved the
+#: bias of 10 poses by at most 2.5e-7 pixel.
+CORRECTION_TOLERANCE = 1e-2
 #: Tolerances from this one up are met in single precision.
 SINGLE_PRECISION_TOLERANCE = 1e-4
 
@@ -191,81 +193,74 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
     tu, dtu, d2tu = _taper(u, w)
     tv, dtv, d2tv = _taper(v, h)
     t = tu * tv
-    keep = t > 0
+    # The dots the taper reaches (its gradient not 0) first, then the others:
+    # the border's terms are then on a leading slice, not a scattered mask.
+    border = (dtu != 0) | (dtv != 0)
+    order = np.concatenate([np.flatnonzero(border & (t > 0)), np.flatnonzero(~border & (t > 0))])
+    nb = int(np.count_nonzero(border & (t > 0)))
     u, v, tu, tv, dtu, dtv, d2tu, d2tv, t, col, row = (
-        a[keep] for a in (u, v, tu, tv, dtu, dtv, d2tu, d2tv, t, lat.col, lat.row))
+        a[order] for a in (u, v, tu, tv, dtu, dtv, d2tu, d2tv, t, lat.col, lat.row))
     lat = _Lattice(lat.u0, lat.v0, lat.step, col, row)
-    tx, ty = dtu * tv, tu * dtv
-    txx, txy, tyy = d2tu * tv, dtu * dtv, tu * d2tv
     side, mat = target.dot_size, pose.matrix
     orders = np.arange(-ALIAS_ORDER, ALIAS_ORDER + 1)
+    n_orders = orders.size
     mu, mv = np.meshgrid(orders, orders, indexing="ij")  # [m_u, m_v]
-    aliased = (mu != 0) | (mv != 0)
-    # exp(-2 pi i m x_d) = (exp(-2 pi i u_d))^m_u (exp(-2 pi i v_d))^m_v.  The
-    # corrections are a few hundredths of the dots' own terms, and are
-    # transformed to CORRECTION_TOLERANCE: they are computed in single
-    # precision (the own terms, in double, take their zeroth order from them:
-    # a relative error of 1e-7 of a few hundredths).
+    aliased = ((mu != 0) | (mv != 0)).ravel()
+    # exp(-2 pi i m x_d) = (exp(-2 pi i u_d))^m_u (exp(-2 pi i v_d))^m_v, one
+    # row per m (m_u major), a column per dot.  The corrections are a few
+    # hundredths of the dots' own terms, and are transformed to
+    # CORRECTION_TOLERANCE: they are computed in single precision.
     pu = _powers(lat.phasors(1.0, 0.0).astype(np.complex64), orders)
     pv = _powers(lat.phasors(0.0, 1.0).astype(np.complex64), orders)
+    alias_phasors = (pu[:, None, :] * pv[None, :, :]).reshape(n_orders * n_orders, -1)
     t32 = t.astype(np.float32)
-    border = (tx != 0) | (ty != 0)
     first, second = 0.5j / np.pi, -0.125 / np.pi**2
-    mains, corrections, edges = [], [], []
     # Each dot's transform less its own C(f): the aliases m != 0 (a few
     # hundredths of it), and the taper across the dot, whose transform
     # brings derivatives of C; all to first order in f about the box
     # centre.  C(f) itself is applied exactly at every bin.  The derivatives
     # and the alias sums of all boxes in one evaluation and one product each.
     centres = np.array([box.f for box in boxes])
-    deriv = _derivatives(mat, side, centres[:, 0, None, None] + mu,
-                         centres[:, 1, None, None] + mv, order=3)
-    alias_all = _alias_sums(pu, pv, [c[i] * aliased for i in range(len(boxes))
-                                     for c in deriv[:3]])  # per box: C, C_u, C_v
-    any_border = bool(np.any(border))
-    if any_border:
-        # Every m: C_u .. C_vvv, on the dots the taper reaches.
-        border_all = _alias_sums(pu[border], pv[border], [c[i] for i in range(len(boxes))
-                                                          for c in deriv[1:]])
-        bx, by, bxx, bxy, byy = (x[border].astype(np.float32) for x in (tx, ty, txx, txy, tyy))
+    deriv = np.array(_derivatives(mat, side, centres[:, 0, None, None] + mu,
+                                  centres[:, 1, None, None] + mv, order=3))
+    deriv = deriv.transpose(1, 0, 2, 3).reshape(len(boxes), 10, -1)  # [box, C.., m]
+    # Per box: C, C_u, C_v over m != 0 at every dot; C_u .. C_vvv over every m
+    # at the border's.
+    alias_all = _alias_sums(alias_phasors, deriv[:, :3] * aliased)
+    border_all = _alias_sums(alias_phasors[:, :nb], deriv[:, 1:])
+    d00 = deriv[:, :, (n_orders * n_orders) // 2]  # [box, C..]: m = 0
+    tx, ty = (dtu * tv)[:nb], (tu * dtv)[:nb]
+    txx, txy, tyy = (d2tu * tv)[:nb], (dtu * dtv)[:nb], (tu * d2tv)[:nb]
+    bx, by, bxx, bxy, byy = (x.astype(np.float32) for x in (tx, ty, txx, txy, tyy))
+    mains, corrections, edges = [], [], []
     for i, box in enumerate(boxes):
-        d = [c[i] for c in deriv]
-        # The centre's m = 0 values as Python floats (single precision kept).
-        d00 = [float(x[ALIAS_ORDER, ALIAS_ORDER]) for x in d]
+        c00 = [float(x) for x in d00[i]]
         q = t32 * alias_all[3 * i:3 * i + 3]
-        if any_border:
-            g = border_all[9 * i:9 * i + 9]
-            c_u, c_v, c_uu, c_uv, c_vv, c_uuu, c_uuv, c_uvv, c_vvv = g
-            # The m = 0 part of the first order is applied at every bin below.
-            c_u, c_v, c_uu, c_uv, c_vv = (c - c0 for c, c0 in zip(
-                (c_u, c_v, c_uu, c_uv, c_vv), d00[1:6], strict=True))
-            q[0, border] += first * (bx * c_u + by * c_v) \
-                + second * (bxx * (c_uu + d00[3]) + 2 * bxy * (c_uv + d00[4])
-                            + byy * (c_vv + d00[5]))
-            q[1, border] += first * (bx * c_uu + by * c_uv) \
-                + second * (bxx * c_uuu + 2 * bxy * c_uuv + byy * c_uvv)
-            q[2, border] += first * (bx * c_uv + by * c_vv) \
-                + second * (bxx * c_uuv + 2 * bxy * c_uvv + byy * c_vvv)
-        carrier = lat.phasors(box.ku0 / w, box.kv0 / h)
+        c_u, c_v, c_uu, c_uv, c_vv, c_uuu, c_uuv, c_uvv, c_vvv = border_all[9 * i:9 * i + 9]
+        # The m = 0 part of the first order is applied at every bin below.
+        q[0, :nb] += first * (bx * (c_u - c00[1]) + by * (c_v - c00[2])) \
+            + second * (bxx * c_uu + 2 * bxy * c_uv + byy * c_vv)
+        q[1, :nb] += first * (bx * (c_uu - c00[3]) + by * (c_uv - c00[4])) \
+            + second * (bxx * c_uuu + 2 * bxy * c_uuv + byy * c_uvv)
+        q[2, :nb] += first * (bx * (c_uv - c00[4]) + by * (c_vv - c00[5])) \
+            + second * (bxx * c_uuv + 2 * bxy * c_uvv + byy * c_vvv)
+        carrier = lat.phasors(box.ku0 / w, box.kv0 / h).astype(np.complex64)
         # The zeroth order of the corrections rides on the dots' own term:
         # C(f) q0 / C(f_c) is q0 to first order in phi, whose slope goes into
         # the first-order terms; two transforms fewer, the same to first order.
-        ratio = q[0] / d00[0]
-        mains.append((t + ratio) * carrier)
-        carrier = carrier.astype(np.complex64)
-        corrections.append((q[1] - d00[1] * ratio) * carrier)
-        corrections.append((q[2] - d00[2] * ratio) * carrier)
-        if any_border:
-            edges.append(np.stack([bx, by]) * carrier[border])
-        else:
-            edges.append(np.zeros((2, 0), dtype=np.complex64))
+        ratio = q[0] * np.float32(1.0 / c00[0])
+        mains.append((t32 + ratio) * carrier)
+        corrections.append((q[1] - np.float32(c00[1]) * ratio) * carrier)
+        corrections.append((q[2] - np.float32(c00[2]) * ratio) * carrier)
+        edges.append(bx * carrier[:nb])
+        edges.append(by * carrier[:nb])
     size = (max(b.vs.size for b in boxes), max(b.us.size for b in boxes))
     # The dots' own terms to NUFFT_TOLERANCE; the corrections, a few
     # hundredths of them, to CORRECTION_TOLERANCE.
-    main = _nufft(u, v, (h, w), size, np.stack(mains), NUFFT_TOLERANCE)
-    corr = _nufft(u, v, (h, w), size, np.stack(corrections), CORRECTION_TOLERANCE)
-    edge = _nufft(u[border], v[border], (h, w), size, np.concatenate(edges),
-                  CORRECTION_TOLERANCE)
+    xs, ys = _angles(u, v, (h, w))
+    main = _nufft(xs, ys, size, np.stack(mains), NUFFT_TOLERANCE)
+    corr = _nufft(xs, ys, size, np.stack(corrections), CORRECTION_TOLERANCE)
+    edge = _nufft(xs[:nb], ys[:nb], size, np.stack(edges), CORRECTION_TOLERANCE)
     area = abs(np.linalg.det(mat)) * side * side
     inside = np.count_nonzero((u >= -0.5) & (u < w - 0.5) & (v >= -0.5) & (v < h - 0.5))
     mean = area * inside / (h * w)
@@ -355,29 +350,27 @@ def _dot_transform_slopes(matrix, side, fu, fv):
 
 def _powers(base: np.ndarray, orders: np.ndarray) -> np.ndarray:
     """``base ** m`` (``base = exp(-2 pi i x)``, unit phasors) for each integer ``m``
-    of the symmetric range ``orders``: shape (len(base), len(orders)), by products."""
+    of the symmetric range ``orders``: shape (len(orders), len(base)), by products."""
     top = int(orders[-1])
-    out = np.empty((base.size, orders.size), dtype=base.dtype)
-    out[:, top] = 1.0
+    out = np.empty((orders.size, base.size), dtype=base.dtype)
+    out[top] = 1.0
     for m in range(1, top + 1):
-        out[:, top + m] = out[:, top + m - 1] * base
-        out[:, top - m] = np.conj(out[:, top + m])
+        np.multiply(out[top + m - 1], base, out=out[top + m])
+        np.conjugate(out[top + m], out=out[top - m])
     return out
 
 
-def _alias_sums(pu: np.ndarray, pv: np.ndarray, coefficients) -> np.ndarray:
-    """``sum_m c[m] exp(-2 pi i m x_d)`` for each coefficient array ``c`` (indexed
-    ``[m_u, m_v]``) and dot ``d``, from the powers ``pu``, ``pv`` (D, orders) of
-    :func:`_powers` of the dots' ``u`` and ``v``: shape (len, D).
+def _alias_sums(phasors: np.ndarray, coefficients: np.ndarray) -> np.ndarray:
+    """``sum_m c[m] exp(-2 pi i m x_d)`` for each row ``c`` of the real
+    ``coefficients`` (..., n_m) and dot ``d``, from ``phasors`` (n_m, D), the
+    ``exp(-2 pi i m x_d)``: shape (rows, D), complex64.
 
-    As ``sum_mv (pu @ c)[d, mv] pv[d, mv]``: one product by the coefficients,
-    then one batched product by ``pv``, not the (D, orders**2) array of every
-    ``exp(-2 pi i m x_d)``.
+    One real matrix product over the phasors' interleaved real and imaginary
+    parts (the coefficients, products of sincs, are real).
     """
-    n, k = pu.shape[1], len(coefficients)
-    stack = np.stack([np.asarray(c, dtype=pu.dtype) for c in coefficients])  # [c, m_u, m_v]
-    by_u = (pu @ stack.transpose(1, 0, 2).reshape(n, k * n)).reshape(-1, k, n)
-    return (by_u @ pv[:, :, None])[:, :, 0].T
+    coef = np.asarray(coefficients, dtype=np.float32).reshape(-1, phasors.shape[0])
+    flat = np.ascontiguousarray(phasors, dtype=np.complex64).view(np.float32)
+    return (coef @ flat).view(np.complex64)
 
 
 #: Each thread's FINUFFT plans, by (transforms, size, tolerance, dtype): made
@@ -406,25 +399,29 @@ def _plan(n_trans: int, size, tolerance: float, dtype):
     return plan
 
 
-def _nufft(u, v, shape, size, strengths: np.ndarray, tolerance: float) -> np.ndarray:
-    """``sum_d s_d exp(-2 pi i (kv v_d / H + ku u_d / W))`` at the bin offsets
-    ``|kv| <= size[0] // 2``, ``|ku| <= size[1] // 2``, for each row ``s`` of
-    ``strengths`` (the boxes' carriers already in them), in an image of
-    ``shape``: shape (rows, *size)."""
-    out = np.zeros((strengths.shape[0],) + size, dtype=np.complex128)
-    if u.size == 0:
-        return out
+def _angles(u, v, shape):
+    """The dots' positions as the non-uniform FFT's angles ``(2 pi v / H, 2 pi u / W)``
+    modulo ``2 pi``."""
     xs = np.mod(2 * np.pi * v / shape[0], 2 * np.pi)
     ys = np.mod(2 * np.pi * u / shape[1], 2 * np.pi)
-    # Single precision where the tolerance is that coarse (the corrections,
-    # a few hundredths of the dots' own terms): about a fifth less time.
+    return xs, ys
+
+
+def _nufft(xs, ys, size, strengths: np.ndarray, tolerance: float) -> np.ndarray:
+    """``sum_d s_d exp(-i (kv xs_d + ku ys_d))`` at the bin offsets
+    ``|kv| <= size[0] // 2``, ``|ku| <= size[1] // 2``, for each row ``s`` of
+    ``strengths`` (the boxes' carriers already in them), ``xs, ys`` from
+    :func:`_angles`: shape (rows, *size), complex128."""
+    out_shape = (strengths.shape[0],) + tuple(size)
+    if xs.size == 0:
+        return np.zeros(out_shape, dtype=np.complex128)
+    # Single precision where the tolerance is that coarse.
     single = tolerance >= SINGLE_PRECISION_TOLERANCE
     real, cplx = (np.float32, np.complex64) if single else (np.float64, np.complex128)
     plan = _plan(strengths.shape[0], tuple(size), tolerance, cplx)
-    xs, ys = xs.astype(real), ys.astype(real)
-    plan.setpts(xs, ys)
+    plan.setpts(xs.astype(real), ys.astype(real))
     res = plan.execute(np.ascontiguousarray(strengths, dtype=cplx))
-    return res.reshape(out.shape).astype(np.complex128, copy=False)
+    return res.reshape(out_shape).astype(np.complex128, copy=False)
 
 
 def refit_planes(lobes, planes, model: str = "radial"):

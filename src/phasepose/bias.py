@@ -27,15 +27,17 @@ taper, smooth across a dot, is taken to first order about the dot's centre:
 
 ``A_d(f) = sum_m C(f + m) exp(-2 pi i m x_d)``, ``B_d`` the same with
 ``grad C``.  Over a box (``f = f_c + phi``, ``|phi|`` a few hundredths of a
-cycle) ``A_d`` is taken to first order in ``phi``, so ``X`` is three sums of
-the form ``sum_d s_d exp(-2 pi i f x_d)`` over the dots in view, each a
-type-1 non-uniform FFT (FINUFFT) to the box, and the taper's own transform
-``T^`` (separable: two 1-D DFTs).  The zeroth order of the aliases and of
-the taper's second-order terms is carried by the dots' own sum, as
-``C(f) / C(f_c)`` times it, which is it to first order in ``phi``; so per
-box one sum to :data:`NUFFT_TOLERANCE` and two first-order ones to
-:data:`CORRECTION_TOLERANCE` over all the dots, and two over the border
-dots.  Measured against the rendered model's spectrum, the bias so computed
+cycle) ``C(f)`` is applied exactly at every bin, and the rest (the aliases
+``m != 0``, the taper's terms) is taken to first order in ``phi``, so ``X``
+is three sums of the form ``sum_d s_d exp(-2 pi i f x_d)`` over the dots in
+view, each a type-1 non-uniform FFT (FINUFFT) to the box, and the taper's
+own transform ``T^`` (separable: two 1-D DFTs).  The zeroth order of the
+rest is carried by the dots' own sum, as ``C(f) / C(f_c)`` times it, which
+is it to first order in ``phi``; so per box one sum to
+:data:`NUFFT_TOLERANCE` and two first-order ones to
+:data:`CORRECTION_TOLERANCE`.  The model's phase fit is then one weighted
+solve with the image fit's own last weights (:func:`refit_planes`).
+Measured against the rendered model's spectrum, the bias so computed
 agrees to about 1e-5 pixel (``tests/test_bias.py``).
 """
 
@@ -52,7 +54,8 @@ from . import phase
 from .pose import Pose
 from .target import Target
 
-__all__ = ["model_box", "model_lobes", "ALIAS_ORDER", "NUFFT_TOLERANCE", "CORRECTION_TOLERANCE"]
+__all__ = ["model_box", "model_lobes", "refit_planes", "ALIAS_ORDER", "NUFFT_TOLERANCE",
+           "CORRECTION_TOLERANCE"]
 
 #: Aliases ``m`` with ``|m_u|, |m_v| <= ALIAS_ORDER`` are summed.  With none
 #: (the taper's terms kept), the bias was up to 1e-4 pixel off the rendered
@@ -234,17 +237,18 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
     tx, ty = (dtu * tv)[:nb], (tu * dtv)[:nb]
     txx, txy, tyy = (d2tu * tv)[:nb], (dtu * dtv)[:nb], (tu * d2tv)[:nb]
     bx, by, bxx, bxy, byy = (x.astype(np.float32) for x in (tx, ty, txx, txy, tyy))
-    mains, corrections, edges = [], [], []
+    mains, corrections = [], []
     for i, box in enumerate(boxes):
         c00 = [float(x) for x in d00[i]]
         q = t32 * alias_all[3 * i:3 * i + 3]
         c_u, c_v, c_uu, c_uv, c_vv, c_uuu, c_uuv, c_uvv, c_vvv = border_all[9 * i:9 * i + 9]
-        # The m = 0 part of the first order is applied at every bin below.
-        q[0, :nb] += first * (bx * (c_u - c00[1]) + by * (c_v - c00[2])) \
+        # The taper's terms, m = 0 included: to first order in phi like the
+        # aliases, they ride on the dots' own sum and the first-order ones.
+        q[0, :nb] += first * (bx * c_u + by * c_v) \
             + second * (bxx * c_uu + 2 * bxy * c_uv + byy * c_vv)
-        q[1, :nb] += first * (bx * (c_uu - c00[3]) + by * (c_uv - c00[4])) \
+        q[1, :nb] += first * (bx * c_uu + by * c_uv) \
             + second * (bxx * c_uuu + 2 * bxy * c_uuv + byy * c_uvv)
-        q[2, :nb] += first * (bx * (c_uv - c00[4]) + by * (c_vv - c00[5])) \
+        q[2, :nb] += first * (bx * c_uv + by * c_vv) \
             + second * (bxx * c_uuv + 2 * bxy * c_uvv + byy * c_vvv)
         carrier = lat.phasors(box.ku0 / w, box.kv0 / h).astype(np.complex64)
         # The zeroth order of the corrections rides on the dots' own term:
@@ -254,15 +258,12 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
         mains.append((t32 + ratio) * carrier)
         corrections.append((q[1] - np.float32(c00[1]) * ratio) * carrier)
         corrections.append((q[2] - np.float32(c00[2]) * ratio) * carrier)
-        edges.append(bx * carrier[:nb])
-        edges.append(by * carrier[:nb])
     size = (max(b.vs.size for b in boxes), max(b.us.size for b in boxes))
     # The dots' own terms to NUFFT_TOLERANCE; the corrections, a few
     # hundredths of them, to CORRECTION_TOLERANCE.
     xs, ys = _angles(u, v, (h, w))
     main = _nufft(xs, ys, size, np.stack(mains), NUFFT_TOLERANCE)
     corr = _nufft(xs, ys, size, np.stack(corrections), CORRECTION_TOLERANCE)
-    edge = _nufft(xs[:nb], ys[:nb], size, np.stack(edges), CORRECTION_TOLERANCE)
     area = abs(np.linalg.det(mat)) * side * side
     inside = np.count_nonzero((u >= -0.5) & (u < w - 0.5) & (v >= -0.5) & (v < h - 0.5))
     mean = area * inside / (h * w)
@@ -272,12 +273,10 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
         c0 = (size[1] - box.us.size) // 2
         crop = (slice(None), slice(r0, r0 + box.vs.size), slice(c0, c0 + box.us.size))
         fs = corr[2 * i:2 * i + 2][crop]
-        own = _dot_transform_slopes(mat, side, box.us / w, box.vs / h)
         phi_u = (box.us / w - box.f[0])[None, :]
         phi_v = (box.vs / h - box.f[1])[:, None]
-        es = edge[2 * i:2 * i + 2][crop]
-        vals = own[0] * main[i][crop[1:]] + phi_u * fs[0] + phi_v * fs[1] \
-            + first * (own[1] * es[0] + own[2] * es[1])
+        vals = _dot_transform_box(mat, side, box.us / w, box.vs / h) * main[i][crop[1:]] \
+            + phi_u * fs[0] + phi_v * fs[1]
         # The mean's part: the DC level times the taper's transform.
         vals -= mean * np.outer(_taper_spectrum(h)[box.vs % h], _taper_spectrum(w)[box.us % w])
         out.append(-vals if polarity < 0 else vals)
@@ -312,70 +311,46 @@ def _derivatives(matrix, side, fu, fv, order: int = 2, step: float = 1e-3):
     return [every[i, j] for i, j in pairs]
 
 
-def _sinc_slope(x):
-    """Derivative of ``np.sinc`` (``sin(pi x) / (pi x)``)."""
-    x = np.asarray(x, dtype=float)
-    small = np.abs(x) < 1e-4
-    safe = np.where(small, 1.0, x)
-    return np.where(small, -(np.pi**2) * x / 3, (np.cos(np.pi * x) - np.sinc(x)) / safe)
-
-
-#: Below this ``|a|`` the single-precision sinc and its slope of
-#: :func:`_sinc_and_slope` are their series: above it, the sine's rounding
-#: (6e-8) divided by ``pi a`` stays below 2e-6 of the value.
+#: Below this ``|a|`` the single-precision sinc of :func:`_sinc_of_sum` is its
+#: series: above it, the sine's rounding (6e-8) divided by ``pi a`` stays
+#: below 2e-6 of the value.
 _SINC_SERIES = 1e-2
 
 
-def _sinc_and_slope(x, y):
-    """``sinc(a)`` and its derivative for ``a = y[:, None] + x[None, :]`` (``x`` a
-    row's and ``y`` a column's arguments, 1-D), in single precision: the sine
-    and cosine of the sum as products of a row and a column of phasors (no
-    sine over the whole grid), the series where ``|a| <`` :data:`_SINC_SERIES`."""
+def _sinc_of_sum(x, y):
+    """``sinc(a)`` for ``a = y[:, None] + x[None, :]`` (``x`` a row's and ``y`` a
+    column's arguments, 1-D), in single precision: the sine of the sum as the
+    imaginary part of a row of phasors times a column (no sine over the
+    whole grid), the series where ``|a| <`` :data:`_SINC_SERIES`."""
     a = (y[:, None] + x[None, :]).astype(np.float32)
     phasor = np.exp(1j * np.pi * y).astype(np.complex64)[:, None] \
         * np.exp(1j * np.pi * x).astype(np.complex64)[None, :]
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv = np.float32(1.0) / a
-        value = phasor.imag * inv
-        value *= np.float32(1.0 / np.pi)
-        slope = phasor.real - value
-        slope *= inv
+        value = phasor.imag / a
+    value *= np.float32(1.0 / np.pi)
     small = np.abs(a) < _SINC_SERIES
     if small.any():
-        z = a[small].astype(np.float64)
-        p2 = (np.pi * z) ** 2
+        p2 = (np.pi * a[small].astype(np.float64)) ** 2
         value[small] = 1.0 - p2 / 6 + p2 * p2 / 120
-        slope[small] = -(np.pi**2) * z / 3 * (1.0 - p2 / 10)
-    return value, slope
+    return value
 
 
-def _dot_transform_slopes(matrix, side, fu, fv):
-    """``C, dC/dfu, dC/dfv`` at ``(fu, fv)`` (``fu`` a row's, ``fv`` a column's
-    frequencies, 1-D), in closed form (product rule), in single precision:
-    shape (len(fv), len(fu)) each.
+def _dot_transform_box(matrix, side, fu, fv):
+    """:func:`_dot_transform` at the bins ``(fu, fv)`` of a box (``fu`` a row's,
+    ``fv`` a column's frequencies, 1-D), in single precision: shape
+    (len(fv), len(fu)).
 
-    Single precision: ``C`` to 1e-6 of its largest over a box, its slopes to
-    3e-5 (they only weigh the taper's first-order terms), at a third of the
-    time of double precision at 2048 pixels (0.46 against 1.46 ms for a box of
-    171 x 171 bins)."""
+    To 1e-6 of its largest over the box, at a third of the time of double
+    precision at 2048 pixels (0.46 against 1.46 ms for the value and both
+    slopes over a box of 171 x 171 bins)."""
     fu = np.asarray(fu, dtype=float).ravel()
     fv = np.asarray(fv, dtype=float).ravel()
     area = abs(np.linalg.det(matrix)) * side * side
-    s1, d1 = _sinc_and_slope(side * matrix[0, 0] * fu, side * matrix[1, 0] * fv)
-    s2, d2 = _sinc_and_slope(side * matrix[0, 1] * fu, side * matrix[1, 1] * fv)
-    su = (area * np.sinc(fu)).astype(np.float32)[None, :]
-    du = (area * _sinc_slope(fu)).astype(np.float32)[None, :]
-    sv = np.sinc(fv).astype(np.float32)[:, None]
-    dv = _sinc_slope(fv).astype(np.float32)[:, None]
-    dots = s1 * s2
-    c = dots * sv * su
-    g = np.float32(side * matrix[0, 0]) * d1 * s2
-    g += np.float32(side * matrix[0, 1]) * s1 * d2
-    c_u = (g * su + dots * du) * sv
-    g = np.float32(side * matrix[1, 0]) * d1 * s2
-    g += np.float32(side * matrix[1, 1]) * s1 * d2
-    c_v = (g * sv + dots * dv) * su
-    return c, c_u, c_v
+    s1 = _sinc_of_sum(side * matrix[0, 0] * fu, side * matrix[1, 0] * fv)
+    s1 *= _sinc_of_sum(side * matrix[0, 1] * fu, side * matrix[1, 1] * fv)
+    s1 *= np.sinc(fv).astype(np.float32)[:, None]
+    s1 *= (area * np.sinc(fu)).astype(np.float32)[None, :]
+    return s1
 
 
 def _powers(base: np.ndarray, orders: np.ndarray) -> np.ndarray:

@@ -44,7 +44,6 @@ agrees to about 1e-5 pixel (``tests/test_bias.py``).
 from __future__ import annotations
 
 import functools
-import math
 import threading
 from dataclasses import dataclass, replace
 
@@ -82,12 +81,12 @@ SINGLE_PRECISION_TOLERANCE = 1e-4
 
 
 def _dots(target: Target, pose: Pose, shape):
-    """The present dots that reach into the image: their image positions ``(u, v)``
-    and a :class:`_Lattice` of their lattice indices."""
+    """The present dots whose centre is in the image (where the taper is not 0):
+    their image positions ``(u, v)`` and a :class:`_Lattice` of their lattice
+    indices."""
     h, w = shape
-    reach = 0.5 * math.sqrt(2) * target.dot_size / pose.pixel_size + 1.0
-    cu = np.array([-reach, w - 1 + reach, w - 1 + reach, -reach])
-    cv = np.array([-reach, -reach, h - 1 + reach, h - 1 + reach])
+    cu = np.array([-1.0, w, w, -1.0])  # the image's corners, and half a pixel more
+    cv = np.array([-1.0, -1.0, h, h])
     X, Y = pose.to_target(cu, cv, shape)
     c0, c1 = target.line_range(float(X.min()), float(X.max()))
     r0, r1 = target.line_range(float(Y.min()), float(Y.max()))
@@ -103,8 +102,9 @@ def _dots(target: Target, pose: Pose, shape):
     step = pose.matrix * target.period
     u = float(u0) + step[0, 0] * cc + step[0, 1] * rr
     v = float(v0) + step[1, 0] * cc + step[1, 1] * rr
-    seen = (u > -0.5 - reach) & (u < w - 0.5 + reach) & (v > -0.5 - reach) \
-        & (v < h - 0.5 + reach)
+    # Only the dots whose centre is in the image: the taper (_taper) is 0
+    # at the others.
+    seen = (u > -0.5) & (u < w - 0.5) & (v > -0.5) & (v < h - 0.5)
     return u[seen], v[seen], _Lattice(float(u0), float(v0), step, cc[seen], rr[seen])
 
 
@@ -119,14 +119,16 @@ class _Lattice:
     col: np.ndarray
     row: np.ndarray
 
-    def phasors(self, a: float, b: float) -> np.ndarray:
+    def phasors(self, a: float, b: float, dtype=np.complex128) -> np.ndarray:
         """``exp(-2 pi i (a u + b v))`` at each dot: the product of a column's and a
-        line's phasor, gathered from two short tables (no exponential per dot)."""
+        line's phasor, gathered from two short tables (no exponential per dot),
+        in ``dtype``."""
         ga = a * self.step[0, 0] + b * self.step[1, 0]  # cycles per column
         gb = a * self.step[0, 1] + b * self.step[1, 1]  # cycles per line
         cols = np.exp(-2j * np.pi * (ga * np.arange(int(self.col.max(initial=0)) + 1)
-                                     + (a * self.u0 + b * self.v0)))
-        rows = np.exp(-2j * np.pi * gb * np.arange(int(self.row.max(initial=0)) + 1))
+                                     + (a * self.u0 + b * self.v0))).astype(dtype, copy=False)
+        rows = np.exp(-2j * np.pi * gb * np.arange(int(self.row.max(initial=0)) + 1)
+                      ).astype(dtype, copy=False)
         return cols[self.col] * rows[self.row]
 
 
@@ -201,8 +203,8 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
     # The dots the taper reaches (its gradient not 0) first, then the others:
     # the border's terms are then on a leading slice, not a scattered mask.
     border = (dtu != 0) | (dtv != 0)
-    order = np.concatenate([np.flatnonzero(border & (t > 0)), np.flatnonzero(~border & (t > 0))])
-    nb = int(np.count_nonzero(border & (t > 0)))
+    order = np.concatenate([np.flatnonzero(border), np.flatnonzero(~border)])
+    nb = int(np.count_nonzero(border))
     u, v, tu, tv, dtu, dtv, d2tu, d2tv, t, col, row = (
         a[order] for a in (u, v, tu, tv, dtu, dtv, d2tu, d2tv, t, lat.col, lat.row))
     lat = _Lattice(lat.u0, lat.v0, lat.step, col, row)
@@ -215,8 +217,8 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
     # row per m (m_u major), a column per dot.  The corrections are a few
     # hundredths of the dots' own terms, and are transformed to
     # CORRECTION_TOLERANCE: they are computed in single precision.
-    pu = _powers(lat.phasors(1.0, 0.0).astype(np.complex64), orders)
-    pv = _powers(lat.phasors(0.0, 1.0).astype(np.complex64), orders)
+    pu = _powers(lat.phasors(1.0, 0.0, np.complex64), orders)
+    pv = _powers(lat.phasors(0.0, 1.0, np.complex64), orders)
     alias_phasors = (pu[:, None, :] * pv[None, :, :]).reshape(n_orders * n_orders, -1)
     t32 = t.astype(np.float32)
     first, second = 0.5j / np.pi, -0.125 / np.pi**2
@@ -250,7 +252,7 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
             + second * (bxx * c_uuu + 2 * bxy * c_uuv + byy * c_uvv)
         q[2, :nb] += first * (bx * c_uv + by * c_vv) \
             + second * (bxx * c_uuv + 2 * bxy * c_uvv + byy * c_vvv)
-        carrier = lat.phasors(box.ku0 / w, box.kv0 / h).astype(np.complex64)
+        carrier = lat.phasors(box.ku0 / w, box.kv0 / h, np.complex64)
         # The zeroth order of the corrections rides on the dots' own term:
         # C(f) q0 / C(f_c) is q0 to first order in phi, whose slope goes into
         # the first-order terms; two transforms fewer, the same to first order.
@@ -273,14 +275,29 @@ def _model_boxes(target: Target, pose: Pose, boxes, polarity: int) -> list:
         c0 = (size[1] - box.us.size) // 2
         crop = (slice(None), slice(r0, r0 + box.vs.size), slice(c0, c0 + box.us.size))
         fs = corr[2 * i:2 * i + 2][crop]
-        phi_u = (box.us / w - box.f[0])[None, :]
-        phi_v = (box.vs / h - box.f[1])[:, None]
-        vals = _dot_transform_box(mat, side, box.us / w, box.vs / h) * main[i][crop[1:]] \
-            + phi_u * fs[0] + phi_v * fs[1]
+        phi_u = (box.us / w - box.f[0]).astype(np.float32)[None, :]
+        phi_v = (box.vs / h - box.f[1]).astype(np.float32)[:, None]
+        # In single precision, as the transforms are.
+        vals = _dot_transform_box(mat, side, box.us / w, box.vs / h) * main[i][crop[1:]]
+        vals += phi_u * fs[0]
+        vals += phi_v * fs[1]
         # The mean's part: the DC level times the taper's transform.
-        vals -= mean * np.outer(_taper_spectrum(h)[box.vs % h], _taper_spectrum(w)[box.us % w])
+        vals -= np.outer((mean * _taper_spectrum(h)[box.vs % h]).astype(np.complex64),
+                         _taper_spectrum(w)[box.us % w].astype(np.complex64))
         out.append(-vals if polarity < 0 else vals)
     return out
+
+
+@functools.lru_cache(maxsize=4)
+def _stencil(step: float):
+    """The 4-point stencil of :func:`_derivatives` and the weights of the value,
+    first, second and third derivative at 0 from its samples (exact for cubics)."""
+    k = np.array([-1.5, -0.5, 0.5, 1.5]) * step
+    vand = np.vander(k, 4, increasing=True).T
+    weights = np.linalg.solve(vand, np.diag([1.0, 1.0, 2.0, 6.0]))  # columns: d^n
+    k.flags.writeable = False
+    weights.flags.writeable = False
+    return k, weights
 
 
 def _derivatives(matrix, side, fu, fv, order: int = 2, step: float = 1e-3):
@@ -290,11 +307,7 @@ def _derivatives(matrix, side, fu, fv, order: int = 2, step: float = 1e-3):
     By central differences on a 4 x 4 stencil, all sixteen points in one
     evaluation: ``C`` is a product of sincs, smooth on the scale of the step.
     """
-    k = np.array([-1.5, -0.5, 0.5, 1.5]) * step
-    # Weights of the value, first, second and third derivative at 0 from
-    # samples at k (exact for cubics).
-    vand = np.vander(k, 4, increasing=True).T
-    weights = np.linalg.solve(vand, np.diag([1.0, 1.0, 2.0, 6.0]))  # columns: d^n
+    k, weights = _stencil(step)
     fu, fv = np.broadcast_arrays(np.asarray(fu, dtype=float), np.asarray(fv, dtype=float))
     extra = (1,) * fu.ndim
     grid = _dot_transform(matrix, side, fu[None, None] + k.reshape((4, 1) + extra),
@@ -405,10 +418,11 @@ def _plan(n_trans: int, size, tolerance: float, dtype):
 
 
 def _angles(u, v, shape):
-    """The dots' positions as the non-uniform FFT's angles ``(2 pi v / H, 2 pi u / W)``
-    modulo ``2 pi``."""
-    xs = np.mod(2 * np.pi * v / shape[0], 2 * np.pi)
-    ys = np.mod(2 * np.pi * u / shape[1], 2 * np.pi)
+    """The dots' positions as the non-uniform FFT's angles ``(2 pi v / H, 2 pi u / W)``,
+    within ``(-pi / H, 2 pi)`` (FINUFFT takes ``[-3 pi, 3 pi]``), in single
+    precision (the transforms are: a position to 1e-4 pixel at 2048 pixels)."""
+    xs = (v * (2 * np.pi / shape[0])).astype(np.float32)
+    ys = (u * (2 * np.pi / shape[1])).astype(np.float32)
     return xs, ys
 
 
@@ -416,17 +430,17 @@ def _nufft(xs, ys, size, strengths: np.ndarray, tolerance: float) -> np.ndarray:
     """``sum_d s_d exp(-i (kv xs_d + ku ys_d))`` at the bin offsets
     ``|kv| <= size[0] // 2``, ``|ku| <= size[1] // 2``, for each row ``s`` of
     ``strengths`` (the boxes' carriers already in them), ``xs, ys`` from
-    :func:`_angles`: shape (rows, *size), complex128."""
+    :func:`_angles`, in single precision (``tolerance`` at least
+    :data:`SINGLE_PRECISION_TOLERANCE`): shape (rows, *size), complex64."""
+    if tolerance < SINGLE_PRECISION_TOLERANCE:
+        raise ValueError(f"tolerance {tolerance} is finer than single precision meets")
     out_shape = (strengths.shape[0],) + tuple(size)
     if xs.size == 0:
-        return np.zeros(out_shape, dtype=np.complex128)
-    # Single precision where the tolerance is that coarse.
-    single = tolerance >= SINGLE_PRECISION_TOLERANCE
-    real, cplx = (np.float32, np.complex64) if single else (np.float64, np.complex128)
-    plan = _plan(strengths.shape[0], tuple(size), tolerance, cplx)
-    plan.setpts(xs.astype(real), ys.astype(real))
-    res = plan.execute(np.ascontiguousarray(strengths, dtype=cplx))
-    return res.reshape(out_shape).astype(np.complex128, copy=False)
+        return np.zeros(out_shape, dtype=np.complex64)
+    plan = _plan(strengths.shape[0], tuple(size), tolerance, np.complex64)
+    plan.setpts(xs, ys)
+    res = plan.execute(np.ascontiguousarray(strengths, dtype=np.complex64))
+    return res.reshape(out_shape)
 
 
 def refit_planes(lobes, planes, model: str = "radial"):

@@ -54,10 +54,7 @@ def _corrections(image, mirrored=False):
             st.codes.frame, st.codes.offsets)
     rendered = stages.bias_correction(*args, analytic=False)
     analytic = stages.bias_correction(*args, centres=st.phase.centres, analytic=True)
-    # With the image's centres the rendered model is filtered there and solved
-    # once with the image fit's weights (bias.refit_planes).
-    refit = stages.bias_correction(*args, centres=st.phase.centres, analytic=False)
-    return rendered, analytic, refit
+    return rendered, analytic
 
 
 @pytest.mark.parametrize("size, ppp, seed", [(256, 6.0, 1), (512, 8.0, 2), (1024, 13.0, 3)])
@@ -67,14 +64,11 @@ def test_analytic_correction_agrees_with_the_rendered_one(size, ppp, seed):
     margin = 0.75 * size * math.sqrt(2) * s + 2 * TARGET.period
     pose = Pose(*rng.uniform(margin, TARGET.size - margin, 2), rng.uniform(-math.pi, math.pi),
                 s, bool(seed % 2))
-    rendered, analytic, refit = _corrections(render(TARGET, pose, (size, size)), pose.mirrored)
-    assert rendered is not None and analytic is not None and refit is not None
+    rendered, analytic = _corrections(render(TARGET, pose, (size, size)), pose.mirrored)
+    assert rendered is not None and analytic is not None
     for key in ("x", "y"):
-        # In pixels: the two agree to 1e-5 (measured 7e-7 to 7e-6 pixel).
+        # In pixels: the two agree to 1e-5 (measured 1e-6 to 1.4e-5 pixel).
         assert abs(rendered[key] - analytic[key]) / s < 3e-5
-        # The one solve against the model's own three reweighted ones: 2e-7
-        # to 8e-7 pixel.
-        assert abs(rendered[key] - refit[key]) / s < 3e-6
     assert abs(rendered["theta"] - analytic["theta"]) < 1e-6
 
 

@@ -833,12 +833,6 @@ def bias_correction(target: Target, config: DetectorConfig, filters: LobeFilters
     renders it, and so do images of fewer than :data:`ANALYTIC_MIN_PIXELS`
     pixels, where rendering costs less; ``analytic`` True or False forces
     one way or the other (``centres`` needed for the analytic one).
-
-    With ``centres`` and planes that carry their fit's weights
-    (:attr:`phasepose.phase.PhasePlane.weights`), the model's planes are one
-    weighted solve with those weights (:func:`phasepose.bias.refit_planes`),
-    not the model's own reweighted fit: the image fit's error to first
-    order in the bias, at a fraction of the cost.
     """
     model_pose = Pose(pose.x, pose.y, pose.theta, pose.pixel_size, config.mirrored)
     if analytic is None:
@@ -872,16 +866,7 @@ def bias_correction(target: Target, config: DetectorConfig, filters: LobeFilters
     if frame.polarity < 0:
         model = 1.0 - model
     spec = phase.spectrum(phase.prepare(model)[0], workers=workers)
-    m_planes = None
-    if centres and profile_fit is None:
-        # The model's lobes where the image's were filtered, and one solve
-        # with the image fit's weights (bias.refit_planes).
-        from .bias import refit_planes
-
-        m_planes = refit_planes([filters.lobe(spec, lattice.shape, f) for f in centres], planes,
-                                config.phase_model)
-    if m_planes is None:
-        m_planes = fit_phase(replace(lattice, spectrum=spec), filters, config.phase_model).planes
+    m_planes = fit_phase(replace(lattice, spectrum=spec), filters, config.phase_model).planes
     if m_planes is None:
         return None
     if profile_fit is not None:

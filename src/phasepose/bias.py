@@ -174,7 +174,8 @@ def _dot_transform(matrix: np.ndarray, side: float, fu, fv):
 def model_box(target: Target, pose: Pose, box: phase.LobeBox, *,
               polarity: int = 1) -> np.ndarray:
     """Spectrum of the prepared exact model (:func:`phasepose.phase.prepare` of
-    :func:`phasepose.model.coverage`) at the bins of ``box``.
+    :func:`phasepose.model.coverage`) at the bins of ``box``, complex64 (the
+    transforms are single precision, to :data:`NUFFT_TOLERANCE`).
 
     ``polarity`` -1: the model of dark dots on a bright ground (``1 -
     coverage``).  See the module's Notes.

@@ -833,6 +833,15 @@ def bias_correction(target: Target, config: DetectorConfig, filters: LobeFilters
     renders it, and so do images of fewer than :data:`ANALYTIC_MIN_PIXELS`
     pixels, where rendering costs less; ``analytic`` True or False forces
     one way or the other (``centres`` needed for the analytic one).
+
+    On the analytic path, planes that carry their fit's weights
+    (:attr:`phasepose.phase.PhasePlane.weights`) make the model's planes one
+    weighted solve with those weights (:func:`phasepose.bias.refit_planes`),
+    not the model's own reweighted fit: the image fit's error to first
+    order in the bias, at a fraction of the cost.  The rendered model keeps
+    its own fit: linearised about the image's planes, a forward model off
+    by a scale of 1e-3 was no longer blind to itself in a round trip
+    (``tests/test_oracle_accuracy.py``, 6.6e-6 against a bound of 5e-6).
     """
     model_pose = Pose(pose.x, pose.y, pose.theta, pose.pixel_size, config.mirrored)
     if analytic is None:

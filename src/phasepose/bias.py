@@ -72,11 +72,12 @@ ALIAS_ORDER = 2
 NUFFT_TOLERANCE = 1e-4
 #: ... and of the corrections (aliases, taper), a few hundredths of the whole.
 #: 1e-2 against 1e-3 left the error of the same 175 poses as it was (median
-#: 1.07e-6, 99 % 2.07e-5, max 3.88e-5 pixel, both tolerances together with
-#: the dots' own at 1e-4: the same digits); 1e-3 against 1e-4 had moved the
-#: bias of 10 poses by at most 2.5e-7 pixel.
+#: 1.07e-6, 99 % 2.07e-5, max 3.88e-5 pixel, against 1.04e-6, 2.09e-5 and
+#: 4.25e-5; with the dots' own at 1e-4 too, 1.12e-6, 2.06e-5 and 3.87e-5);
+#: 1e-3 against 1e-4 had moved the bias of 10 poses by at most 2.5e-7 pixel.
 CORRECTION_TOLERANCE = 1e-2
-#: Tolerances from this one up are met in single precision.
+#: The transforms are in single precision (:func:`_nufft`): their tolerances
+#: are at least this.
 SINGLE_PRECISION_TOLERANCE = 1e-4
 
 

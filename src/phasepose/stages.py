@@ -833,20 +833,31 @@ def bias_correction(target: Target, config: DetectorConfig, filters: LobeFilters
     renders it, and so do images of fewer than :data:`ANALYTIC_MIN_PIXELS`
     pixels, where rendering costs less; ``analytic`` True or False forces
     one way or the other (``centres`` needed for the analytic one).
+
+    On the analytic path, planes that carry their fit's weights
+    (:attr:`phasepose.phase.PhasePlane.weights`) make the model's planes one
+    weighted solve with those weights (:func:`phasepose.bias.refit_planes`),
+    not the model's own reweighted fit: the image fit's error to first
+    order in the bias, at a fraction of the cost.  The rendered model keeps
+    its own fit: linearised about the image's planes, a forward model off
+    by a scale of 1e-3 was no longer blind to itself in a round trip
+    (``tests/test_oracle_accuracy.py``, 6.6e-6 against a bound of 5e-6).
     """
     model_pose = Pose(pose.x, pose.y, pose.theta, pose.pixel_size, config.mirrored)
     if analytic is None:
         analytic = (lattice.shape[0] * lattice.shape[1] >= ANALYTIC_MIN_PIXELS
                     and _nufft_available())
     if analytic and centres and profile_fit is None:
-        from .bias import model_lobes
+        from .bias import model_lobes, refit_planes
 
         sigmas = [filters.bandwidth * math.hypot(*f) / 3.0 for f in centres]
         corr = None
         for _ in range(2):
             lobes = model_lobes(target, model_pose, lattice.shape, centres, sigmas,
                                 filters.dot_fraction, polarity=frame.polarity)
-            m_planes = phase.fit_phase_planes(lobes, model=config.phase_model)
+            m_planes = refit_planes(lobes, planes, config.phase_model)
+            if m_planes is None:
+                m_planes = phase.fit_phase_planes(lobes, model=config.phase_model)
             if m_planes is None:
                 return None
             corr = _pose_bias(target, pose, model_pose, m_planes, planes, frame, offsets)

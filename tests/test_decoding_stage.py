@@ -267,3 +267,100 @@ def test_noise_against_the_lit_level():
     m = Detector(PAPER_TARGET, mirrored=pose.mirrored).measure(image)
     assert not m.valid and "hardly above the noise" in m.reason
     assert all(code.margin is None and code.start is None for code in m.bits)
+
+
+# Poses whose view of the target's x axis holds mostly 1s: the code starts with
+# its run of 12 ones, and the 13 groups in view at 8 px per period (320 px)
+# are centred 8 groups past it, so 12 or 13 of their coding lines code 1.
+# The coding lines then read almost as bright as the always-present ones, and
+# the global cell's second synchronisation (the x direction flipped, which
+# swaps the two) comes within 0.09 to 0.14 of the best (main's decoder refused
+# them as "the global cell is ambiguous").
+MOSTLY_ONES = [Pose((3 * (6 + g) + 1.5) * 9.0, 40000.0, theta, 9.0 / 8.0, False)
+               for g, theta in ((1, 0.3), (2, 0.3), (2, 2.0))]
+
+
+@pytest.mark.parametrize("pose", MOSTLY_ONES)
+def test_the_code_decides_a_direction_the_cell_leaves_open(pose):
+    """The direction of an axis whose coding lines in view are mostly 1s is
+    read from the code (both directions read and placed, their likelihoods
+    compared): the image decodes right, with the direction of the pose."""
+    from phasepose.detector import Detector
+
+    image = render(TARGET, pose, (320, 320), CAMERA, seed=1)
+    m = Detector(TARGET).measure(image, keep_steps=True)
+    cell = m.stages.sync.cell
+    opened = decoding.global_cell(m.stages.sync.thumbnails)
+    assert opened.margin < 0.15 and len(opened.open_directions(0.15)) == 1
+    assert m.valid, m.reason
+    assert abs(m.x - pose.x) < 0.25 * TARGET.period and abs(m.y - pose.y) < 0.25 * TARGET.period
+    truth = Truth(m.stages.phase.planes, pose, image.shape)
+    assert tuple(cell.sign) == tuple(truth.sign)
+    (axis,) = m.stages.codes.direction_odds
+    assert m.stages.codes.direction_odds[axis] >= 12.0   # measured 232 to 598
+
+
+def _wrong_direction_cases():
+    """(image, sync, planes, truth) of the poses above and of CASES with noise."""
+    from phasepose.detector import Detector
+
+    out = []
+    for shape, pose in [((320, 320), p) for p in MOSTLY_ONES] + CASES:
+        image = render(TARGET, pose, shape, CAMERA, seed=2)
+        m = Detector(TARGET, mirrored=pose.mirrored).measure(image, keep_steps=True)
+        assert m.valid, m.reason
+        out.append((m, pose))
+    return out
+
+
+def test_a_wrong_direction_never_gives_a_valid_position():
+    """With either axis's direction flipped, the lines are read wrong: taken as
+    certain, that axis is never placed; left open beside the right one, the
+    code goes back to the right one."""
+    from phasepose import IntegrityPolicy, stages
+
+    policy = IntegrityPolicy()
+    cases = _wrong_direction_cases()
+    for m, pose in cases:
+        st = m.stages
+        good = st.sync.cell
+        for axis in (0, 1):
+            sign = list(good.sign)
+            sign[axis] = -sign[axis]
+            bad = good.with_sign(tuple(sign))
+            sure = replace(bad, margin=1.0)
+            codes = stages.read_codes(replace(st.sync, cell=sure), st.phase, TARGET,
+                                      pose.mirrored, policy)
+            name = "x" if codes.frame.x_axis == axis else "y"
+            assert codes.reasons and codes.offsets[name] is None
+            # The wrong one as the best, the right one 0.01 behind.
+            i = decoding._SYNCS.index((bad.corner, bad.sign))
+            scores = good.scores.copy()
+            scores[i] = good.score + 0.01
+            leading = replace(bad, score=good.score + 0.01, margin=0.01, scores=scores)
+            assert axis in leading.open_directions(policy.min_cell_margin)
+            codes = stages.read_codes(replace(st.sync, cell=leading), st.phase, TARGET,
+                                      pose.mirrored, policy)
+            assert codes.cell.sign == good.sign and not codes.reasons
+            assert codes.offsets == st.codes.offsets
+    assert len(cases) == len(MOSTLY_ONES) + len(CASES)
+
+
+def test_open_directions_of_a_cell():
+    """open_directions: () with a clear margin, the axes in doubt when every
+    close synchronisation shares the corner, None when one has another corner."""
+    cell = np.array([[0.0, 0.5, 1.0], [0.5, 0.25, 0.5], [1.0, 0.5, 1.0]])
+    scores = np.zeros(36)
+    best = decoding._SYNCS.index(((0, 0), (1, 1)))
+    scores[best] = 0.9
+    gc = decoding.GlobalCell(cell, (0, 0), (1, 1), 0.9, 0.5, scores)
+    assert gc.open_directions(0.15) == ()
+    flip = decoding._SYNCS.index(((0, 0), (1, -1)))
+    scores[flip] = 0.8
+    gc = replace(gc, margin=0.1)
+    assert gc.open_directions(0.15) == (1,)
+    flipped = gc.with_sign((1, -1))
+    assert flipped.score == 0.8 and flipped.margin == pytest.approx(-0.1)
+    scores[decoding._SYNCS.index(((1, 0), (1, 1)))] = 0.78
+    assert gc.open_directions(0.15) is None
+    assert replace(gc, scores=None).open_directions(0.15) is None

@@ -27,7 +27,7 @@ largest, and the margin to the second-best place is a log-odds.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -45,6 +45,7 @@ __all__ = [
     "thumbnails",
     "GlobalCell",
     "global_cell",
+    "direction_log_odds",
     "CodingLines",
     "coding_lines",
     "DotEvidence",
@@ -373,7 +374,9 @@ class GlobalCell:
     of axis ``i`` sits at cell site ``(sign[i] (k - corner[i])) mod 3``
     (0: corner line, 1: coding line, 2: always-present line).
     ``score`` is the correlation of the cell with the expected pattern,
-    ``margin`` its excess over the second-best synchronisation.
+    ``margin`` its excess over the best other synchronisation, and
+    ``scores`` the correlations of all 36 (corner residues, directions), in
+    the order of ``decoding._SYNCS`` (None when not known).
     """
 
     cell: np.ndarray
@@ -381,10 +384,46 @@ class GlobalCell:
     sign: tuple[int, int]
     score: float
     margin: float
+    scores: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def site(self, axis: int, k: np.ndarray) -> np.ndarray:
         """Cell site (0, 1, 2) of phase constants ``k`` of an axis."""
         return (self.sign[axis] * (np.asarray(k) - self.corner[axis])) % 3
+
+    def open_directions(self, margin: float) -> tuple[int, ...] | None:
+        """The axes whose direction the cell leaves open, at a least ``margin``.
+
+        ``()`` when the best synchronisation leads every other by ``margin``;
+        the axes on which the synchronisations within ``margin`` of the best
+        differ when they all share its corner (only the directions are in
+        doubt: the code decides them, :func:`direction_log_odds`); None when
+        one of them has another corner (or the scores are not known).
+
+        A cell whose coding lines in view carry mostly 1s reads them almost
+        as bright as the always-present lines: flipping that axis's direction
+        (which swaps the two) scores nearly as well, while the corner, the
+        line of always-missing dots, stays clear.
+        """
+        if self.margin >= margin:
+            return ()
+        if self.scores is None:
+            return None
+        near = np.flatnonzero(self.scores > self.score - margin)
+        if any(_SYNCS[i][0] != self.corner for i in near):
+            return None
+        return tuple(ax for ax in (0, 1) if any(_SYNCS[i][1][ax] != self.sign[ax] for i in near))
+
+    def with_sign(self, sign: tuple[int, int]) -> GlobalCell:
+        """The same cell and corner with the axis directions ``sign``; its score
+        and margin are that synchronisation's (the margin negative when
+        another scores higher)."""
+        sign = (int(sign[0]), int(sign[1]))
+        if self.scores is None:
+            raise ValueError("the cell's scores are not known: no other direction to take")
+        i = _SYNCS.index((self.corner, sign))
+        rest = np.delete(self.scores, i)
+        return replace(self, sign=sign, score=float(self.scores[i]),
+                       margin=float(self.scores[i] - rest.max()))
 
 
 def _site_contrast(th: Thumbnails) -> tuple[np.ndarray, np.ndarray]:
@@ -420,7 +459,7 @@ def global_cell(th: Thumbnails) -> GlobalCell | None:
     order = np.argsort(scores)[::-1]
     best = (float(scores[order[0]]), *_SYNCS[order[0]])
     second = (float(scores[order[1]]),)
-    return GlobalCell(cell, best[1], best[2], best[0], best[0] - second[0])
+    return GlobalCell(cell, best[1], best[2], best[0], best[0] - second[0], scores)
 
 
 #: An image whose always-missing corners (0, 0) read brighter than their
@@ -550,6 +589,41 @@ class CodingLines:
         code = code_bits(depth)[match.start:match.start + span]
         wrong = int(np.count_nonzero((run != code) & decided))
         return CodeMatch(match.start, wrong, match.score, match.margin)
+
+    def zero_evidence(self, depth: int) -> float:
+        """Summed LLR (nats) of the lines that code 0 at the run's best place.
+
+        The log-likelihood of the lines when each codes what the code holds
+        at the best place, less that of all of them drawn: negative when the
+        0-lines read dark, as they should.  0 with no line.
+        """
+        match = self.locate(depth)
+        if match is None:
+            return 0.0
+        code = code_bits(depth)[match.start + (self.groups - self.groups[0])]
+        llr = np.where(np.isfinite(self.llr), self.llr, 0.0)
+        return float(llr[code == 0].sum())
+
+
+def direction_log_odds(ours: CodingLines, theirs: CodingLines, depth: int) -> float:
+    """Log-odds (nats) of an axis's direction against the other one, by the code.
+
+    ``ours`` are the axis's coding lines read in one direction, ``theirs``
+    in the other, where the coding line and the always-present line of each
+    group swap places (:meth:`GlobalCell.with_sign`).  Each reading draws
+    its always-present lines everywhere and its coding lines where the code
+    holds 1 at the run's best place; every other dot of the two kinds of
+    lines is the same under both.  With each line's LLR ``l`` (drawn against
+    absent), the log-likelihood ratio of the two readings is::
+
+        sum(l over their lines coding 0) - sum(l over our lines coding 0)
+
+    large when our 0-lines read dark and the lines that the other reading
+    takes for 0s read lit.  A run read from always-present lines is all 1s,
+    which no place of the code holds over more than ``depth`` lines: the
+    other reading must put its 0s on lines that are there.
+    """
+    return theirs.zero_evidence(depth) - ours.zero_evidence(depth)
 
 
 def _cells(th: Thumbnails, sync: GlobalCell, *extra: np.ndarray):

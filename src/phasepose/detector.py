@@ -185,6 +185,8 @@ class Detector:
         if why := stages.cell_check(sync, policy):
             return result(why)
         done["codes"] = codes = stages.read_codes(sync, fit, target, cfg.mirrored, policy)
+        if codes.cell is not sync.cell:  # the code decided a direction the cell left open
+            done["sync"] = sync = replace(sync, cell=codes.cell)
         if cam is not None:
             return self._measure_3d(img, done, fit, codes, result)
         planes = fit.planes

@@ -357,6 +357,9 @@ def cell_check(sync: Synchronisation, policy: IntegrityPolicy) -> str | None:
     corners must not read brighter than their background
     (:func:`phasepose.decoding.reversed_contrast`: a reversed contrast, as
     beyond the disc blur's first transfer zero, is read consistently wrong).
+    A cell whose corner is clear but one axis's direction is not (its coding
+    lines in view mostly 1s, :meth:`~phasepose.decoding.GlobalCell.open_directions`)
+    passes: :func:`read_codes` decides that direction by the code.
 
     Parameters
     ----------
@@ -371,9 +374,14 @@ def cell_check(sync: Synchronisation, policy: IntegrityPolicy) -> str | None:
     cell = sync.cell
     if cell is None:
         return "the global cell could not be formed"
-    if cell.score < policy.min_cell_score or cell.margin < policy.min_cell_margin:
+    if cell.score < policy.min_cell_score or not _directions_only(cell, policy):
         return f"the global cell is ambiguous (score {cell.score:.2f}, margin {cell.margin:.2f})"
     return decoding.reversed_contrast(sync.thumbnails, cell)
+
+
+def _directions_only(cell: decoding.GlobalCell, policy: IntegrityPolicy) -> bool:
+    """Whether the cell's margin is enough, or only its directions are in doubt."""
+    return cell.open_directions(policy.min_cell_margin) is not None
 
 
 # -- 4. the codes -------------------------------------------------------------
@@ -419,7 +427,11 @@ class Codes:
     """The coding lines of both planes and the place of each axis's run in the code.
 
     ``offsets[name]`` is the code index of group 0 of axis ``name``, None
-    where the placement was not conclusive; ``reasons`` say why.
+    where the placement was not conclusive; ``reasons`` say why.  ``cell``
+    is the synchronisation the lines were read with: the global cell's
+    best, or the directions the code decided (:func:`read_codes`);
+    ``direction_odds[i]`` the log-odds (nats) of plane ``i``'s direction
+    where the code decided it.
     """
 
     frame: AxisFrame
@@ -429,6 +441,8 @@ class Codes:
     y: AxisCode
     offsets: dict
     reasons: tuple[str, ...]
+    cell: decoding.GlobalCell | None = None
+    direction_odds: dict | None = None
 
 
 def read_codes(sync: Synchronisation, fit: PhaseFit, target: Target, mirrored: bool,
@@ -451,12 +465,40 @@ def read_codes(sync: Synchronisation, fit: PhaseFit, target: Target, mirrored: b
     -------
     Codes
         Its ``reasons`` are empty when both axes were placed conclusively.
+
+    Notes
+    -----
+    Where the global cell leaves an axis's direction open (its corner is
+    clear; :meth:`~phasepose.decoding.GlobalCell.open_directions`), the lines
+    are read in both directions and placed, and the direction is the one
+    whose reading the code explains better by at least ``min_margin`` nats
+    (:func:`~phasepose.decoding.direction_log_odds`); else the axis is not
+    placed.
     """
-    frame = AxisFrame.from_sync(fit.planes, sync.cell, sync.polarity, mirrored)
-    lines1, lines2, refs = decoding.coding_lines(sync.thumbnails, sync.cell)
+    cell = sync.cell
+    lines1, lines2, refs = decoding.coding_lines(sync.thumbnails, cell)
     lines = (lines1, lines2)
-    axes, offsets, reasons = {}, {}, []
     ev = refs["evidence"]
+    open_axes = () if ev.noisy else cell.open_directions(policy.min_cell_margin) or ()
+    odds, undecided = {}, []
+    if open_axes:
+        sign = list(cell.sign)
+        for ax in open_axes:
+            other = list(cell.sign)
+            other[ax] = -other[ax]
+            flipped = decoding.coding_lines(sync.thumbnails, cell.with_sign(tuple(other)))
+            odds[ax] = decoding.direction_log_odds(lines[ax], flipped[ax], target.bits)
+            if odds[ax] <= -policy.min_margin:
+                sign[ax] = -sign[ax]
+            elif odds[ax] < policy.min_margin:
+                undecided.append(ax)
+        if tuple(sign) != cell.sign:
+            cell = cell.with_sign(tuple(sign))
+            lines1, lines2, refs = decoding.coding_lines(sync.thumbnails, cell)
+            lines = (lines1, lines2)
+            ev = refs["evidence"]
+    frame = AxisFrame.from_sync(fit.planes, cell, sync.polarity, mirrored)
+    axes, offsets, reasons = {}, {}, []
     if ev.noisy:
         # The dots hardly stand out of the noise (or of a pattern taken for
         # it): the lines' LLRs are no log-odds, no run is placed.
@@ -467,12 +509,17 @@ def read_codes(sync: Synchronisation, fit: PhaseFit, target: Target, mirrored: b
             code = _locate(name, lines[ax], target.bits, policy)[0]
             axes[name], offsets[name] = AxisCode(name, code.bits, code.coding_ratios,
                                                  code.llr), None
-        return Codes(frame, lines, refs, axes["x"], axes["y"], offsets, (why,))
+        return Codes(frame, lines, refs, axes["x"], axes["y"], offsets, (why,), cell)
     for name, ax in frame.axes():
         axes[name], why, offsets[name] = _locate(name, lines[ax], target.bits, policy)
+        if ax in undecided:
+            offsets[name] = None
+            why = (f"{name}: direction of the coding lines not conclusive (log-odds "
+                   f"{abs(odds[ax]):.1f} < {policy.min_margin:g})") + (f"; {why}" if why else "")
         if why:
             reasons.append(why)
-    return Codes(frame, lines, refs, axes["x"], axes["y"], offsets, tuple(reasons))
+    return Codes(frame, lines, refs, axes["x"], axes["y"], offsets, tuple(reasons), cell,
+                 {ax: abs(v) for ax, v in odds.items()} or None)
 
 
 def _locate(name: str, ln: decoding.CodingLines, depth: int, policy: IntegrityPolicy):

@@ -296,6 +296,10 @@ def test_the_code_decides_a_direction_the_cell_leaves_open(pose):
     assert abs(m.x - pose.x) < 0.25 * TARGET.period and abs(m.y - pose.y) < 0.25 * TARGET.period
     truth = Truth(m.stages.phase.planes, pose, image.shape)
     assert tuple(cell.sign) == tuple(truth.sign)
+    # The occlusion experiment's truth of the directions (its direction_right column).
+    from phasepose.experiments.occlusion import direction_fields, true_signs
+    assert true_signs(m.stages.phase.planes, pose) == tuple(truth.sign)
+    assert direction_fields(m, pose)["direction_right"] == 1
     (axis,) = m.stages.codes.direction_odds
     assert m.stages.codes.direction_odds[axis] >= 12.0   # measured 232 to 598
 

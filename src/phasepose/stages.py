@@ -430,8 +430,9 @@ class Codes:
     where the placement was not conclusive; ``reasons`` say why.  ``cell``
     is the synchronisation the lines were read with: the global cell's
     best, or the directions the code decided (:func:`read_codes`);
-    ``direction_odds[i]`` the log-odds (nats) of plane ``i``'s direction
-    where the code decided it.
+    ``direction_odds[i]`` the log-odds (nats) of plane ``i``'s direction in
+    ``cell`` over the other one, where the cell left it to the code (None
+    where it left none).
     """
 
     frame: AxisFrame
@@ -518,8 +519,11 @@ def read_codes(sync: Synchronisation, fit: PhaseFit, target: Target, mirrored: b
                    f"{abs(odds[ax]):.1f} < {policy.min_margin:g})") + (f"; {why}" if why else "")
         if why:
             reasons.append(why)
+    # The log-odds of the direction kept over the other one (negative only
+    # where neither won by min_margin and the other read better).
+    kept = {ax: v if cell.sign[ax] == sync.cell.sign[ax] else -v for ax, v in odds.items()}
     return Codes(frame, lines, refs, axes["x"], axes["y"], offsets, tuple(reasons), cell,
-                 {ax: abs(v) for ax, v in odds.items()} or None)
+                 kept or None)
 
 
 def _locate(name: str, ln: decoding.CodingLines, depth: int, policy: IntegrityPolicy):

@@ -22,7 +22,7 @@ from .common import (TARGET, camera, measurement_fields, measurement_row, pose_f
 from .common import reason_kind as _reason_kind
 from .runner import Experiment, Summary
 
-__all__ = ["EXPERIMENT", "FRACTIONS", "run_trial", "summarise"]
+__all__ = ["EXPERIMENT", "FRACTIONS", "run_trial", "summarise", "direction_fields", "true_signs"]
 
 #: Requested covered fractions, every 5 %.
 FRACTIONS = tuple(round(0.05 * k, 2) for k in range(21))
@@ -31,7 +31,7 @@ PAPER = {"all_right_up_to": 0.15, "ninety_up_to": 0.55, "trials": 300}
 TARGETS = {"all_right_up_to": 0.30, "ninety_up_to": 0.65}
 
 FIELDS = ("step", "fraction_requested", "fraction", "render_seed") + pose_fields() \
-    + measurement_fields()
+    + measurement_fields() + ("direction_odds", "direction_right")
 
 
 def run_trial(spec) -> list[dict]:
@@ -46,11 +46,43 @@ def run_trial(spec) -> list[dict]:
         deg = camera(occlusion=f, occlusion_radius=view.occlusion_radius)
         image, masks = render(TARGET, pose, (cfg.size, cfg.size), deg, seed=render_seed,
                               return_masks=True)
-        m = detector.measure(image)
+        m = detector.measure(image, keep_steps=True)
         rows.append({"step": step, "fraction_requested": f,
                      "fraction": masks.occluded_fraction, "render_seed": render_seed,
-                     **measurement_row(m, pose)})
+                     **measurement_row(m, pose), **direction_fields(m, pose)})
     return rows
+
+
+def direction_fields(m, pose) -> dict:
+    """Where the global cell left an axis's direction to the code
+    (:func:`phasepose.stages.read_codes`): ``direction_odds``, the least
+    |log-odds| (nats) of the directions compared, and ``direction_right``,
+    1 when the direction the code favoured is the pose's on every such axis,
+    else 0; NaN and -1 where the cell decided both directions."""
+    codes = None if m.stages is None else m.stages.codes
+    if codes is None or not codes.direction_odds:
+        return {"direction_odds": math.nan, "direction_right": -1}
+    truth = true_signs(m.stages.phase.planes, pose)
+    right = all((codes.cell.sign[ax] if odds >= 0 else -codes.cell.sign[ax]) == truth[ax]
+                for ax, odds in codes.direction_odds.items())
+    return {"direction_odds": float(min(abs(v) for v in codes.direction_odds.values())),
+            "direction_right": int(right)}
+
+
+def true_signs(planes, pose) -> tuple[int, int]:
+    """The direction of each phase plane along the target axis it measures, from
+    the pose: +1 where the plane's phase grows with the target's line index
+    (the convention of :attr:`phasepose.decoding.GlobalCell.sign`)."""
+    k = pose.pixel_size / TARGET.period
+    m = -1.0 if pose.mirrored else 1.0
+    t = pose.theta
+    axes = (k * np.array([math.cos(t), math.sin(t)]),
+            m * k * np.array([-math.sin(t), math.cos(t)]))
+    out = []
+    for pl in planes:
+        along = [float(pl.frequency @ a) for a in axes]
+        out.append(1 if along[int(np.argmax(np.abs(along)))] > 0 else -1)
+    return tuple(out)
 
 
 def levels(rows) -> list[dict]:
@@ -110,6 +142,15 @@ def summarise(rows, config, trials) -> Summary:
     if reasons:
         lines += ["", "Why the images up to 70 % were not valid (counts of reasons):", ""]
         lines += [f"- {k}: {v}" for k, v in sorted(reasons.items(), key=lambda kv: -kv[1])]
+    decided = [r for r in rows if isinstance(r.get("direction_odds"), float)
+               and math.isfinite(r["direction_odds"])]
+    if decided:
+        least = min(r["direction_odds"] for r in decided)
+        lines += ["", f"Axis directions left by the global cell to the code: {len(decided)} "
+                  f"images, least log-odds {least:.1f} nats, the favoured direction wrong on "
+                  f"{sum(r['direction_right'] == 0 for r in decided)}; "
+                  f"{sum(bool(r['right']) for r in decided)} right, "
+                  f"{sum(bool(r['wrong_valid']) for r in decided)} wrong valid."]
     critical = []
     if wrong:
         lines += ["", "**Wrong valid positions (critical):**", ""]
@@ -154,4 +195,4 @@ def plot(rows, config):
 
 EXPERIMENT = Experiment(
     name="occlusion", title="Occlusion (paper Section IV-E)", fields=FIELDS,
-    run_trial=run_trial, summarise=summarise, default_trials=300, protocol=2, plot=plot)
+    run_trial=run_trial, summarise=summarise, default_trials=300, protocol=3, plot=plot)

@@ -6,8 +6,8 @@ import math
 import pytest
 
 from phasepose.experiments import run
-from phasepose.experiments.calibration import (claimed_rate, is_calibrated, margin_table,
-                                               placements)
+from phasepose.experiments.calibration import (chance_of_so_few, claimed_rate, directions,
+                                               is_calibrated, margin_table, placements)
 from phasepose.experiments.runner import read_rows
 
 
@@ -15,6 +15,18 @@ def test_claimed_rate_is_the_log_odds():
     assert claimed_rate(0.0) == 0.5
     assert claimed_rate(12.0) == pytest.approx(1 / (1 + math.exp(12)))
     assert claimed_rate(12.0) < 1e-5 < claimed_rate(11.0)
+
+
+def test_chance_of_so_few_and_the_directions_read_back():
+    # 0 wrong of 110 where 12 % are allowed: 0.88 ** 110.
+    assert chance_of_so_few(0, 110, 0.12) == pytest.approx(0.88 ** 110)
+    assert chance_of_so_few(3, 10, 0.5) == pytest.approx(176 / 1024)
+    assert claimed_rate(800.0) == 0.0 and claimed_rate(-800.0) == 1.0
+    rows = [{"direction_odds": 40.0, "direction_right": 1},
+            {"direction_odds": 13.0, "direction_right": 0},
+            {"direction_odds": math.nan, "direction_right": -1}, {}]
+    assert directions(rows) == [(40.0, False), (13.0, True)]
+    assert not is_calibrated(margin_table(directions(rows)))
 
 
 def test_a_margin_that_overstates_its_odds_is_not_calibrated():
@@ -39,6 +51,7 @@ def test_margin_calibration_on_a_small_occlusion_run(tmp_path):
     samples = placements(rows, "occlusion")
     table = margin_table(samples)
     assert is_calibrated(table), table
+    assert is_calibrated(margin_table(directions(rows)))
     # The check has something to bite on: placements below the decision
     # rule and right ones above it.  (Wrong best places below it are rare
     # now: none in this run since the undecided lines weigh in the margin;

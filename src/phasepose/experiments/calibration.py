@@ -27,8 +27,9 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-__all__ = ["EDGES", "FROM", "placements", "threshold_table", "margin_table", "is_calibrated",
-           "claimed_rate", "read_placements", "main"]
+__all__ = ["EDGES", "FROM", "placements", "directions", "threshold_table", "margin_table",
+           "is_calibrated", "claimed_rate", "chance_of_so_few", "read_placements",
+           "read_directions", "main"]
 
 #: Lower edges (nats) of the margin bins; the last bin is open.
 EDGES = (0.0, 1.0, 2.0, 4.0, 6.0, 9.0, 12.0, 16.0, 24.0, 48.0)
@@ -38,6 +39,8 @@ FROM = 1.0
 
 def claimed_rate(margin: float) -> float:
     """Chance that the best place is wrong, if ``margin`` is its log-odds."""
+    if margin > 0:  # the same, without overflow for large margins
+        return math.exp(-margin) / (1.0 + math.exp(-margin))
     return 1.0 / (1.0 + math.exp(margin))
 
 
@@ -71,6 +74,18 @@ def placements(rows, experiment: str) -> list[tuple[float, bool]]:
     return out
 
 
+def directions(rows) -> list[tuple[float, bool]]:
+    """``(log-odds, wrong)`` of every image of an occlusion run whose global cell
+    left an axis's direction to the code (``direction_odds``, protocol 3 of the
+    experiment): whether the direction the code favoured was not the pose's."""
+    out = []
+    for r in rows:
+        odds, right = r.get("direction_odds"), r.get("direction_right")
+        if isinstance(odds, (int, float)) and math.isfinite(odds) and right in (0, 1):
+            out.append((float(odds), right == 0))
+    return out
+
+
 def _noise_light(rows) -> list[tuple[float, bool]]:
     seen = {}
     for r in rows:
@@ -98,8 +113,19 @@ def margin_table(samples, edges=EDGES) -> list[dict]:
         wrong = sum(sel)
         table.append({"lo": lo, "hi": hi, "axes": len(sel), "wrong": wrong,
                       "rate": wrong / len(sel) if sel else math.nan,
-                      "claimed": claimed_rate(lo)})
+                      "claimed": claimed_rate(lo),
+                      "chance": chance_of_so_few(wrong, len(sel), claimed_rate(lo))})
     return table
+
+
+def chance_of_so_few(wrong: int, axes: int, rate: float) -> float:
+    """Chance of at most ``wrong`` wrong places among ``axes`` if each were wrong
+    with probability ``rate`` (the binomial distribution): how well a bin's
+    count agrees with its claim.  Near 0, the margin is under-confident there:
+    its odds are much better than it says."""
+    from scipy.stats import binom
+
+    return float(binom.cdf(wrong, axes, rate)) if axes else math.nan
 
 
 def is_calibrated(table, least: float = FROM) -> bool:
@@ -149,6 +175,26 @@ def threshold_table(rows, thresholds=(4.0, 6.0, 9.0, 12.0, 16.0, 24.0), *,
     return out
 
 
+def _poisson_binomial_at_most(k: int, margins) -> float:
+    """Chance of at most ``k`` wrong places when the axis of margin ``m`` is wrong
+    with probability :func:`claimed_rate` ``(m)``, each on its own (exact, by
+    convolution of the counts up to ``k``)."""
+    dist = [1.0] + [0.0] * k
+    for m in margins:
+        p = claimed_rate(m)
+        dist = [dist[0] * (1 - p)] + [dist[j] * (1 - p) + dist[j - 1] * p
+                                      for j in range(1, k + 1)]
+    return sum(dist)
+
+
+def read_directions(folder) -> list[tuple[float, bool]]:
+    """:func:`directions` of the occlusion run of an output folder (none if absent)."""
+    from .runner import read_rows
+
+    path = Path(folder) / "occlusion.csv"
+    return directions(read_rows(path)) if path.exists() else []
+
+
 def read_placements(folder) -> dict[str, list[tuple[float, bool]]]:
     """The placements of every experiment found in an output folder, by name."""
     from .runner import read_rows
@@ -163,13 +209,15 @@ def read_placements(folder) -> dict[str, list[tuple[float, bool]]]:
 
 def markdown(table) -> str:
     """The table as markdown."""
-    lines = ["| margin (nats) | axes | wrong best place | observed rate | claimed at most |",
-             "|---|---|---|---|---|"]
+    lines = ["| margin (nats) | axes | wrong best place | observed rate | claimed at most "
+             "| chance of so few wrong at the claim |",
+             "|---|---|---|---|---|---|"]
     for b in table:
         hi = "inf" if math.isinf(b["hi"]) else f"{b['hi']:g}"
         rate = "-" if not b["axes"] else f"{b['rate']:.2g}"
+        chance = "-" if not b["axes"] else f"{b['chance']:.2g}"
         lines.append(f"| {b['lo']:g} - {hi} | {b['axes']} | {b['wrong']} | {rate} | "
-                     f"{b['claimed']:.2g} |")
+                     f"{b['claimed']:.2g} | {chance} |")
     return "\n".join(lines)
 
 
@@ -228,8 +276,28 @@ def main(argv=None) -> int:
     table = margin_table(samples)
     print(markdown(table))
     print("calibrated" if is_calibrated(table) else "NOT calibrated")
+    above = [w for m, w in samples if m >= FROM]
+    if above:
+        # Clopper-Pearson's 95 % upper bound on the rate from 1 nat up.
+        from scipy.stats import beta
+
+        k = sum(above)
+        bound = float(beta.ppf(0.95, k + 1, len(above) - k))
+        expected = sum(claimed_rate(m) for m, _ in samples if m >= FROM)
+        print(f"from {FROM:g} nat up: {k} wrong of {len(above)} axes, rate at most "
+              f"{bound:.2g} (95 %); the margins, each taken at its word, claim "
+              f"{expected:.1f} wrong (chance of {k} or fewer: "
+              f"{_poisson_binomial_at_most(k, [m for m, _ in samples if m >= FROM]):.2g})")
+    turns = [s for folder in args.folders for s in read_directions(folder)]
+    if turns:
+        print(f"\ndirections left to the code by the global cell: {len(turns)} images")
+        dtable = margin_table(turns)
+        print(markdown(dtable).replace("| margin (nats) | axes | wrong best place",
+                                       "| log-odds (nats) | images | wrong direction"))
+        print("calibrated" if is_calibrated(dtable) else "NOT calibrated")
+        table = table + [b for b in dtable if b["axes"]]
     if args.plot:
-        plot(table, args.plot, title=f"{len(samples)} axes of "
+        plot(margin_table(samples), args.plot, title=f"{len(samples)} axes of "
              f"{', '.join(Path(f).name for f in args.folders)}")
     return 0 if is_calibrated(table) else 1
 

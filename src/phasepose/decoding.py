@@ -49,6 +49,16 @@ __all__ = [
     "coding_lines",
     "DotEvidence",
     "dot_evidence",
+    "RimSource",
+    "rim_box",
+    "sample_rims",
+    "rim_states",
+    "RIM_RADIUS",
+    "RIM_OUTSIDE",
+    "RIM_INTACT",
+    "RIM_SHARP",
+    "HIDDEN_GIVEN_RIMS",
+    "RIM_FRACTION_ROWS",
     "DOT_LLR_CLIP",
     "HIDDEN_GIVEN_REFERENCES",
     "LIT_WINDOW",
@@ -286,6 +296,64 @@ def _box_sums(flat: np.ndarray, starts: np.ndarray, box: int, width: int) -> np.
     for offset in offsets[1:]:
         total += flat[offset:].take(starts)
     return total.astype(np.float64)
+
+
+#: Radius (periods) at which a dot's rim is read (its edge is at a quarter
+#: period), and the radius of the readings just outside it.
+RIM_RADIUS = 0.2
+#: See :data:`RIM_RADIUS`.
+RIM_OUTSIDE = 0.36
+# The eight directions of a dot's rim, 45 degrees apart in lattice steps
+# (counter-clockwise from +k1): a coding site lies in one of them from each
+# always-present dot of its inner ring.
+_RIM_STEPS = np.array([(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1)])
+
+
+@dataclass(frozen=True)
+class RimSource:
+    """What :func:`sample_rims` reads the dots' rims from: the image, the
+    phase planes and the polarity of the dots (1 bright, -1 dark)."""
+
+    image: np.ndarray
+    plane1: PhasePlane
+    plane2: PhasePlane
+    period_px: float
+    polarity: int = 1
+
+
+def rim_box(period_px: float) -> int:
+    """Side (pixels) of the boxes that read a dot's rim: a tenth of a period."""
+    return max(1, int(round(period_px / 10.0)))
+
+
+def sample_rims(source: RimSource, k1: np.ndarray, k2: np.ndarray,
+                radius: float = RIM_RADIUS) -> np.ndarray:
+    """Box means ``[n, 8]`` of the image at ``radius`` periods from the dot
+    centres ``(k1, k2)`` (thumbnail phase constants), in the eight directions
+    of :data:`_RIM_STEPS`, negated for dark dots; NaN out of the image.
+
+    An intact dot reads the same on every side of its rim; an occluder's edge
+    across it darkens the side it crosses.
+    """
+    image = source.image
+    h, w = image.shape
+    shift = 0.0 if source.polarity > 0 else 0.5
+    steps = _RIM_STEPS / np.hypot(_RIM_STEPS[:, 0], _RIM_STEPS[:, 1])[:, None] * radius
+    t1 = (np.asarray(k1, float) + shift)[:, None] + steps[None, :, 0]
+    t2 = (np.asarray(k2, float) + shift)[:, None] + steps[None, :, 1]
+    p1, p2 = source.plane1, source.plane2
+    du, dv = _solve_lattice(p1, p2, _linear_inverse(p1, p2), t1, t2, 2)
+    box = rim_box(source.period_px)
+    half = (box - 1) / 2.0
+    u0 = np.rint(du + (w - 1) / 2.0 - half).astype(np.intp).ravel()
+    v0 = np.rint(dv + (h - 1) / 2.0 - half).astype(np.intp).ravel()
+    ok = (u0 >= 0) & (u0 <= w - box) & (v0 >= 0) & (v0 <= h - box)
+    flat = np.ascontiguousarray(image).ravel()
+    out = np.full(u0.size, np.nan)
+    out[ok] = _box_sums(flat, (v0 * w + u0)[ok], box, w) / (box * box)
+    if source.polarity < 0:
+        out = -out
+    return out.reshape(t1.shape)
 
 
 def thumbnails(samples: SiteSamples, polarity: int = 1) -> Thumbnails:
@@ -658,6 +726,34 @@ HIDDEN_GIVEN_REFERENCES = ((0.008, 0.015, 0.033, 0.14, 0.18, 0.2),
                            (0.13, 0.13, 0.21, 0.72, 0.75, 0.8),
                            (0.8, 0.8, 0.8, 0.8, 0.92, 0.95),
                            (0.99, 0.99, 0.99, 0.99, 0.99, 0.99))
+#: With the rims read (:func:`sample_rims`), the chance that a coding dot is
+#: hidden when its 3 inner references are lit and their rims facing it
+#: intact (first row of each block), or lit with at least one rim facing it
+#: clipped (second row), against the outer count as in
+#: :data:`HIDDEN_GIVEN_REFERENCES`, whose other rows stay.  One block per
+#: range of the image's occluded fraction, estimated as the share of its
+#: references that read dark (:data:`RIM_FRACTION_ROWS`).  Measured on
+#: rendered occluded images with the decoder's own reading of the rims
+#: (``experiments.hidden_table --rims``, 2 700 images): each entry is the 95 %
+#: upper limit of the observed rate, the envelope over the occluded fractions
+#: up to 0.1 above the block's range, made monotonic along the outer count,
+#: rounded up, and halved under one half as the first table is.
+HIDDEN_GIVEN_RIMS = (((0.0018, 0.0034, 0.014, 0.11, 0.11, 0.16), (0.2, 0.2, 0.2, 0.57, 0.57, 1.0)),
+                     ((0.0034, 0.0043, 0.014, 0.11, 0.11, 0.16), (0.2, 0.2, 0.2, 0.57, 0.57, 1.0)),
+                     ((0.006, 0.0072, 0.016, 0.11, 0.11, 0.16), (0.2, 0.2, 0.2, 0.57, 0.57, 1.0)),
+                     ((0.0088, 0.0098, 0.018, 0.11, 0.11, 0.16), (0.2, 0.2, 0.2, 0.57, 0.57, 1.0)))
+#: Upper ends of the estimated occluded fraction of the blocks of
+#: :data:`HIDDEN_GIVEN_RIMS` (the last block takes the rest).
+RIM_FRACTION_ROWS = (0.25, 0.45, 0.65)
+#: A rim side reads intact when the least of its three boxes facing a coding
+#: site (the direction and 45 degrees either side) reads at least this
+#: fraction of what the image's lit references read there.
+RIM_INTACT = 0.7
+#: The rims are read only when they are sharp: the median, over lit
+#: references, of the rim's reading less the reading just outside it
+#: (:data:`RIM_OUTSIDE`), as a fraction of the rim's, reaches this.  Under
+#: blur the two merge and a clipped rim no longer shows.
+RIM_SHARP = 0.7
 #: Below this fraction of the image's lit level, a window's lit level is
 #: taken for dark (an occluded or unlit region): its dots are erasures.
 LIT_FLOOR = 0.25
@@ -703,6 +799,12 @@ class DotEvidence:
     lit_image : float
         The image's lit level: the median of the references' contrasts over
         half their 90th percentile.
+    intact : ndarray or None
+        At each coding site, the (soft) number of its inner references that
+        are lit with their rim facing it intact (:func:`rim_states`); None
+        when the rims were not read.
+    rim_sharpness : float
+        The rims' sharpness (:data:`RIM_SHARP`); NaN when not read.
     """
 
     contrast: np.ndarray
@@ -712,6 +814,8 @@ class DotEvidence:
     llr: np.ndarray
     sigma: float
     lit_image: float = math.nan
+    intact: np.ndarray | None = None
+    rim_sharpness: float = math.nan
 
     @property
     def noisy(self) -> bool:
@@ -802,7 +906,61 @@ def _presence_llr(x, lit, sigma, eps):
     return one - zero
 
 
-def dot_evidence(th: Thumbnails, sync: GlobalCell) -> DotEvidence:
+def rim_states(th: Thumbnails, ref: np.ndarray, lit: np.ndarray, p_lit: np.ndarray,
+               source: RimSource) -> tuple[np.ndarray | None, float]:
+    """Which always-present dots are lit with their rim intact, per direction.
+
+    Returns ``(grid, sharpness)``: ``grid[k]`` (like the thumbnails) is, at
+    each reference, its chance of being lit times whether its rim reads
+    intact on the side of direction ``k`` of :data:`_RIM_STEPS` (the least
+    of the boxes in that direction and 45 degrees either side reaches
+    :data:`RIM_INTACT` of what the image's lit references read there); 0
+    elsewhere.  ``sharpness`` is :data:`RIM_SHARP`'s measure.  ``(None,
+    nan)`` with fewer than 8 lit references.
+    """
+    ii, jj = np.nonzero(ref)
+    level = lit[ii, jj]
+    good = (p_lit[ii, jj] > 0.9) & (level > 0)
+    if np.count_nonzero(good) < 8:
+        return None, math.nan
+    rim = sample_rims(source, th.k1[ii], th.k2[jj])
+    bg = th.mean_bg[ii, jj][:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q = (rim - bg) / level[:, None]
+    good &= np.isfinite(q).all(axis=1)
+    if np.count_nonzero(good) < 8:
+        return None, math.nan
+    # What an intact rim reads in each direction (the pixel grid makes the
+    # boxes of the diagonals read a little differently).
+    full = np.median(q[good], axis=0)
+    if not (full > 0).all():
+        return None, math.nan
+    # The sharpness from up to 256 of the lit references.
+    some = np.flatnonzero(good)[:: max(1, int(np.count_nonzero(good)) // 256)]
+    out = sample_rims(source, th.k1[ii[some]], th.k2[jj[some]], RIM_OUTSIDE)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        drop = (q[some] - (out - bg[some]) / level[some, None]) / full
+    sharp = float(np.median(drop[np.isfinite(drop)])) if np.isfinite(drop).any() else math.nan
+    ratio = np.where(np.isfinite(q), q / full, -np.inf)
+    least = np.minimum(np.minimum(np.roll(ratio, 1, axis=1), ratio), np.roll(ratio, -1, axis=1))
+    grid = np.zeros((8,) + ref.shape)
+    grid[:, ii, jj] = ((least >= RIM_INTACT) * p_lit[ii, jj][:, None]).T
+    return grid, sharp
+
+
+def _intact_inner(grid: np.ndarray) -> np.ndarray:
+    """At each site, the sum over its 8 neighbours of ``grid`` in the direction
+    from the neighbour to the site (zero beyond the edges)."""
+    n1, n2 = grid.shape[1:]
+    pad = np.pad(grid, ((0, 0), (1, 1), (1, 1)))
+    total = np.zeros((n1, n2))
+    for k, (d1, d2) in enumerate(_RIM_STEPS):
+        # The neighbour at +d sees the site in direction -d, index k + 4.
+        total += pad[(k + 4) % 8, 1 + d1:1 + d1 + n1, 1 + d2:1 + d2 + n2]
+    return total
+
+
+def dot_evidence(th: Thumbnails, sync: GlobalCell, rims: RimSource | None = None) -> DotEvidence:
     """The evidence of every dot site, against the always-present dots near it.
 
     Notes
@@ -886,7 +1044,23 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell) -> DotEvidence:
     # The chance of being hidden and the LLR of the coding sites in view
     # only (NaN elsewhere): the lines read nothing else.
     coding = seen & ((a == 1) | (b == 1))
-    eps_at = _bilinear(np.asarray(HIDDEN_GIVEN_REFERENCES), inner[coding], outer[coding])
+    table = np.asarray(HIDDEN_GIVEN_REFERENCES)
+    intact, sharp = (None, math.nan) if rims is None else rim_states(th, ref, lit, p_lit, rims)
+    if intact is not None and sharp >= RIM_SHARP:
+        # All three inner references lit with their rims facing the site
+        # intact, or lit with one clipped: the table's first row, split.
+        intact = _intact_inner(intact)
+        clear = np.clip(intact[coding] - 2.0, 0.0, 1.0)
+        # The block of the image's occluded fraction, from its references.
+        share = float(np.count_nonzero(p_lit[ref] < 0.5)) / max(int(np.count_nonzero(ref)), 1)
+        rows = np.asarray(HIDDEN_GIVEN_RIMS)[np.searchsorted(RIM_FRACTION_ROWS, share)]
+        table = np.vstack([rows[1], table[1:]])
+        steps = np.arange(table.shape[1])
+        eps_at = (clear * np.interp(outer[coding], steps, rows[0])
+                  + (1.0 - clear) * _bilinear(table, inner[coding], outer[coding]))
+    else:
+        intact = None
+        eps_at = _bilinear(table, inner[coding], outer[coding])
     at = _presence_llr(xz[coding], lit[coding], sigma, eps_at)
     # Among mostly dark references a dark site is an erasure: the dots of a
     # line under one occluder are not independent votes.  A lit one still counts.
@@ -899,10 +1073,12 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell) -> DotEvidence:
     llr[coding] = np.clip(at, -DOT_LLR_CLIP, DOT_LLR_CLIP)
     eps = np.full(seen.shape, np.nan)
     eps[coding] = eps_at
-    return DotEvidence(np.where(seen, x, np.nan), lit, p_lit, eps, llr, sigma, lit_image)
+    return DotEvidence(np.where(seen, x, np.nan), lit, p_lit, eps, llr, sigma, lit_image,
+                       intact, sharp)
 
 
-def coding_lines(th: Thumbnails, sync: GlobalCell) -> tuple[CodingLines, CodingLines, dict]:
+def coding_lines(th: Thumbnails, sync: GlobalCell,
+                 rims: RimSource | None = None) -> tuple[CodingLines, CodingLines, dict]:
     """Coding ratio, soft decision and place of every coding line of both axes.
 
     For the coding line of group ``m`` on axis 1, the coding dots are the
@@ -918,7 +1094,7 @@ def coding_lines(th: Thumbnails, sync: GlobalCell) -> tuple[CodingLines, CodingL
     Returns the two :class:`CodingLines` and a dict of diagnostics: the noise
     scale of the dot contrasts, the cell references and the group offsets.
     """
-    ev = dot_evidence(th, sync)
+    ev = dot_evidence(th, sync, rims)
     fg, cnt, g1_min, g2_min, dot_llr = _cells(th, sync, ev.llr)
     present = _sites(fg, _PRESENT_SITES)
     n_present = _sites(cnt, _PRESENT_SITES)

@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy import ndimage
@@ -317,6 +317,9 @@ class Synchronisation:
     polarity: int
     thumbnails: decoding.Thumbnails
     cell: decoding.GlobalCell | None
+    #: The image the sites were sampled from: :func:`read_codes` reads the
+    #: references' rims in it (:func:`phasepose.decoding.sample_rims`).
+    image: np.ndarray | None = field(default=None, repr=False, compare=False)
 
 
 _POLARITIES = {"bright": (1,), "dark": (-1,), "auto": (1, -1)}
@@ -346,7 +349,7 @@ def synchronise(image: np.ndarray, fit: PhaseFit, polarity: str) -> Synchronisat
         sync = decoding.global_cell(th)
         if best is None or (sync is not None and (best.cell is None
                                                   or sync.score > best.cell.score)):
-            best = Synchronisation(samples, pol, th, sync)
+            best = Synchronisation(samples, pol, th, sync, image)
     return best
 
 
@@ -453,7 +456,9 @@ def read_codes(sync: Synchronisation, fit: PhaseFit, target: Target, mirrored: b
         Its ``reasons`` are empty when both axes were placed conclusively.
     """
     frame = AxisFrame.from_sync(fit.planes, sync.cell, sync.polarity, mirrored)
-    lines1, lines2, refs = decoding.coding_lines(sync.thumbnails, sync.cell)
+    rims = None if sync.image is None else decoding.RimSource(
+        sync.image, *fit.planes, fit.period_px, sync.polarity)
+    lines1, lines2, refs = decoding.coding_lines(sync.thumbnails, sync.cell, rims)
     lines = (lines1, lines2)
     axes, offsets, reasons = {}, {}, []
     ev = refs["evidence"]

@@ -33,7 +33,8 @@ from scipy import ndimage
 from ..simulator import occlusion_mask
 from .common import scene as get_scene
 
-__all__ = ["measure", "measure_lines", "LINE_BINS", "main"]
+__all__ = ["measure", "measure_lines", "measure_rims", "measure_lines_rendered", "rim_table",
+           "upper_limit", "LINE_BINS", "ROW_KEYS", "main"]
 
 _PRESENT = {(0, 2), (2, 0), (2, 2)}
 _CODING = ((1, 0), (1, 2), (0, 1), (2, 1))
@@ -177,6 +178,220 @@ def measure_lines(fraction: float, *, scene_name: str = "paper", size: int = 102
     return lines, hidden
 
 
+#: The states of :func:`measure_rims`.
+ROW_KEYS = ("intact", "clipped", "all lit", "one dark, two intact", "one dark, not", "one dark")
+
+
+def measure_rims(fraction: float, *, scene_name: str = "paper", size: int = 1024,
+                 images: int = 40, seed: int = 11, blur: float = 0.0):
+    """Counts ``(dots, hidden)`` of coding dots per state of their references,
+    as the decoder reads them on rendered occluded images.
+
+    Each image is a random pose of the experiments' target, rendered with the
+    nominal camera, ``fraction`` occluded and a Gaussian blur of ``blur``
+    periods, and measured by the default :class:`~phasepose.Detector`; for
+    every coding site in view whose references are all in view, the state is
+    read from the decoder's own :class:`~phasepose.decoding.DotEvidence`
+    and the truth from the occlusion mask at the site's centre.  Returns a
+    dict of ``(dots, hidden)`` arrays over the outer dark count 0-5 (rounded):
+    ``"intact"`` (three inner references lit, each rim facing the site
+    intact), ``"clipped"`` (three lit, not all intact), ``"all lit"``
+    (either, the table's first row), and the count of images whose rims
+    were read (``"sharp"``) out of ``"images"``.
+    """
+    from .. import decoding as dec
+    from ..detector import Detector
+    from ..simulator import render
+    from .common import TARGET, camera, random_pose, trial_rng
+
+    view = get_scene(scene_name)
+    period = view.period_px(size)
+    counts = {k: (np.zeros(6, np.int64), np.zeros(6, np.int64))
+              for k in ROW_KEYS}
+    counts["sharp"] = 0
+    counts["images"] = 0
+    for n in range(images):
+        rng = trial_rng(seed, n)
+        pose = random_pose(rng, size, scene_name=view)
+        deg = camera(occlusion=fraction, occlusion_radius=view.occlusion_radius,
+                     blur_sigma=blur * period)
+        image, masks = render(TARGET, pose, (size, size), deg, seed=int(rng.integers(2**32)),
+                              return_masks=True)
+        st = Detector(TARGET, mirrored=pose.mirrored).measure(image, keep_steps=True).stages
+        if st.codes is None:
+            continue
+        counts["images"] += 1
+        ev, th, cell = st.codes.references["evidence"], st.sync.thumbnails, st.sync.cell
+        if ev.intact is None:
+            continue
+        counts["sharp"] += 1
+        a = cell.site(0, th.k1)[:, None]
+        b = cell.site(1, th.k2)[None, :]
+        seen = np.isfinite(ev.contrast)
+        ref = (a != 1) & (b != 1) & ((a == 2) | (b == 2)) & seen
+        refs = ref.astype(float)
+        dark = np.where(ref, 1.0 - ev.p_lit, 0.0)
+        n_in, d_in, n_out, d_out = (ndimage.correlate(v, k, mode="constant")
+                                    for k in (dec._INNER_RING, dec._OUTER_RING)
+                                    for v in (refs, dark))
+        pattern = ((a != 1) & (b != 1) & ((a == 2) | (b == 2))).astype(float)
+        full_in, n_all_out = (ndimage.correlate(pattern, k, mode="constant")
+                              for k in (dec._INNER_RING, dec._OUTER_RING))
+        coding = seen & ((a == 1) | (b == 1)) & (n_in == full_in) & (n_out == n_all_out)
+        shift = 0.0 if st.sync.polarity > 0 else 0.5
+        k1 = np.broadcast_to(th.k1[:, None], coding.shape)[coding] + shift
+        k2 = np.broadcast_to(th.k2[None, :], coding.shape)[coding] + shift
+        du, dv = dec.lattice_points(*st.phase.planes, k1, k2)
+        u = np.clip(np.rint(du + (size - 1) / 2).astype(int), 0, size - 1)
+        v = np.clip(np.rint(dv + (size - 1) / 2).astype(int), 0, size - 1)
+        hidden = masks.occlusion[v, u]
+        inner = d_in[coding]
+        outer = np.clip(np.rint(5.0 * d_out[coding] / np.maximum(n_out[coding], 1)), 0, 5)
+        outer = outer.astype(int)
+        lit = inner < 0.5
+        one = (inner >= 0.5) & (inner < 1.5)
+        intact = ev.intact[coding]
+        for key, sel in (("intact", lit & (intact > 2.5)), ("clipped", lit & (intact <= 2.5)),
+                         ("all lit", lit), ("one dark, two intact", one & (intact > 1.5)),
+                         ("one dark, not", one & (intact <= 1.5)), ("one dark", one)):
+            np.add.at(counts[key][0], outer[sel], 1)
+            np.add.at(counts[key][1], outer[sel], hidden[sel])
+    return counts
+
+
+def measure_lines_rendered(fraction: float, *, scene_name: str = "paper", size: int = 1024,
+                           images: int = 40, seed: int = 13, rims: bool = True):
+    """:func:`measure_lines` on rendered images, with the decoder's own
+    chance that each coding dot is hidden (``DotEvidence.hidden``, the rims
+    read when ``rims``).
+
+    For every coding line in view (both axes; at least 6 coding sites in
+    view), the evidence for 0 that its dots would give if all read dark
+    (:func:`phasepose.decoding._presence_llr` at a reading of 0, the
+    decoder's lit level, noise, erasure and dark-window rules; the centre
+    dots where a crossing line drawn at random codes 1), against whether a
+    line coding 1 there would be hidden all along (the occlusion mask at
+    every dot it would draw).  Returns ``(lines, hidden)`` per bin of
+    :data:`LINE_BINS`.
+    """
+    from .. import decoding as dec
+    from ..detector import Detector
+    from ..simulator import render
+    from .common import TARGET, camera, random_pose, trial_rng
+
+    view = get_scene(scene_name)
+    edges = np.asarray(LINE_BINS)
+    lines = np.zeros(edges.size - 1, dtype=np.int64)
+    hidden = np.zeros(edges.size - 1, dtype=np.int64)
+    rng_lines = np.random.default_rng(seed)
+    saved = dec.RIM_SHARP
+    if not rims:
+        dec.RIM_SHARP = math.inf
+    try:
+        for n in range(images):
+            rng = trial_rng(seed, n)
+            pose = random_pose(rng, size, scene_name=view)
+            deg = camera(occlusion=fraction, occlusion_radius=view.occlusion_radius)
+            image, masks = render(TARGET, pose, (size, size), deg,
+                                  seed=int(rng.integers(2**32)), return_masks=True)
+            st = Detector(TARGET, mirrored=pose.mirrored).measure(image, keep_steps=True).stages
+            if st.codes is None:
+                continue
+            ev, th, cell = st.codes.references["evidence"], st.sync.thumbnails, st.sync.cell
+            a = np.broadcast_to(cell.site(0, th.k1)[:, None], ev.hidden.shape)
+            b = np.broadcast_to(cell.site(1, th.k2)[None, :], ev.hidden.shape)
+            coding = np.isfinite(ev.hidden)
+            llr = np.zeros(ev.hidden.shape)
+            at = dec._presence_llr(np.zeros(np.count_nonzero(coding)), ev.lit[coding], ev.sigma,
+                                   ev.hidden[coding])
+            at = np.where(ev.hidden[coding] >= dec.ERASURE_HIDDEN, np.maximum(at, 0.0), at)
+            at = np.where(ev.lit[coding] < dec.LIT_FLOOR * ev.lit_image, 0.0, at)
+            llr[coding] = np.clip(at, -dec.DOT_LLR_CLIP, dec.DOT_LLR_CLIP)
+            shift = 0.0 if st.sync.polarity > 0 else 0.5
+            k1 = np.broadcast_to(th.k1[:, None], coding.shape)[coding] + shift
+            k2 = np.broadcast_to(th.k2[None, :], coding.shape)[coding] + shift
+            du, dv = dec.lattice_points(*st.phase.planes, k1, k2)
+            u = np.clip(np.rint(du + (size - 1) / 2).astype(int), 0, size - 1)
+            v = np.clip(np.rint(dv + (size - 1) / 2).astype(int), 0, size - 1)
+            cov = np.zeros(coding.shape, bool)
+            cov[coding] = masks.occlusion[v, u]
+            for sites, along, ev_, covered, seen in ((a, b, llr, cov, coding),
+                                                     (b.T, a.T, llr.T, cov.T, coding.T)):
+                crossing = rng_lines.integers(0, 2, size=ev_.shape[1]) == 1
+                for r in np.flatnonzero(sites[:, 0] == 1):
+                    drawn = seen[r] & ((along[r] != 1) | crossing)
+                    if np.count_nonzero(seen[r]) < 6:
+                        continue
+                    k = np.searchsorted(edges, -float(ev_[r][drawn].sum()), side="right") - 1
+                    if 0 <= k < lines.size:
+                        lines[k] += 1
+                        hidden[k] += bool(np.all(covered[r][drawn]))
+    finally:
+        dec.RIM_SHARP = saved
+    return lines, hidden
+
+
+def upper_limit(hidden: int, dots: int, level: float = 0.95) -> float:
+    """One-sided upper confidence limit (Clopper-Pearson) of a rate ``hidden / dots``."""
+    from scipy.stats import beta
+
+    if dots == 0:
+        return 1.0
+    if hidden >= dots:
+        return 1.0
+    return float(beta.ppf(level, hidden + 1, dots - hidden))
+
+
+def _round_up(x: float) -> float:
+    """``x`` rounded up to two significant digits."""
+    if x <= 0:
+        return 0.0
+    e = math.floor(math.log10(x)) - 1
+    return min(1.0, math.ceil(round(x / 10.0**e, 9)) * 10.0**e)
+
+
+def rim_table(counts: dict, edges=None, reach: float = 0.1):
+    """:data:`phasepose.decoding.HIDDEN_GIVEN_RIMS` from :func:`measure_rims`
+    counts per occluded fraction (``{fraction: counts}``).
+
+    For each block (estimated fraction up to ``edges[i]``, the last one
+    unbounded), each entry is the 95 % upper limit (:func:`upper_limit`) of
+    the observed rate, the largest over the fractions up to ``edges[i] +
+    reach`` (all for the last block), made monotonic along the outer count,
+    rounded up to two digits and halved under one half (as the first table).
+    """
+    from ..decoding import RIM_FRACTION_ROWS
+
+    edges = tuple(RIM_FRACTION_ROWS if edges is None else edges) + (math.inf,)
+    table = []
+    for top in edges:
+        block = []
+        for key in ("intact", "clipped"):
+            env = np.zeros(6)
+            for f, c in counts.items():
+                if f <= top + reach + 1e-9:
+                    dots, hidden = c[key]
+                    env = np.maximum(env, [upper_limit(int(h), int(d))
+                                           for d, h in zip(dots, hidden, strict=True)])
+            env = np.maximum.accumulate(env)
+            block.append(tuple(_round_up(v / 2 if v < 0.5 else v) for v in env))
+        table.append(tuple(block))
+    return tuple(table)
+
+
+def _print_lines(total_lines, total_hidden):
+    print("| evidence (nats) | lines | hidden all along | rate | -ln(rate) - lower edge "
+          "| -ln(95 % upper limit) - lower edge |")
+    print("|---|---|---|---|---|---|")
+    for k in range(total_lines.size):
+        n, h = int(total_lines[k]), int(total_hidden[k])
+        rate = h / n if n else math.nan
+        room = -math.log(rate) - LINE_BINS[k] if h else math.inf
+        safe = -math.log(upper_limit(h, n)) - LINE_BINS[k] if n else math.nan
+        print(f"| {LINE_BINS[k]:g} - {LINE_BINS[k + 1]:g} | {n} | {h} | {rate:.2e} | "
+              f"{room:.2f} | {safe:.2f} |")
+
+
 def main(argv=None) -> int:
     import argparse
 
@@ -191,7 +406,41 @@ def main(argv=None) -> int:
     p.add_argument("--plot", help="PNG of the observed rates beside the decoder's table")
     p.add_argument("--lines", action="store_true",
                    help="measure the dark lines' evidence instead (measure_lines)")
+    p.add_argument("--rims", action="store_true",
+                   help="measure the rim states on rendered images (measure_rims; --masks "
+                        "is then the number of images per level) and print the table")
+    p.add_argument("--rendered-lines", action="store_true",
+                   help="measure_lines on rendered images (--masks images per level)")
+    p.add_argument("--blur", type=float, default=0.0,
+                   help="Gaussian blur (periods) of the rendered images of --rims")
+    p.add_argument("--seed", type=int, default=None)
     args = p.parse_args(argv)
+    if args.rims:
+        counts = {}
+        for f in args.fractions:
+            c = measure_rims(f, scene_name=args.scene, size=args.size, images=args.masks,
+                             blur=args.blur, seed=11 if args.seed is None else args.seed)
+            counts[f] = c
+            print(f"occlusion {f:.0%}: {c['sharp']} of {c['images']} images with the rims "
+                  "read; hidden / dots, outer dark 0-5")
+            for key in ROW_KEYS:
+                dots, hidden = c[key]
+                cells = (f"{h / d:.4f} ({d})" if d else "  -  "
+                         for d, h in zip(dots, hidden, strict=True))
+                print(f"  {key:22s} " + "  ".join(cells))
+        print("table:", rim_table(counts))
+        return 0
+    if args.rendered_lines:
+        total_lines = np.zeros(len(LINE_BINS) - 1, dtype=np.int64)
+        total_hidden = np.zeros_like(total_lines)
+        for f in args.fractions:
+            lines, hidden = measure_lines_rendered(f, scene_name=args.scene, size=args.size,
+                                                   images=args.masks,
+                                                   seed=13 if args.seed is None else args.seed)
+            total_lines += lines
+            total_hidden += hidden
+        _print_lines(total_lines, total_hidden)
+        return 0
     if args.lines:
         total_lines = np.zeros(len(LINE_BINS) - 1, dtype=np.int64)
         total_hidden = np.zeros_like(total_lines)
@@ -202,14 +451,7 @@ def main(argv=None) -> int:
             total_hidden += hidden
         print(f"scene {args.scene}, {args.size} px, {args.masks} masks per level at "
               f"{', '.join(f'{f:.0%}' for f in args.fractions)}: dark lines' evidence for 0")
-        print("| evidence (nats) | lines | hidden all along | rate | -ln(rate) - lower edge |")
-        print("|---|---|---|---|---|")
-        for k in range(total_lines.size):
-            n, h = int(total_lines[k]), int(total_hidden[k])
-            rate = h / n if n else math.nan
-            room = -math.log(rate) - LINE_BINS[k] if h else math.inf
-            print(f"| {LINE_BINS[k]:g} - {LINE_BINS[k + 1]:g} | {n} | {h} | {rate:.2e} | "
-                  f"{room:.2f} |")
+        _print_lines(total_lines, total_hidden)
         return 0
     results = {}
     for f in args.fractions:

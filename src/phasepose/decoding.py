@@ -339,21 +339,45 @@ def sample_rims(source: RimSource, k1: np.ndarray, k2: np.ndarray,
     h, w = image.shape
     shift = 0.0 if source.polarity > 0 else 0.5
     steps = _RIM_STEPS / np.hypot(_RIM_STEPS[:, 0], _RIM_STEPS[:, 1])[:, None] * radius
-    t1 = (np.asarray(k1, float) + shift)[:, None] + steps[None, :, 0]
-    t2 = (np.asarray(k2, float) + shift)[:, None] + steps[None, :, 1]
+    t1 = np.asarray(k1, float) + shift
+    t2 = np.asarray(k2, float) + shift
     p1, p2 = source.plane1, source.plane2
-    du, dv = _solve_lattice(p1, p2, _linear_inverse(p1, p2), t1, t2, 2)
+    inv = _linear_inverse(p1, p2)
+    n = t1.size
     box = rim_box(source.period_px)
     half = (box - 1) / 2.0
-    u0 = np.rint(du + (w - 1) / 2.0 - half).astype(np.intp).ravel()
-    v0 = np.rint(dv + (h - 1) / 2.0 - half).astype(np.intp).ravel()
+    su, sv = 2 * np.pi * steps[:, 0], 2 * np.pi * steps[:, 1]
+    if getattr(p1, "solve_pair", None) is None:
+        # The dot centres to a hundredth of a pixel (the Newton steps of
+        # :func:`sample_sites`), and the rims at a fixed offset from them:
+        # over a fifth of a period the distortion terms bend the lattice by
+        # far less than a pixel.
+        norm = np.abs(inv).sum(axis=1).max()
+        moved = norm * max(p1.distortion_bound(), p2.distortion_bound())
+        rate = norm * max(p1.distortion_slope(), p2.distortion_slope())
+        newton = 0 if moved < 0.01 else 1 if moved * rate < 0.01 else 2
+        du, dv = _solve_lattice(p1, p2, inv, t1, t2, newton)
+        off_u = (inv[0, 0] * su + inv[0, 1] * sv)[None, :]
+        off_v = (inv[1, 0] * su + inv[1, 1] * sv)[None, :]
+    else:
+        # A projective view: the local Jacobian, from a tenth of a period
+        # along each axis.
+        du, dv = _solve_lattice(p1, p2, inv, np.concatenate([t1, t1 + 0.1, t1]),
+                                np.concatenate([t2, t2, t2 + 0.1]), 2)
+        su, sv = su / (0.2 * np.pi), sv / (0.2 * np.pi)
+        off_u = (du[n:2 * n] - du[:n])[:, None] * su + (du[2 * n:] - du[:n])[:, None] * sv
+        off_v = (dv[n:2 * n] - dv[:n])[:, None] * su + (dv[2 * n:] - dv[:n])[:, None] * sv
+        du, dv = du[:n], dv[:n]
+    cu = du + ((w - 1) / 2.0 - half)  # first column of a box at the centre
+    cv = dv + ((h - 1) / 2.0 - half)
+    u0 = np.rint(cu[:, None] + off_u).astype(np.intp)
+    v0 = np.rint(cv[:, None] + off_v).astype(np.intp)
     ok = (u0 >= 0) & (u0 <= w - box) & (v0 >= 0) & (v0 <= h - box)
-    flat = np.ascontiguousarray(image).ravel()
-    out = np.full(u0.size, np.nan)
-    out[ok] = _box_sums(flat, (v0 * w + u0)[ok], box, w) / (box * box)
-    if source.polarity < 0:
-        out = -out
-    return out.reshape(t1.shape)
+    starts = np.clip(v0, 0, h - box) * w + np.clip(u0, 0, w - box)
+    out = _box_sums(np.ascontiguousarray(image).ravel(), starts.ravel(), box, w) \
+        .reshape(n, len(steps)) * (float(np.sign(source.polarity)) / (box * box))
+    out[~ok] = np.nan
+    return out
 
 
 def thumbnails(samples: SiteSamples, polarity: int = 1) -> Thumbnails:
@@ -734,14 +758,18 @@ HIDDEN_GIVEN_REFERENCES = ((0.008, 0.015, 0.033, 0.14, 0.18, 0.2),
 #: range of the image's occluded fraction, estimated as the share of its
 #: references that read dark (:data:`RIM_FRACTION_ROWS`).  Measured on
 #: rendered occluded images with the decoder's own reading of the rims
-#: (``experiments.hidden_table --rims``, 2 700 images): each entry is the 95 %
-#: upper limit of the observed rate, the envelope over the occluded fractions
-#: up to 0.1 above the block's range, made monotonic along the outer count,
-#: rounded up, and halved under one half as the first table is.
-HIDDEN_GIVEN_RIMS = (((0.0018, 0.0034, 0.014, 0.11, 0.11, 0.16), (0.2, 0.2, 0.2, 0.57, 0.57, 1.0)),
-                     ((0.0034, 0.0043, 0.014, 0.11, 0.11, 0.16), (0.2, 0.2, 0.2, 0.57, 0.57, 1.0)),
-                     ((0.006, 0.0072, 0.016, 0.11, 0.11, 0.16), (0.2, 0.2, 0.2, 0.57, 0.57, 1.0)),
-                     ((0.0088, 0.0098, 0.018, 0.11, 0.11, 0.16), (0.2, 0.2, 0.2, 0.57, 0.57, 1.0)))
+#: (``experiments.hidden_table --rims``, 2 700 images at 10 to 80 %, and 300
+#: more at 40 and 70 %): each entry is the 95 % upper limit of the observed
+#: rate, the envelope over the occluded fractions up to 0.1 above the
+#: block's range, made monotonic along the outer count, rounded up, and
+#: halved under one half as the first table is; the larger of the two runs'
+#: (their rates at 70 % differ by more than chance: the dots of an image are
+#: not independent).
+HIDDEN_GIVEN_RIMS = (
+    ((0.0018, 0.0034, 0.014, 0.11, 0.11, 0.16), (0.2, 0.2, 0.2, 0.57, 0.57, 1.0)),
+    ((0.0034, 0.0043, 0.014, 0.11, 0.11, 0.16), (0.2, 0.2, 0.2, 0.57, 0.57, 1.0)),
+    ((0.006, 0.0073, 0.017, 0.11, 0.11, 0.16), (0.21, 0.21, 0.21, 0.57, 0.57, 1.0)),
+    ((0.0088, 0.0098, 0.018, 0.11, 0.11, 0.16), (0.21, 0.21, 0.21, 0.57, 0.57, 1.0)))
 #: Upper ends of the estimated occluded fraction of the blocks of
 #: :data:`HIDDEN_GIVEN_RIMS` (the last block takes the rest).
 RIM_FRACTION_ROWS = (0.25, 0.45, 0.65)
@@ -924,27 +952,35 @@ def rim_states(th: Thumbnails, ref: np.ndarray, lit: np.ndarray, p_lit: np.ndarr
     if np.count_nonzero(good) < 8:
         return None, math.nan
     rim = sample_rims(source, th.k1[ii], th.k2[jj])
-    bg = th.mean_bg[ii, jj][:, None]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        q = (rim - bg) / level[:, None]
-    good &= np.isfinite(q).all(axis=1)
-    if np.count_nonzero(good) < 8:
+    rim -= th.mean_bg[ii, jj][:, None]  # the rim's contrast
+    good &= np.isfinite(rim).all(axis=1)
+    n_good = int(np.count_nonzero(good))
+    if n_good < 8:
         return None, math.nan
-    # What an intact rim reads in each direction (the pixel grid makes the
-    # boxes of the diagonals read a little differently).
-    full = np.median(q[good], axis=0)
+    # What an intact rim reads in each direction, per unit of lit level (the
+    # pixel grid makes the boxes of the diagonals read a little
+    # differently), from up to 512 lit references; the sharpness from up to
+    # 256 of them.
+    some = np.flatnonzero(good)[:: max(1, n_good // 512)]
+    full = np.median(rim[some] / level[some, None], axis=0)
     if not (full > 0).all():
         return None, math.nan
-    # The sharpness from up to 256 of the lit references.
-    some = np.flatnonzero(good)[:: max(1, int(np.count_nonzero(good)) // 256)]
+    some = some[:: max(1, some.size // 256)]
     out = sample_rims(source, th.k1[ii[some]], th.k2[jj[some]], RIM_OUTSIDE)
     with np.errstate(invalid="ignore", divide="ignore"):
-        drop = (q[some] - (out - bg[some]) / level[some, None]) / full
-    sharp = float(np.median(drop[np.isfinite(drop)])) if np.isfinite(drop).any() else math.nan
-    ratio = np.where(np.isfinite(q), q / full, -np.inf)
-    least = np.minimum(np.minimum(np.roll(ratio, 1, axis=1), ratio), np.roll(ratio, -1, axis=1))
+        drop = (rim[some] - out + th.mean_bg[ii[some], jj[some]][:, None]) \
+            / (level[some, None] * full)
+    drop = drop[np.isfinite(drop)]
+    sharp = float(np.median(drop)) if drop.size else math.nan
+    # The least of the three boxes facing each direction, against what an
+    # intact rim reads there (NaN, out of the image, is not intact).
+    rim *= 1.0 / full
+    ext = rim[:, [7, 0, 1, 2, 3, 4, 5, 6, 7, 0]]
+    least = np.minimum(np.minimum(ext[:, :-2], ext[:, 1:-1]), ext[:, 2:])
+    with np.errstate(invalid="ignore"):
+        state = least >= (RIM_INTACT * level)[:, None]
     grid = np.zeros((8,) + ref.shape)
-    grid[:, ii, jj] = ((least >= RIM_INTACT) * p_lit[ii, jj][:, None]).T
+    grid[:, ii, jj] = (state * p_lit[ii, jj][:, None]).T
     return grid, sharp
 
 

@@ -84,9 +84,17 @@ def _interior_site(th, want, margin=5):
     return int(i[k]), int(j[k])
 
 
+def _occluded(image):
+    """The image with its left quarter black: the rims are read from
+    :data:`decoding.RIM_FROM` of the references dark."""
+    out = image.copy()
+    out[:, :SIZE // 4] = 0
+    return out
+
+
 @pytest.fixture(scope="module")
 def clean():
-    image = render(TARGET, POSE, (SIZE, SIZE), CAMERA, seed=3)
+    image = _occluded(render(TARGET, POSE, (SIZE, SIZE), CAMERA, seed=3))
     return image, _stages(image)
 
 
@@ -102,7 +110,12 @@ def test_intact_dots_read_intact_and_a_clipped_one_clipped_on_its_side(clean):
     inside = np.zeros_like(ref)
     inside[2:-2, 2:-2] = True
     lit = ref & inside & (ev.p_lit > 0.9)
-    assert lit.sum() > 100
+    # Away from the dark quarter's edge (whose dots it clips).
+    shift = 0.0 if st.sync.polarity > 0 else 0.5
+    du, _ = decoding.lattice_points(*st.phase.planes, th.k1[:, None] + shift,
+                                    th.k2[None, :] + shift)
+    lit &= du + (SIZE - 1) / 2 > SIZE // 4 + PERIOD_PX
+    assert lit.sum() > 80
     assert (grid[:, lit] > 0.9).mean() > 0.98
     # Clip one reference by 2 pixels (of its 5-pixel radius) from direction 0.
     i, j = _interior_site(th, ref & inside)
@@ -152,11 +165,19 @@ def test_a_dark_dot_among_intact_references_is_a_stronger_zero_than_among_clippe
     assert weak.llr[i, j] < 0  # still a 0
 
 
+def test_the_rims_are_read_only_in_occluded_images():
+    image = render(TARGET, POSE, (SIZE, SIZE), CAMERA, seed=3)
+    ev = _stages(image).stages.codes.references["evidence"]
+    assert ev.intact is None and math.isnan(ev.rim_sharpness)
+    ev = _stages(_occluded(image)).stages.codes.references["evidence"]
+    assert ev.intact is not None and ev.rim_sharpness >= decoding.RIM_SHARP
+
+
 def test_blurred_rims_fall_back_to_the_model_without_rims():
     P = PERIOD_PX
-    image = render(TARGET, POSE, (SIZE, SIZE),
-                   Degradations(black=0, white=3754, bit_depth=12, shot_noise=True,
-                                read_noise=1.0, blur_sigma=0.3 * P), seed=4)
+    image = _occluded(render(TARGET, POSE, (SIZE, SIZE),
+                             Degradations(black=0, white=3754, bit_depth=12, shot_noise=True,
+                                          read_noise=1.0, blur_sigma=0.3 * P), seed=4))
     st = _stages(image).stages
     ev = st.codes.references["evidence"]
     assert ev.rim_sharpness < decoding.RIM_SHARP and ev.intact is None

@@ -57,6 +57,7 @@ __all__ = [
     "RIM_OUTSIDE",
     "RIM_INTACT",
     "RIM_SHARP",
+    "RIM_FROM",
     "HIDDEN_GIVEN_RIMS",
     "RIM_FRACTION_ROWS",
     "DOT_LLR_CLIP",
@@ -303,6 +304,12 @@ def _box_sums(flat: np.ndarray, starts: np.ndarray, box: int, width: int) -> np.
 RIM_RADIUS = 0.2
 #: See :data:`RIM_RADIUS`.
 RIM_OUTSIDE = 0.36
+#: The rims are read only when at least this share of the references read
+#: dark (an estimate of the occluded fraction).  Below it the lines' margins
+#: stand far above the decision rule (every image of the occlusion runs is
+#: right up to 35 % occluded without the rims), and reading them costs about
+#: half an rfft2 of the image at 1024 pixels.
+RIM_FROM = 0.1
 # The eight directions of a dot's rim, 45 degrees apart in lattice steps
 # (counter-clockwise from +k1): a coding site lies in one of them from each
 # always-present dot of its inner ring.
@@ -1081,14 +1088,16 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell, rims: RimSource | None = None
     # only (NaN elsewhere): the lines read nothing else.
     coding = seen & ((a == 1) | (b == 1))
     table = np.asarray(HIDDEN_GIVEN_REFERENCES)
-    intact, sharp = (None, math.nan) if rims is None else rim_states(th, ref, lit, p_lit, rims)
+    # The image's occluded fraction, estimated as the share of its references
+    # that read under half its lit level.
+    share = float(np.count_nonzero(values < 0.5 * lit_image)) / max(values.size, 1)
+    intact, sharp = (None, math.nan) if rims is None or share < RIM_FROM \
+        else rim_states(th, ref, lit, p_lit, rims)
     if intact is not None and sharp >= RIM_SHARP:
         # All three inner references lit with their rims facing the site
         # intact, or lit with one clipped: the table's first row, split.
         intact = _intact_inner(intact)
         clear = np.clip(intact[coding] - 2.0, 0.0, 1.0)
-        # The block of the image's occluded fraction, from its references.
-        share = float(np.count_nonzero(p_lit[ref] < 0.5)) / max(int(np.count_nonzero(ref)), 1)
         rows = np.asarray(HIDDEN_GIVEN_RIMS)[np.searchsorted(RIM_FRACTION_ROWS, share)]
         table = np.vstack([rows[1], table[1:]])
         steps = np.arange(table.shape[1])

@@ -50,6 +50,17 @@ __all__ = [
     "coding_lines",
     "DotEvidence",
     "dot_evidence",
+    "RimSource",
+    "rim_box",
+    "sample_rims",
+    "rim_states",
+    "RIM_RADIUS",
+    "RIM_OUTSIDE",
+    "RIM_INTACT",
+    "RIM_SHARP",
+    "RIM_FROM",
+    "HIDDEN_GIVEN_RIMS",
+    "RIM_FRACTION_ROWS",
     "DOT_LLR_CLIP",
     "HIDDEN_GIVEN_REFERENCES",
     "LIT_WINDOW",
@@ -287,6 +298,94 @@ def _box_sums(flat: np.ndarray, starts: np.ndarray, box: int, width: int) -> np.
     for offset in offsets[1:]:
         total += flat[offset:].take(starts)
     return total.astype(np.float64)
+
+
+#: Radius (periods) at which a dot's rim is read (its edge is at a quarter
+#: period), and the radius of the readings just outside it.
+RIM_RADIUS = 0.2
+#: See :data:`RIM_RADIUS`.
+RIM_OUTSIDE = 0.36
+#: The rims are read only when at least this share of the references read
+#: dark (an estimate of the occluded fraction).  Below it the lines' margins
+#: stand far above the decision rule (every image of the occlusion runs is
+#: right up to 35 % occluded without the rims), and reading them costs about
+#: half an rfft2 of the image at 1024 pixels.
+RIM_FROM = 0.1
+# The eight directions of a dot's rim, 45 degrees apart in lattice steps
+# (counter-clockwise from +k1): a coding site lies in one of them from each
+# always-present dot of its inner ring.
+_RIM_STEPS = np.array([(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1)])
+
+
+@dataclass(frozen=True)
+class RimSource:
+    """What :func:`sample_rims` reads the dots' rims from: the image, the
+    phase planes and the polarity of the dots (1 bright, -1 dark)."""
+
+    image: np.ndarray
+    plane1: PhasePlane
+    plane2: PhasePlane
+    period_px: float
+    polarity: int = 1
+
+
+def rim_box(period_px: float) -> int:
+    """Side (pixels) of the boxes that read a dot's rim: a tenth of a period."""
+    return max(1, int(round(period_px / 10.0)))
+
+
+def sample_rims(source: RimSource, k1: np.ndarray, k2: np.ndarray,
+                radius: float = RIM_RADIUS) -> np.ndarray:
+    """Box means ``[n, 8]`` of the image at ``radius`` periods from the dot
+    centres ``(k1, k2)`` (thumbnail phase constants), in the eight directions
+    of :data:`_RIM_STEPS`, negated for dark dots; NaN out of the image.
+
+    An intact dot reads the same on every side of its rim; an occluder's edge
+    across it darkens the side it crosses.
+    """
+    image = source.image
+    h, w = image.shape
+    shift = 0.0 if source.polarity > 0 else 0.5
+    steps = _RIM_STEPS / np.hypot(_RIM_STEPS[:, 0], _RIM_STEPS[:, 1])[:, None] * radius
+    t1 = np.asarray(k1, float) + shift
+    t2 = np.asarray(k2, float) + shift
+    p1, p2 = source.plane1, source.plane2
+    inv = _linear_inverse(p1, p2)
+    n = t1.size
+    box = rim_box(source.period_px)
+    half = (box - 1) / 2.0
+    su, sv = 2 * np.pi * steps[:, 0], 2 * np.pi * steps[:, 1]
+    if getattr(p1, "solve_pair", None) is None:
+        # The dot centres to a hundredth of a pixel (the Newton steps of
+        # :func:`sample_sites`), and the rims at a fixed offset from them:
+        # over a fifth of a period the distortion terms bend the lattice by
+        # far less than a pixel.
+        norm = np.abs(inv).sum(axis=1).max()
+        moved = norm * max(p1.distortion_bound(), p2.distortion_bound())
+        rate = norm * max(p1.distortion_slope(), p2.distortion_slope())
+        newton = 0 if moved < 0.01 else 1 if moved * rate < 0.01 else 2
+        du, dv = _solve_lattice(p1, p2, inv, t1, t2, newton)
+        off_u = (inv[0, 0] * su + inv[0, 1] * sv)[None, :]
+        off_v = (inv[1, 0] * su + inv[1, 1] * sv)[None, :]
+    else:
+        # A projective view: the local Jacobian, from a tenth of a period
+        # along each axis.
+        du, dv = _solve_lattice(p1, p2, inv, np.concatenate([t1, t1 + 0.1, t1]),
+                                np.concatenate([t2, t2, t2 + 0.1]), 2)
+        su, sv = su / (0.2 * np.pi), sv / (0.2 * np.pi)
+        off_u = (du[n:2 * n] - du[:n])[:, None] * su + (du[2 * n:] - du[:n])[:, None] * sv
+        off_v = (dv[n:2 * n] - dv[:n])[:, None] * su + (dv[2 * n:] - dv[:n])[:, None] * sv
+        du, dv = du[:n], dv[:n]
+    cu = du + ((w - 1) / 2.0 - half)  # first column of a box at the centre
+    cv = dv + ((h - 1) / 2.0 - half)
+    u0 = np.rint(cu[:, None] + off_u).astype(np.intp)
+    v0 = np.rint(cv[:, None] + off_v).astype(np.intp)
+    ok = (u0 >= 0) & (u0 <= w - box) & (v0 >= 0) & (v0 <= h - box)
+    starts = np.clip(v0, 0, h - box) * w + np.clip(u0, 0, w - box)
+    out = _box_sums(np.ascontiguousarray(image).ravel(), starts.ravel(), box, w) \
+        .reshape(n, len(steps)) * (float(np.sign(source.polarity)) / (box * box))
+    out[~ok] = np.nan
+    return out
 
 
 def thumbnails(samples: SiteSamples, polarity: int = 1) -> Thumbnails:
@@ -732,6 +831,38 @@ HIDDEN_GIVEN_REFERENCES = ((0.008, 0.015, 0.033, 0.14, 0.18, 0.2),
                            (0.13, 0.13, 0.21, 0.72, 0.75, 0.8),
                            (0.8, 0.8, 0.8, 0.8, 0.92, 0.95),
                            (0.99, 0.99, 0.99, 0.99, 0.99, 0.99))
+#: With the rims read (:func:`sample_rims`), the chance that a coding dot is
+#: hidden when its 3 inner references are lit and their rims facing it
+#: intact (first row of each block), or lit with at least one rim facing it
+#: clipped (second row), against the outer count as in
+#: :data:`HIDDEN_GIVEN_REFERENCES`, whose other rows stay.  One block per
+#: range of the image's occluded fraction, estimated as the share of its
+#: references that read dark (:data:`RIM_FRACTION_ROWS`).  Measured on
+#: rendered occluded images with the decoder's own reading of the rims
+#: (``experiments.hidden_table --rims``, 2 700 images at 10 to 80 %, and 300
+#: more at 40 and 70 %): each entry is the 95 % upper limit of the observed
+#: rate, the envelope over the occluded fractions up to 0.1 above the
+#: block's range, made monotonic along the outer count, rounded up, and
+#: halved under one half as the first table is; the larger of the two runs'
+#: (their rates at 70 % differ by more than chance: the dots of an image are
+#: not independent).
+HIDDEN_GIVEN_RIMS = (
+    ((0.0018, 0.0034, 0.014, 0.11, 0.11, 0.16), (0.2, 0.2, 0.2, 0.57, 0.57, 1.0)),
+    ((0.0034, 0.0043, 0.014, 0.11, 0.11, 0.16), (0.2, 0.2, 0.2, 0.57, 0.57, 1.0)),
+    ((0.006, 0.0073, 0.017, 0.11, 0.11, 0.16), (0.21, 0.21, 0.21, 0.57, 0.57, 1.0)),
+    ((0.0088, 0.0098, 0.018, 0.11, 0.11, 0.16), (0.21, 0.21, 0.21, 0.57, 0.57, 1.0)))
+#: Upper ends of the estimated occluded fraction of the blocks of
+#: :data:`HIDDEN_GIVEN_RIMS` (the last block takes the rest).
+RIM_FRACTION_ROWS = (0.25, 0.45, 0.65)
+#: A rim side reads intact when the least of its three boxes facing a coding
+#: site (the direction and 45 degrees either side) reads at least this
+#: fraction of what the image's lit references read there.
+RIM_INTACT = 0.7
+#: The rims are read only when they are sharp: the median, over lit
+#: references, of the rim's reading less the reading just outside it
+#: (:data:`RIM_OUTSIDE`), as a fraction of the rim's, reaches this.  Under
+#: blur the two merge and a clipped rim no longer shows.
+RIM_SHARP = 0.7
 #: Below this fraction of the image's lit level, a window's lit level is
 #: taken for dark (an occluded or unlit region): its dots are erasures.
 LIT_FLOOR = 0.25
@@ -777,6 +908,12 @@ class DotEvidence:
     lit_image : float
         The image's lit level: the median of the references' contrasts over
         half their 90th percentile.
+    intact : ndarray or None
+        At each coding site, the (soft) number of its inner references that
+        are lit with their rim facing it intact (:func:`rim_states`); None
+        when the rims were not read.
+    rim_sharpness : float
+        The rims' sharpness (:data:`RIM_SHARP`); NaN when not read.
     """
 
     contrast: np.ndarray
@@ -786,6 +923,8 @@ class DotEvidence:
     llr: np.ndarray
     sigma: float
     lit_image: float = math.nan
+    intact: np.ndarray | None = None
+    rim_sharpness: float = math.nan
 
     @property
     def noisy(self) -> bool:
@@ -876,7 +1015,69 @@ def _presence_llr(x, lit, sigma, eps):
     return one - zero
 
 
-def dot_evidence(th: Thumbnails, sync: GlobalCell) -> DotEvidence:
+def rim_states(th: Thumbnails, ref: np.ndarray, lit: np.ndarray, p_lit: np.ndarray,
+               source: RimSource) -> tuple[np.ndarray | None, float]:
+    """Which always-present dots are lit with their rim intact, per direction.
+
+    Returns ``(grid, sharpness)``: ``grid[k]`` (like the thumbnails) is, at
+    each reference, its chance of being lit times whether its rim reads
+    intact on the side of direction ``k`` of :data:`_RIM_STEPS` (the least
+    of the boxes in that direction and 45 degrees either side reaches
+    :data:`RIM_INTACT` of what the image's lit references read there); 0
+    elsewhere.  ``sharpness`` is :data:`RIM_SHARP`'s measure.  ``(None,
+    nan)`` with fewer than 8 lit references.
+    """
+    ii, jj = np.nonzero(ref)
+    level = lit[ii, jj]
+    good = (p_lit[ii, jj] > 0.9) & (level > 0)
+    if np.count_nonzero(good) < 8:
+        return None, math.nan
+    rim = sample_rims(source, th.k1[ii], th.k2[jj])
+    rim -= th.mean_bg[ii, jj][:, None]  # the rim's contrast
+    good &= np.isfinite(rim).all(axis=1)
+    n_good = int(np.count_nonzero(good))
+    if n_good < 8:
+        return None, math.nan
+    # What an intact rim reads in each direction, per unit of lit level (the
+    # pixel grid makes the boxes of the diagonals read a little
+    # differently), from up to 512 lit references; the sharpness from up to
+    # 256 of them.
+    some = np.flatnonzero(good)[:: max(1, n_good // 512)]
+    full = np.median(rim[some] / level[some, None], axis=0)
+    if not (full > 0).all():
+        return None, math.nan
+    some = some[:: max(1, some.size // 256)]
+    out = sample_rims(source, th.k1[ii[some]], th.k2[jj[some]], RIM_OUTSIDE)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        drop = (rim[some] - out + th.mean_bg[ii[some], jj[some]][:, None]) \
+            / (level[some, None] * full)
+    drop = drop[np.isfinite(drop)]
+    sharp = float(np.median(drop)) if drop.size else math.nan
+    # The least of the three boxes facing each direction, against what an
+    # intact rim reads there (NaN, out of the image, is not intact).
+    rim *= 1.0 / full
+    ext = rim[:, [7, 0, 1, 2, 3, 4, 5, 6, 7, 0]]
+    least = np.minimum(np.minimum(ext[:, :-2], ext[:, 1:-1]), ext[:, 2:])
+    with np.errstate(invalid="ignore"):
+        state = least >= (RIM_INTACT * level)[:, None]
+    grid = np.zeros((8,) + ref.shape)
+    grid[:, ii, jj] = (state * p_lit[ii, jj][:, None]).T
+    return grid, sharp
+
+
+def _intact_inner(grid: np.ndarray) -> np.ndarray:
+    """At each site, the sum over its 8 neighbours of ``grid`` in the direction
+    from the neighbour to the site (zero beyond the edges)."""
+    n1, n2 = grid.shape[1:]
+    pad = np.pad(grid, ((0, 0), (1, 1), (1, 1)))
+    total = np.zeros((n1, n2))
+    for k, (d1, d2) in enumerate(_RIM_STEPS):
+        # The neighbour at +d sees the site in direction -d, index k + 4.
+        total += pad[(k + 4) % 8, 1 + d1:1 + d1 + n1, 1 + d2:1 + d2 + n2]
+    return total
+
+
+def dot_evidence(th: Thumbnails, sync: GlobalCell, rims: RimSource | None = None) -> DotEvidence:
     """The evidence of every dot site, against the always-present dots near it.
 
     Notes
@@ -960,7 +1161,25 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell) -> DotEvidence:
     # The chance of being hidden and the LLR of the coding sites in view
     # only (NaN elsewhere): the lines read nothing else.
     coding = seen & ((a == 1) | (b == 1))
-    eps_at = _bilinear(np.asarray(HIDDEN_GIVEN_REFERENCES), inner[coding], outer[coding])
+    table = np.asarray(HIDDEN_GIVEN_REFERENCES)
+    # The image's occluded fraction, estimated as the share of its references
+    # that read under half its lit level.
+    share = float(np.count_nonzero(values < 0.5 * lit_image)) / max(values.size, 1)
+    intact, sharp = (None, math.nan) if rims is None or share < RIM_FROM \
+        else rim_states(th, ref, lit, p_lit, rims)
+    if intact is not None and sharp >= RIM_SHARP:
+        # All three inner references lit with their rims facing the site
+        # intact, or lit with one clipped: the table's first row, split.
+        intact = _intact_inner(intact)
+        clear = np.clip(intact[coding] - 2.0, 0.0, 1.0)
+        rows = np.asarray(HIDDEN_GIVEN_RIMS)[np.searchsorted(RIM_FRACTION_ROWS, share)]
+        table = np.vstack([rows[1], table[1:]])
+        steps = np.arange(table.shape[1])
+        eps_at = (clear * np.interp(outer[coding], steps, rows[0])
+                  + (1.0 - clear) * _bilinear(table, inner[coding], outer[coding]))
+    else:
+        intact = None
+        eps_at = _bilinear(table, inner[coding], outer[coding])
     at = _presence_llr(xz[coding], lit[coding], sigma, eps_at)
     # Among mostly dark references a dark site is an erasure: the dots of a
     # line under one occluder are not independent votes.  A lit one still counts.
@@ -973,10 +1192,12 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell) -> DotEvidence:
     llr[coding] = np.clip(at, -DOT_LLR_CLIP, DOT_LLR_CLIP)
     eps = np.full(seen.shape, np.nan)
     eps[coding] = eps_at
-    return DotEvidence(np.where(seen, x, np.nan), lit, p_lit, eps, llr, sigma, lit_image)
+    return DotEvidence(np.where(seen, x, np.nan), lit, p_lit, eps, llr, sigma, lit_image,
+                       intact, sharp)
 
 
-def coding_lines(th: Thumbnails, sync: GlobalCell) -> tuple[CodingLines, CodingLines, dict]:
+def coding_lines(th: Thumbnails, sync: GlobalCell,
+                 rims: RimSource | None = None) -> tuple[CodingLines, CodingLines, dict]:
     """Coding ratio, soft decision and place of every coding line of both axes.
 
     For the coding line of group ``m`` on axis 1, the coding dots are the
@@ -992,7 +1213,7 @@ def coding_lines(th: Thumbnails, sync: GlobalCell) -> tuple[CodingLines, CodingL
     Returns the two :class:`CodingLines` and a dict of diagnostics: the noise
     scale of the dot contrasts, the cell references and the group offsets.
     """
-    ev = dot_evidence(th, sync)
+    ev = dot_evidence(th, sync, rims)
     fg, cnt, g1_min, g2_min, dot_llr = _cells(th, sync, ev.llr)
     present = _sites(fg, _PRESENT_SITES)
     n_present = _sites(cnt, _PRESENT_SITES)

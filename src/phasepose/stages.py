@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy import ndimage
@@ -317,6 +317,9 @@ class Synchronisation:
     polarity: int
     thumbnails: decoding.Thumbnails
     cell: decoding.GlobalCell | None
+    #: The image the sites were sampled from: :func:`read_codes` reads the
+    #: references' rims in it (:func:`phasepose.decoding.sample_rims`).
+    image: np.ndarray | None = field(default=None, repr=False, compare=False)
 
 
 _POLARITIES = {"bright": (1,), "dark": (-1,), "auto": (1, -1)}
@@ -346,7 +349,7 @@ def synchronise(image: np.ndarray, fit: PhaseFit, polarity: str) -> Synchronisat
         sync = decoding.global_cell(th)
         if best is None or (sync is not None and (best.cell is None
                                                   or sync.score > best.cell.score)):
-            best = Synchronisation(samples, pol, th, sync)
+            best = Synchronisation(samples, pol, th, sync, image)
     return best
 
 
@@ -477,7 +480,9 @@ def read_codes(sync: Synchronisation, fit: PhaseFit, target: Target, mirrored: b
     placed.
     """
     cell = sync.cell
-    lines1, lines2, refs = decoding.coding_lines(sync.thumbnails, cell)
+    rims = None if sync.image is None else decoding.RimSource(
+        sync.image, *fit.planes, fit.period_px, sync.polarity)
+    lines1, lines2, refs = decoding.coding_lines(sync.thumbnails, cell, rims)
     lines = (lines1, lines2)
     ev = refs["evidence"]
     open_axes = () if ev.noisy else cell.open_directions(policy.min_cell_margin) or ()
@@ -487,7 +492,7 @@ def read_codes(sync: Synchronisation, fit: PhaseFit, target: Target, mirrored: b
         for ax in open_axes:
             other = list(cell.sign)
             other[ax] = -other[ax]
-            flipped = decoding.coding_lines(sync.thumbnails, cell.with_sign(tuple(other)))
+            flipped = decoding.coding_lines(sync.thumbnails, cell.with_sign(tuple(other)), rims)
             odds[ax] = decoding.direction_log_odds(lines[ax], flipped[ax], target.bits)
             if odds[ax] <= -policy.min_margin:
                 sign[ax] = -sign[ax]
@@ -495,7 +500,7 @@ def read_codes(sync: Synchronisation, fit: PhaseFit, target: Target, mirrored: b
                 undecided.append(ax)
         if tuple(sign) != cell.sign:
             cell = cell.with_sign(tuple(sign))
-            lines1, lines2, refs = decoding.coding_lines(sync.thumbnails, cell)
+            lines1, lines2, refs = decoding.coding_lines(sync.thumbnails, cell, rims)
             lines = (lines1, lines2)
             ev = refs["evidence"]
     frame = AxisFrame.from_sync(fit.planes, cell, sync.polarity, mirrored)

@@ -336,8 +336,9 @@ def rim_box(period_px: float) -> int:
 def sample_rims(source: RimSource, k1: np.ndarray, k2: np.ndarray,
                 radius: float = RIM_RADIUS) -> np.ndarray:
     """Box means ``[n, 8]`` of the image at ``radius`` periods from the dot
-    centres ``(k1, k2)`` (thumbnail phase constants), in the eight directions
-    of :data:`_RIM_STEPS`, negated for dark dots; NaN out of the image.
+    centres ``(k1, k2)`` (thumbnail phase constants), in the eight lattice
+    directions 45 degrees apart (counter-clockwise from ``+k1``), negated for
+    dark dots; NaN out of the image.
 
     An intact dot reads the same on every side of its rim; an occluder's edge
     across it darkens the side it crosses.
@@ -947,7 +948,7 @@ def rim_states(th: Thumbnails, ref: np.ndarray, lit: np.ndarray, p_lit: np.ndarr
 
     Returns ``(grid, sharpness)``: ``grid[k]`` (like the thumbnails) is, at
     each reference, its chance of being lit times whether its rim reads
-    intact on the side of direction ``k`` of :data:`_RIM_STEPS` (the least
+    intact on the side of direction ``k`` (of :func:`sample_rims`; the least
     of the boxes in that direction and 45 degrees either side reaches
     :data:`RIM_INTACT` of what the image's lit references read there); 0
     elsewhere.  ``sharpness`` is :data:`RIM_SHARP`'s measure.  ``(None,
@@ -1028,7 +1029,15 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell, rims: RimSource | None = None
        dots within sqrt(5) periods are dark.  So
        ``LLR = log((1 - eps) exp(L (x - L / 2) / sigma^2) + eps)``:
        a dark site among lit references is a confident 0 (``eps`` small),
-       one among dark references says nothing (``eps`` near 1, ``L`` near 0).
+       one among dark references says nothing (``eps`` near 1, ``L`` near 0);
+    4. with ``rims`` (the image the thumbnails come from), the references'
+       rims are read too (:func:`rim_states`), in images with at least
+       :data:`RIM_FROM` of their references dark and sharp rims
+       (:data:`RIM_SHARP`): a site whose three inner references are lit
+       with their rims facing it intact, or lit with one clipped, takes
+       ``eps`` from :data:`HIDDEN_GIVEN_RIMS`.  Without ``rims`` (or
+       where they are not read) the evidence is the same as before, bit
+       for bit.
     """
     a = sync.site(0, th.k1)[:, None]
     b = sync.site(1, th.k2)[None, :]

@@ -116,14 +116,14 @@ def test_intact_dots_read_intact_and_a_clipped_one_clipped_on_its_side(clean):
                                     th.k2[None, :] + shift)
     lit &= du + (SIZE - 1) / 2 > SIZE // 4 + PERIOD_PX
     assert lit.sum() > 80
-    assert (grid[:, lit] > 0.9).mean() > 0.98
+    assert (grid[lit] > 0.9).mean() > 0.98
     # Clip one reference by 2 pixels (of its 5-pixel radius) from direction 0.
     i, j = _interior_site(th, ref & inside)
     d = _direction(st, i, j, decoding._RIM_STEPS[0])
     clipped = _clip(image, _pixel(st, i, j), d, 2.0)
     src = decoding.RimSource(clipped, *st.phase.planes, st.phase.period_px, st.sync.polarity)
     grid, _ = decoding.rim_states(th, ref, ev.lit, ev.p_lit, src)
-    state = grid[:, i, j] > 0.5
+    state = grid[i, j] > 0.5
     # Directions 7, 0, 1 face the disc; 3, 4, 5 face away from it.
     assert not state[[7, 0, 1]].any(), state
     assert state[[3, 4, 5]].all(), state
@@ -131,7 +131,7 @@ def test_intact_dots_read_intact_and_a_clipped_one_clipped_on_its_side(clean):
     barely = _clip(image, _pixel(st, i, j), d, -1.0)
     src = decoding.RimSource(barely, *st.phase.planes, st.phase.period_px, st.sync.polarity)
     grid, _ = decoding.rim_states(th, ref, ev.lit, ev.p_lit, src)
-    assert (grid[:, i, j] > 0.5).all()
+    assert (grid[i, j] > 0.5).all()
 
 
 def test_a_dark_dot_among_intact_references_is_a_stronger_zero_than_among_clipped_ones(clean):

@@ -946,8 +946,8 @@ def rim_states(th: Thumbnails, ref: np.ndarray, lit: np.ndarray, p_lit: np.ndarr
                source: RimSource) -> tuple[np.ndarray | None, float]:
     """Which always-present dots are lit with their rim intact, per direction.
 
-    Returns ``(grid, sharpness)``: ``grid[k]`` (like the thumbnails) is, at
-    each reference, its chance of being lit times whether its rim reads
+    Returns ``(grid, sharpness)``: ``grid[..., k]`` (like the thumbnails) is,
+    at each reference, its chance of being lit times whether its rim reads
     intact on the side of direction ``k`` (of :func:`sample_rims`; the least
     of the boxes in that direction and 45 degrees either side reaches
     :data:`RIM_INTACT` of what the image's lit references read there); 0
@@ -967,13 +967,13 @@ def rim_states(th: Thumbnails, ref: np.ndarray, lit: np.ndarray, p_lit: np.ndarr
         return None, math.nan
     # What an intact rim reads in each direction, per unit of lit level (the
     # pixel grid makes the boxes of the diagonals read a little
-    # differently), from up to 512 lit references; the sharpness from up to
-    # 256 of them.
-    some = np.flatnonzero(good)[:: max(1, n_good // 512)]
+    # differently), from up to 256 lit references; the sharpness from up to
+    # 128 of them.
+    some = np.flatnonzero(good)[:: max(1, n_good // 256)]
     full = np.median(rim[some] / level[some, None], axis=0)
     if not (full > 0).all():
         return None, math.nan
-    some = some[:: max(1, some.size // 256)]
+    some = some[:: max(1, some.size // 128)]
     out = sample_rims(source, th.k1[ii[some]], th.k2[jj[some]], RIM_OUTSIDE)
     with np.errstate(invalid="ignore", divide="ignore"):
         drop = (rim[some] - out + th.mean_bg[ii[some], jj[some]][:, None]) \
@@ -987,20 +987,20 @@ def rim_states(th: Thumbnails, ref: np.ndarray, lit: np.ndarray, p_lit: np.ndarr
     least = np.minimum(np.minimum(ext[:, :-2], ext[:, 1:-1]), ext[:, 2:])
     with np.errstate(invalid="ignore"):
         state = least >= (RIM_INTACT * level)[:, None]
-    grid = np.zeros((8,) + ref.shape)
-    grid[:, ii, jj] = (state * p_lit[ii, jj][:, None]).T
-    return grid, sharp
+    grid = np.zeros((ref.size, 8))
+    grid[ii * ref.shape[1] + jj] = state * p_lit[ii, jj][:, None]
+    return grid.reshape(ref.shape + (8,)), sharp
 
 
 def _intact_inner(grid: np.ndarray) -> np.ndarray:
-    """At each site, the sum over its 8 neighbours of ``grid`` in the direction
-    from the neighbour to the site (zero beyond the edges)."""
-    n1, n2 = grid.shape[1:]
-    pad = np.pad(grid, ((0, 0), (1, 1), (1, 1)))
+    """At each site, the sum over its 8 neighbours of ``grid[..., k]`` in the
+    direction ``k`` from the neighbour to the site (zero beyond the edges)."""
+    n1, n2 = grid.shape[:2]
+    pad = np.pad(grid, ((1, 1), (1, 1), (0, 0)))
     total = np.zeros((n1, n2))
     for k, (d1, d2) in enumerate(_RIM_STEPS):
         # The neighbour at +d sees the site in direction -d, index k + 4.
-        total += pad[(k + 4) % 8, 1 + d1:1 + d1 + n1, 1 + d2:1 + d2 + n2]
+        total += pad[1 + d1:1 + d1 + n1, 1 + d2:1 + d2 + n2, (k + 4) % 8]
     return total
 
 

@@ -951,10 +951,13 @@ def rim_states(th: Thumbnails, ref: np.ndarray, lit: np.ndarray, p_lit: np.ndarr
     intact on the side of direction ``k`` (of :func:`sample_rims`; the least
     of the boxes in that direction and 45 degrees either side reaches
     :data:`RIM_INTACT` of what the image's lit references read there); 0
-    elsewhere.  ``sharpness`` is :data:`RIM_SHARP`'s measure.  ``(None,
-    nan)`` with fewer than 8 lit references.
+    elsewhere, and at references with under a tenth of a chance of being
+    lit.  ``sharpness`` is :data:`RIM_SHARP`'s measure.  ``(None, nan)``
+    with fewer than 8 lit references.
     """
-    ii, jj = np.nonzero(ref)
+    # The dark references' rims count for nothing (their chance of being lit
+    # weighs them): only those with a tenth of a chance of being lit are read.
+    ii, jj = np.nonzero(ref & (p_lit >= 0.1))
     level = lit[ii, jj]
     good = (p_lit[ii, jj] > 0.9) & (level > 0)
     if np.count_nonzero(good) < 8:

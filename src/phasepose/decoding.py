@@ -337,8 +337,9 @@ def rim_box(period_px: float) -> int:
 def sample_rims(source: RimSource, k1: np.ndarray, k2: np.ndarray,
                 radius: float = RIM_RADIUS) -> np.ndarray:
     """Box means ``[n, 8]`` of the image at ``radius`` periods from the dot
-    centres ``(k1, k2)`` (thumbnail phase constants), in the eight directions
-    of :data:`_RIM_STEPS`, negated for dark dots; NaN out of the image.
+    centres ``(k1, k2)`` (thumbnail phase constants), in the eight lattice
+    directions 45 degrees apart (counter-clockwise from ``+k1``), negated for
+    dark dots; NaN out of the image.
 
     An intact dot reads the same on every side of its rim; an occluder's edge
     across it darkens the side it crosses.
@@ -1019,15 +1020,18 @@ def rim_states(th: Thumbnails, ref: np.ndarray, lit: np.ndarray, p_lit: np.ndarr
                source: RimSource) -> tuple[np.ndarray | None, float]:
     """Which always-present dots are lit with their rim intact, per direction.
 
-    Returns ``(grid, sharpness)``: ``grid[k]`` (like the thumbnails) is, at
-    each reference, its chance of being lit times whether its rim reads
-    intact on the side of direction ``k`` of :data:`_RIM_STEPS` (the least
+    Returns ``(grid, sharpness)``: ``grid[..., k]`` (like the thumbnails) is,
+    at each reference, its chance of being lit times whether its rim reads
+    intact on the side of direction ``k`` (of :func:`sample_rims`; the least
     of the boxes in that direction and 45 degrees either side reaches
     :data:`RIM_INTACT` of what the image's lit references read there); 0
-    elsewhere.  ``sharpness`` is :data:`RIM_SHARP`'s measure.  ``(None,
-    nan)`` with fewer than 8 lit references.
+    elsewhere, and at references with under a tenth of a chance of being
+    lit.  ``sharpness`` is :data:`RIM_SHARP`'s measure.  ``(None, nan)``
+    with fewer than 8 lit references.
     """
-    ii, jj = np.nonzero(ref)
+    # The dark references' rims count for nothing (their chance of being lit
+    # weighs them): only those with a tenth of a chance of being lit are read.
+    ii, jj = np.nonzero(ref & (p_lit >= 0.1))
     level = lit[ii, jj]
     good = (p_lit[ii, jj] > 0.9) & (level > 0)
     if np.count_nonzero(good) < 8:
@@ -1040,13 +1044,13 @@ def rim_states(th: Thumbnails, ref: np.ndarray, lit: np.ndarray, p_lit: np.ndarr
         return None, math.nan
     # What an intact rim reads in each direction, per unit of lit level (the
     # pixel grid makes the boxes of the diagonals read a little
-    # differently), from up to 512 lit references; the sharpness from up to
-    # 256 of them.
-    some = np.flatnonzero(good)[:: max(1, n_good // 512)]
+    # differently), from up to 256 lit references; the sharpness from up to
+    # 128 of them.
+    some = np.flatnonzero(good)[:: max(1, n_good // 256)]
     full = np.median(rim[some] / level[some, None], axis=0)
     if not (full > 0).all():
         return None, math.nan
-    some = some[:: max(1, some.size // 256)]
+    some = some[:: max(1, some.size // 128)]
     out = sample_rims(source, th.k1[ii[some]], th.k2[jj[some]], RIM_OUTSIDE)
     with np.errstate(invalid="ignore", divide="ignore"):
         drop = (rim[some] - out + th.mean_bg[ii[some], jj[some]][:, None]) \
@@ -1060,20 +1064,20 @@ def rim_states(th: Thumbnails, ref: np.ndarray, lit: np.ndarray, p_lit: np.ndarr
     least = np.minimum(np.minimum(ext[:, :-2], ext[:, 1:-1]), ext[:, 2:])
     with np.errstate(invalid="ignore"):
         state = least >= (RIM_INTACT * level)[:, None]
-    grid = np.zeros((8,) + ref.shape)
-    grid[:, ii, jj] = (state * p_lit[ii, jj][:, None]).T
-    return grid, sharp
+    grid = np.zeros((ref.size, 8))
+    grid[ii * ref.shape[1] + jj] = state * p_lit[ii, jj][:, None]
+    return grid.reshape(ref.shape + (8,)), sharp
 
 
 def _intact_inner(grid: np.ndarray) -> np.ndarray:
-    """At each site, the sum over its 8 neighbours of ``grid`` in the direction
-    from the neighbour to the site (zero beyond the edges)."""
-    n1, n2 = grid.shape[1:]
-    pad = np.pad(grid, ((0, 0), (1, 1), (1, 1)))
+    """At each site, the sum over its 8 neighbours of ``grid[..., k]`` in the
+    direction ``k`` from the neighbour to the site (zero beyond the edges)."""
+    n1, n2 = grid.shape[:2]
+    pad = np.pad(grid, ((1, 1), (1, 1), (0, 0)))
     total = np.zeros((n1, n2))
     for k, (d1, d2) in enumerate(_RIM_STEPS):
         # The neighbour at +d sees the site in direction -d, index k + 4.
-        total += pad[(k + 4) % 8, 1 + d1:1 + d1 + n1, 1 + d2:1 + d2 + n2]
+        total += pad[1 + d1:1 + d1 + n1, 1 + d2:1 + d2 + n2, (k + 4) % 8]
     return total
 
 
@@ -1102,7 +1106,15 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell, rims: RimSource | None = None
        dots within sqrt(5) periods are dark.  So
        ``LLR = log((1 - eps) exp(L (x - L / 2) / sigma^2) + eps)``:
        a dark site among lit references is a confident 0 (``eps`` small),
-       one among dark references says nothing (``eps`` near 1, ``L`` near 0).
+       one among dark references says nothing (``eps`` near 1, ``L`` near 0);
+    4. with ``rims`` (the image the thumbnails come from), the references'
+       rims are read too (:func:`rim_states`), in images with at least
+       :data:`RIM_FROM` of their references dark and sharp rims
+       (:data:`RIM_SHARP`): a site whose three inner references are lit
+       with their rims facing it intact, or lit with one clipped, takes
+       ``eps`` from :data:`HIDDEN_GIVEN_RIMS`.  Without ``rims`` (or
+       where they are not read) the evidence is the same as before, bit
+       for bit.
     """
     a = sync.site(0, th.k1)[:, None]
     b = sync.site(1, th.k2)[None, :]

@@ -27,7 +27,7 @@ largest, and the margin to the second-best place is a log-odds.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -45,10 +45,22 @@ __all__ = [
     "thumbnails",
     "GlobalCell",
     "global_cell",
+    "direction_log_odds",
     "CodingLines",
     "coding_lines",
     "DotEvidence",
     "dot_evidence",
+    "RimSource",
+    "rim_box",
+    "sample_rims",
+    "rim_states",
+    "RIM_RADIUS",
+    "RIM_OUTSIDE",
+    "RIM_INTACT",
+    "RIM_SHARP",
+    "RIM_FROM",
+    "HIDDEN_GIVEN_RIMS",
+    "RIM_FRACTION_ROWS",
     "DOT_LLR_CLIP",
     "HIDDEN_GIVEN_REFERENCES",
     "LIT_WINDOW",
@@ -371,6 +383,95 @@ def _box_sums(flat: np.ndarray, starts: np.ndarray, box: int, width: int) -> np.
     return total.astype(np.float64)
 
 
+#: Radius (periods) at which a dot's rim is read (its edge is at a quarter
+#: period), and the radius of the readings just outside it.
+RIM_RADIUS = 0.2
+#: See :data:`RIM_RADIUS`.
+RIM_OUTSIDE = 0.36
+#: The rims are read only when at least this share of the references read
+#: dark (an estimate of the occluded fraction).  Below it the lines' margins
+#: stand far above the decision rule (every image of the occlusion runs is
+#: right up to 35 % occluded without the rims), and reading them costs about
+#: half an rfft2 of the image at 1024 pixels.
+RIM_FROM = 0.1
+# The eight directions of a dot's rim, 45 degrees apart in lattice steps
+# (counter-clockwise from +k1): a coding site lies in one of them from each
+# always-present dot of its inner ring.
+_RIM_STEPS = np.array([(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1)])
+
+
+@dataclass(frozen=True)
+class RimSource:
+    """What :func:`sample_rims` reads the dots' rims from: the image, the
+    phase planes and the polarity of the dots (1 bright, -1 dark)."""
+
+    image: np.ndarray
+    plane1: PhasePlane
+    plane2: PhasePlane
+    period_px: float
+    polarity: int = 1
+
+
+def rim_box(period_px: float) -> int:
+    """Side (pixels) of the boxes that read a dot's rim: a tenth of a period."""
+    return max(1, int(round(period_px / 10.0)))
+
+
+def sample_rims(source: RimSource, k1: np.ndarray, k2: np.ndarray,
+                radius: float = RIM_RADIUS) -> np.ndarray:
+    """Box means ``[n, 8]`` of the image at ``radius`` periods from the dot
+    centres ``(k1, k2)`` (thumbnail phase constants), in the eight lattice
+    directions 45 degrees apart (counter-clockwise from ``+k1``), negated for
+    dark dots; NaN out of the image.
+
+    An intact dot reads the same on every side of its rim; an occluder's edge
+    across it darkens the side it crosses.
+    """
+    image = source.image
+    h, w = image.shape
+    shift = 0.0 if source.polarity > 0 else 0.5
+    steps = _RIM_STEPS / np.hypot(_RIM_STEPS[:, 0], _RIM_STEPS[:, 1])[:, None] * radius
+    t1 = np.asarray(k1, float) + shift
+    t2 = np.asarray(k2, float) + shift
+    p1, p2 = source.plane1, source.plane2
+    inv = _linear_inverse(p1, p2)
+    n = t1.size
+    box = rim_box(source.period_px)
+    half = (box - 1) / 2.0
+    su, sv = 2 * np.pi * steps[:, 0], 2 * np.pi * steps[:, 1]
+    if getattr(p1, "solve_pair", None) is None:
+        # The dot centres to a hundredth of a pixel (the Newton steps of
+        # :func:`sample_sites`), and the rims at a fixed offset from them:
+        # over a fifth of a period the distortion terms bend the lattice by
+        # far less than a pixel.
+        norm = np.abs(inv).sum(axis=1).max()
+        moved = norm * max(p1.distortion_bound(), p2.distortion_bound())
+        rate = norm * max(p1.distortion_slope(), p2.distortion_slope())
+        newton = 0 if moved < 0.01 else 1 if moved * rate < 0.01 else 2
+        du, dv = _solve_lattice(p1, p2, inv, t1, t2, newton)
+        off_u = (inv[0, 0] * su + inv[0, 1] * sv)[None, :]
+        off_v = (inv[1, 0] * su + inv[1, 1] * sv)[None, :]
+    else:
+        # A projective view: the local Jacobian, from a tenth of a period
+        # along each axis.
+        du, dv = _solve_lattice(p1, p2, inv, np.concatenate([t1, t1 + 0.1, t1]),
+                                np.concatenate([t2, t2, t2 + 0.1]), 2)
+        su, sv = su / (0.2 * np.pi), sv / (0.2 * np.pi)
+        off_u = (du[n:2 * n] - du[:n])[:, None] * su + (du[2 * n:] - du[:n])[:, None] * sv
+        off_v = (dv[n:2 * n] - dv[:n])[:, None] * su + (dv[2 * n:] - dv[:n])[:, None] * sv
+        du, dv = du[:n], dv[:n]
+    cu = du + ((w - 1) / 2.0 - half)  # first column of a box at the centre
+    cv = dv + ((h - 1) / 2.0 - half)
+    u0 = np.rint(cu[:, None] + off_u).astype(np.intp)
+    v0 = np.rint(cv[:, None] + off_v).astype(np.intp)
+    ok = (u0 >= 0) & (u0 <= w - box) & (v0 >= 0) & (v0 <= h - box)
+    starts = np.clip(v0, 0, h - box) * w + np.clip(u0, 0, w - box)
+    out = _box_sums(np.ascontiguousarray(image).ravel(), starts.ravel(), box, w) \
+        .reshape(n, len(steps)) * (float(np.sign(source.polarity)) / (box * box))
+    out[~ok] = np.nan
+    return out
+
+
 def thumbnails(samples: SiteSamples, polarity: int = 1) -> Thumbnails:
     """Thumbnail images (eqs. 6-11) from site samples.
 
@@ -456,7 +557,9 @@ class GlobalCell:
     of axis ``i`` sits at cell site ``(sign[i] (k - corner[i])) mod 3``
     (0: corner line, 1: coding line, 2: always-present line).
     ``score`` is the correlation of the cell with the expected pattern,
-    ``margin`` its excess over the second-best synchronisation.
+    ``margin`` its excess over the best other synchronisation, and
+    ``scores`` the correlations of all 36 (corner residues, directions), in
+    the order of ``decoding._SYNCS`` (None when not known).
     """
 
     cell: np.ndarray
@@ -464,10 +567,46 @@ class GlobalCell:
     sign: tuple[int, int]
     score: float
     margin: float
+    scores: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def site(self, axis: int, k: np.ndarray) -> np.ndarray:
         """Cell site (0, 1, 2) of phase constants ``k`` of an axis."""
         return (self.sign[axis] * (np.asarray(k) - self.corner[axis])) % 3
+
+    def open_directions(self, margin: float) -> tuple[int, ...] | None:
+        """The axes whose direction the cell leaves open, at a least ``margin``.
+
+        ``()`` when the best synchronisation leads every other by ``margin``;
+        the axes on which the synchronisations within ``margin`` of the best
+        differ when they all share its corner (only the directions are in
+        doubt: the code decides them, :func:`direction_log_odds`); None when
+        one of them has another corner (or the scores are not known).
+
+        A cell whose coding lines in view carry mostly 1s reads them almost
+        as bright as the always-present lines: flipping that axis's direction
+        (which swaps the two) scores nearly as well, while the corner, the
+        line of always-missing dots, stays clear.
+        """
+        if self.margin >= margin:
+            return ()
+        if self.scores is None:
+            return None
+        near = np.flatnonzero(self.scores > self.score - margin)
+        if any(_SYNCS[i][0] != self.corner for i in near):
+            return None
+        return tuple(ax for ax in (0, 1) if any(_SYNCS[i][1][ax] != self.sign[ax] for i in near))
+
+    def with_sign(self, sign: tuple[int, int]) -> GlobalCell:
+        """The same cell and corner with the axis directions ``sign``; its score
+        and margin are that synchronisation's (the margin negative when
+        another scores higher)."""
+        sign = (int(sign[0]), int(sign[1]))
+        if self.scores is None:
+            raise ValueError("the cell's scores are not known: no other direction to take")
+        i = _SYNCS.index((self.corner, sign))
+        rest = np.delete(self.scores, i)
+        return replace(self, sign=sign, score=float(self.scores[i]),
+                       margin=float(self.scores[i] - rest.max()))
 
 
 def _site_contrast(th: Thumbnails) -> tuple[np.ndarray, np.ndarray]:
@@ -503,7 +642,7 @@ def global_cell(th: Thumbnails) -> GlobalCell | None:
     order = np.argsort(scores)[::-1]
     best = (float(scores[order[0]]), *_SYNCS[order[0]])
     second = (float(scores[order[1]]),)
-    return GlobalCell(cell, best[1], best[2], best[0], best[0] - second[0])
+    return GlobalCell(cell, best[1], best[2], best[0], best[0] - second[0], scores)
 
 
 #: An image whose always-missing corners (0, 0) read brighter than their
@@ -634,6 +773,41 @@ class CodingLines:
         wrong = int(np.count_nonzero((run != code) & decided))
         return CodeMatch(match.start, wrong, match.score, match.margin)
 
+    def zero_evidence(self, depth: int) -> float:
+        """Summed LLR (nats) of the lines that code 0 at the run's best place.
+
+        The log-likelihood of the lines when each codes what the code holds
+        at the best place, less that of all of them drawn: negative when the
+        0-lines read dark, as they should.  0 with no line.
+        """
+        match = self.locate(depth)
+        if match is None:
+            return 0.0
+        code = code_bits(depth)[match.start + (self.groups - self.groups[0])]
+        llr = np.where(np.isfinite(self.llr), self.llr, 0.0)
+        return float(llr[code == 0].sum())
+
+
+def direction_log_odds(ours: CodingLines, theirs: CodingLines, depth: int) -> float:
+    """Log-odds (nats) of an axis's direction against the other one, by the code.
+
+    ``ours`` are the axis's coding lines read in one direction, ``theirs``
+    in the other, where the coding line and the always-present line of each
+    group swap places (:meth:`GlobalCell.with_sign`).  Each reading draws
+    its always-present lines everywhere and its coding lines where the code
+    holds 1 at the run's best place; every other dot of the two kinds of
+    lines is the same under both.  With each line's LLR ``l`` (drawn against
+    absent), the log-likelihood ratio of the two readings is::
+
+        sum(l over their lines coding 0) - sum(l over our lines coding 0)
+
+    large when our 0-lines read dark and the lines that the other reading
+    takes for 0s read lit.  A run read from always-present lines is all 1s,
+    which no place of the code holds over more than ``depth`` lines: the
+    other reading must put its 0s on lines that are there.
+    """
+    return theirs.zero_evidence(depth) - ours.zero_evidence(depth)
+
 
 def _cells(th: Thumbnails, sync: GlobalCell, *extra: np.ndarray):
     """Rearrange thumbnail elements into coding cells ``[m1, m2, a, b]``.
@@ -741,6 +915,38 @@ HIDDEN_GIVEN_REFERENCES = ((0.008, 0.015, 0.033, 0.14, 0.18, 0.2),
                            (0.13, 0.13, 0.21, 0.72, 0.75, 0.8),
                            (0.8, 0.8, 0.8, 0.8, 0.92, 0.95),
                            (0.99, 0.99, 0.99, 0.99, 0.99, 0.99))
+#: With the rims read (:func:`sample_rims`), the chance that a coding dot is
+#: hidden when its 3 inner references are lit and their rims facing it
+#: intact (first row of each block), or lit with at least one rim facing it
+#: clipped (second row), against the outer count as in
+#: :data:`HIDDEN_GIVEN_REFERENCES`, whose other rows stay.  One block per
+#: range of the image's occluded fraction, estimated as the share of its
+#: references that read dark (:data:`RIM_FRACTION_ROWS`).  Measured on
+#: rendered occluded images with the decoder's own reading of the rims
+#: (``experiments.hidden_table --rims``, 2 700 images at 10 to 80 %, and 300
+#: more at 40 and 70 %): each entry is the 95 % upper limit of the observed
+#: rate, the envelope over the occluded fractions up to 0.1 above the
+#: block's range, made monotonic along the outer count, rounded up, and
+#: halved under one half as the first table is; the larger of the two runs'
+#: (their rates at 70 % differ by more than chance: the dots of an image are
+#: not independent).
+HIDDEN_GIVEN_RIMS = (
+    ((0.0018, 0.0034, 0.014, 0.11, 0.11, 0.16), (0.2, 0.2, 0.2, 0.57, 0.57, 1.0)),
+    ((0.0034, 0.0043, 0.014, 0.11, 0.11, 0.16), (0.2, 0.2, 0.2, 0.57, 0.57, 1.0)),
+    ((0.006, 0.0073, 0.017, 0.11, 0.11, 0.16), (0.21, 0.21, 0.21, 0.57, 0.57, 1.0)),
+    ((0.0088, 0.0098, 0.018, 0.11, 0.11, 0.16), (0.21, 0.21, 0.21, 0.57, 0.57, 1.0)))
+#: Upper ends of the estimated occluded fraction of the blocks of
+#: :data:`HIDDEN_GIVEN_RIMS` (the last block takes the rest).
+RIM_FRACTION_ROWS = (0.25, 0.45, 0.65)
+#: A rim side reads intact when the least of its three boxes facing a coding
+#: site (the direction and 45 degrees either side) reads at least this
+#: fraction of what the image's lit references read there.
+RIM_INTACT = 0.7
+#: The rims are read only when they are sharp: the median, over lit
+#: references, of the rim's reading less the reading just outside it
+#: (:data:`RIM_OUTSIDE`), as a fraction of the rim's, reaches this.  Under
+#: blur the two merge and a clipped rim no longer shows.
+RIM_SHARP = 0.7
 #: Below this fraction of the image's lit level, a window's lit level is
 #: taken for dark (an occluded or unlit region): its dots are erasures.
 LIT_FLOOR = 0.25
@@ -786,6 +992,12 @@ class DotEvidence:
     lit_image : float
         The image's lit level: the median of the references' contrasts over
         half their 90th percentile.
+    intact : ndarray or None
+        At each coding site, the (soft) number of its inner references that
+        are lit with their rim facing it intact (:func:`rim_states`); None
+        when the rims were not read.
+    rim_sharpness : float
+        The rims' sharpness (:data:`RIM_SHARP`); NaN when not read.
     """
 
     contrast: np.ndarray
@@ -795,6 +1007,8 @@ class DotEvidence:
     llr: np.ndarray
     sigma: float
     lit_image: float = math.nan
+    intact: np.ndarray | None = None
+    rim_sharpness: float = math.nan
 
     @property
     def noisy(self) -> bool:
@@ -885,7 +1099,72 @@ def _presence_llr(x, lit, sigma, eps):
     return one - zero
 
 
-def dot_evidence(th: Thumbnails, sync: GlobalCell) -> DotEvidence:
+def rim_states(th: Thumbnails, ref: np.ndarray, lit: np.ndarray, p_lit: np.ndarray,
+               source: RimSource) -> tuple[np.ndarray | None, float]:
+    """Which always-present dots are lit with their rim intact, per direction.
+
+    Returns ``(grid, sharpness)``: ``grid[..., k]`` (like the thumbnails) is,
+    at each reference, its chance of being lit times whether its rim reads
+    intact on the side of direction ``k`` (of :func:`sample_rims`; the least
+    of the boxes in that direction and 45 degrees either side reaches
+    :data:`RIM_INTACT` of what the image's lit references read there); 0
+    elsewhere, and at references with under a tenth of a chance of being
+    lit.  ``sharpness`` is :data:`RIM_SHARP`'s measure.  ``(None, nan)``
+    with fewer than 8 lit references.
+    """
+    # The dark references' rims count for nothing (their chance of being lit
+    # weighs them): only those with a tenth of a chance of being lit are read.
+    ii, jj = np.nonzero(ref & (p_lit >= 0.1))
+    level = lit[ii, jj]
+    good = (p_lit[ii, jj] > 0.9) & (level > 0)
+    if np.count_nonzero(good) < 8:
+        return None, math.nan
+    rim = sample_rims(source, th.k1[ii], th.k2[jj])
+    rim -= th.mean_bg[ii, jj][:, None]  # the rim's contrast
+    good &= np.isfinite(rim).all(axis=1)
+    n_good = int(np.count_nonzero(good))
+    if n_good < 8:
+        return None, math.nan
+    # What an intact rim reads in each direction, per unit of lit level (the
+    # pixel grid makes the boxes of the diagonals read a little
+    # differently), from up to 256 lit references; the sharpness from up to
+    # 128 of them.
+    some = np.flatnonzero(good)[:: max(1, n_good // 256)]
+    full = np.median(rim[some] / level[some, None], axis=0)
+    if not (full > 0).all():
+        return None, math.nan
+    some = some[:: max(1, some.size // 128)]
+    out = sample_rims(source, th.k1[ii[some]], th.k2[jj[some]], RIM_OUTSIDE)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        drop = (rim[some] - out + th.mean_bg[ii[some], jj[some]][:, None]) \
+            / (level[some, None] * full)
+    drop = drop[np.isfinite(drop)]
+    sharp = float(np.median(drop)) if drop.size else math.nan
+    # The least of the three boxes facing each direction, against what an
+    # intact rim reads there (NaN, out of the image, is not intact).
+    rim *= 1.0 / full
+    ext = rim[:, [7, 0, 1, 2, 3, 4, 5, 6, 7, 0]]
+    least = np.minimum(np.minimum(ext[:, :-2], ext[:, 1:-1]), ext[:, 2:])
+    with np.errstate(invalid="ignore"):
+        state = least >= (RIM_INTACT * level)[:, None]
+    grid = np.zeros((ref.size, 8))
+    grid[ii * ref.shape[1] + jj] = state * p_lit[ii, jj][:, None]
+    return grid.reshape(ref.shape + (8,)), sharp
+
+
+def _intact_inner(grid: np.ndarray) -> np.ndarray:
+    """At each site, the sum over its 8 neighbours of ``grid[..., k]`` in the
+    direction ``k`` from the neighbour to the site (zero beyond the edges)."""
+    n1, n2 = grid.shape[:2]
+    pad = np.pad(grid, ((1, 1), (1, 1), (0, 0)))
+    total = np.zeros((n1, n2))
+    for k, (d1, d2) in enumerate(_RIM_STEPS):
+        # The neighbour at +d sees the site in direction -d, index k + 4.
+        total += pad[1 + d1:1 + d1 + n1, 1 + d2:1 + d2 + n2, (k + 4) % 8]
+    return total
+
+
+def dot_evidence(th: Thumbnails, sync: GlobalCell, rims: RimSource | None = None) -> DotEvidence:
     """The evidence of every dot site, against the always-present dots near it.
 
     Notes
@@ -910,7 +1189,15 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell) -> DotEvidence:
        dots within sqrt(5) periods are dark.  So
        ``LLR = log((1 - eps) exp(L (x - L / 2) / sigma^2) + eps)``:
        a dark site among lit references is a confident 0 (``eps`` small),
-       one among dark references says nothing (``eps`` near 1, ``L`` near 0).
+       one among dark references says nothing (``eps`` near 1, ``L`` near 0);
+    4. with ``rims`` (the image the thumbnails come from), the references'
+       rims are read too (:func:`rim_states`), in images with at least
+       :data:`RIM_FROM` of their references dark and sharp rims
+       (:data:`RIM_SHARP`): a site whose three inner references are lit
+       with their rims facing it intact, or lit with one clipped, takes
+       ``eps`` from :data:`HIDDEN_GIVEN_RIMS`.  Without ``rims`` (or
+       where they are not read) the evidence is the same as before, bit
+       for bit.
     """
     a = sync.site(0, th.k1)[:, None]
     b = sync.site(1, th.k2)[None, :]
@@ -969,7 +1256,25 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell) -> DotEvidence:
     # The chance of being hidden and the LLR of the coding sites in view
     # only (NaN elsewhere): the lines read nothing else.
     coding = seen & ((a == 1) | (b == 1))
-    eps_at = _bilinear(np.asarray(HIDDEN_GIVEN_REFERENCES), inner[coding], outer[coding])
+    table = np.asarray(HIDDEN_GIVEN_REFERENCES)
+    # The image's occluded fraction, estimated as the share of its references
+    # that read under half its lit level.
+    share = float(np.count_nonzero(values < 0.5 * lit_image)) / max(values.size, 1)
+    intact, sharp = (None, math.nan) if rims is None or share < RIM_FROM \
+        else rim_states(th, ref, lit, p_lit, rims)
+    if intact is not None and sharp >= RIM_SHARP:
+        # All three inner references lit with their rims facing the site
+        # intact, or lit with one clipped: the table's first row, split.
+        intact = _intact_inner(intact)
+        clear = np.clip(intact[coding] - 2.0, 0.0, 1.0)
+        rows = np.asarray(HIDDEN_GIVEN_RIMS)[np.searchsorted(RIM_FRACTION_ROWS, share)]
+        table = np.vstack([rows[1], table[1:]])
+        steps = np.arange(table.shape[1])
+        eps_at = (clear * np.interp(outer[coding], steps, rows[0])
+                  + (1.0 - clear) * _bilinear(table, inner[coding], outer[coding]))
+    else:
+        intact = None
+        eps_at = _bilinear(table, inner[coding], outer[coding])
     at = _presence_llr(xz[coding], lit[coding], sigma, eps_at)
     # Among mostly dark references a dark site is an erasure: the dots of a
     # line under one occluder are not independent votes.  A lit one still counts.
@@ -982,10 +1287,12 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell) -> DotEvidence:
     llr[coding] = np.clip(at, -DOT_LLR_CLIP, DOT_LLR_CLIP)
     eps = np.full(seen.shape, np.nan)
     eps[coding] = eps_at
-    return DotEvidence(np.where(seen, x, np.nan), lit, p_lit, eps, llr, sigma, lit_image)
+    return DotEvidence(np.where(seen, x, np.nan), lit, p_lit, eps, llr, sigma, lit_image,
+                       intact, sharp)
 
 
-def coding_lines(th: Thumbnails, sync: GlobalCell) -> tuple[CodingLines, CodingLines, dict]:
+def coding_lines(th: Thumbnails, sync: GlobalCell,
+                 rims: RimSource | None = None) -> tuple[CodingLines, CodingLines, dict]:
     """Coding ratio, soft decision and place of every coding line of both axes.
 
     For the coding line of group ``m`` on axis 1, the coding dots are the
@@ -1001,7 +1308,7 @@ def coding_lines(th: Thumbnails, sync: GlobalCell) -> tuple[CodingLines, CodingL
     Returns the two :class:`CodingLines` and a dict of diagnostics: the noise
     scale of the dot contrasts, the cell references and the group offsets.
     """
-    ev = dot_evidence(th, sync)
+    ev = dot_evidence(th, sync, rims)
     fg, cnt, g1_min, g2_min, dot_llr = _cells(th, sync, ev.llr)
     present = _sites(fg, _PRESENT_SITES)
     n_present = _sites(cnt, _PRESENT_SITES)

@@ -1248,9 +1248,13 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell, rims: RimSource | None = None
     both = np.stack([refs, np.where(ref, 1.0 - p_lit, 0.0)])
     n_in, dark_in = ndimage.correlate(both, _INNER_RING[None], mode="constant")
     n_out, dark_out = ndimage.correlate(both, _OUTER_RING[None], mode="constant")
-    # Inner references out of view count as dark; the outer ring is scaled
-    # to 5 when 3 or more of its references are in view, else as dark too.
-    inner = np.clip(dark_in + 3.0 - n_in, 0.0, 3.0)
+    # Rings scaled to the references in view (out of the image, a reference
+    # says nothing): the inner ring to 3 when 2 or more of its references are
+    # in view, the outer one to 5 when 3 or more are; with fewer, those out
+    # of view count as dark.
+    scale_in = n_in >= 2
+    inner = np.clip(np.where(scale_in, 3.0 * dark_in / np.maximum(n_in, 1.0),
+                             dark_in + 3.0 - n_in), 0.0, 3.0)
     outer = np.clip(np.where(n_out >= 3, 5.0 * dark_out / np.maximum(n_out, 1.0),
                              dark_out + 5.0 - n_out), 0.0, 5.0)
     # The chance of being hidden and the LLR of the coding sites in view
@@ -1265,8 +1269,10 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell, rims: RimSource | None = None
     if intact is not None and sharp >= RIM_SHARP:
         # All three inner references lit with their rims facing the site
         # intact, or lit with one clipped: the table's first row, split.
+        # Scaled to the inner references in view, as the count of dark ones.
         intact = _intact_inner(intact)
-        clear = np.clip(intact[coding] - 2.0, 0.0, 1.0)
+        n_intact = np.where(scale_in, 3.0 * intact / np.maximum(n_in, 1.0), intact)
+        clear = np.clip(n_intact[coding] - 2.0, 0.0, 1.0)
         rows = np.asarray(HIDDEN_GIVEN_RIMS)[np.searchsorted(RIM_FRACTION_ROWS, share)]
         table = np.vstack([rows[1], table[1:]])
         steps = np.arange(table.shape[1])

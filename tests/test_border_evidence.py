@@ -11,6 +11,7 @@ import pytest
 from scipy import ndimage
 
 from phasepose import Detector, Pose, Target, decoding
+from phasepose.experiments import hidden_table
 from phasepose.simulator import Degradations, render
 
 TARGET = Target(bits=12, period=9.0)
@@ -63,16 +64,18 @@ def test_a_dot_at_the_border_among_lit_references_reads_as_one_inside(clean):
     coding, absent, count = _rings(st, ev)
     border, inside = _border_and_inside(coding, count, np.ones_like(coding))
     assert border.sum() >= 4 and inside.sum() >= 50
-    # The chance of being hidden is that of a dot among lit references
-    # (the table's first row), not that of one with a dark inner reference.
+    # The chance of being hidden is about that of a dot among lit references
+    # (the table's first row, twice: measured on the masks), far from that of
+    # one with a dark inner reference.
     first, second = decoding.HIDDEN_GIVEN_REFERENCES[:2]
-    assert ev.hidden[border].max() <= max(first[:3]) < second[0]
-    assert abs(np.median(ev.hidden[border]) - np.median(ev.hidden[inside])) < 0.01
-    # An absent dot there is as confident a 0 as one inside the image.
+    assert np.median(ev.hidden[inside]) == pytest.approx(first[0])
+    assert np.median(ev.hidden[border]) <= 2.5 * first[0]
+    assert ev.hidden[border].max() < 0.5 * second[0]
+    # An absent dot there is nearly as confident a 0 as one inside the image.
     dark_border, dark_inside = border & absent, inside & absent
     assert dark_border.sum() >= 2 and dark_inside.sum() >= 20
-    assert np.median(ev.llr[dark_border]) < np.median(ev.llr[dark_inside]) + 0.7
-    assert ev.llr[dark_border].max() < np.log(second[0])
+    assert np.median(ev.llr[dark_border]) < np.median(ev.llr[dark_inside]) + 0.8
+    assert ev.llr[dark_border].max() < np.log(second[0]) - 1.0
 
 
 def test_a_dot_at_the_border_among_intact_rims_reads_as_one_inside():
@@ -94,4 +97,17 @@ def test_a_dot_at_the_border_among_intact_rims_reads_as_one_inside():
     # The rims' intact row, not their clipped one (about 0.34).
     clipped = min(min(block[1]) for block in decoding.HIDDEN_GIVEN_RIMS)
     assert np.median(ev.hidden[border]) < 0.1 * clipped
-    assert abs(np.median(ev.hidden[border]) - np.median(ev.hidden[inside])) < 0.01
+    assert np.median(ev.hidden[border]) <= 2.5 * np.median(ev.hidden[inside])
+
+
+def test_the_masks_count_dots_at_the_border_and_inside():
+    clear = hidden_table.measure_border(0.0, size=256, masks=2)
+    assert clear["border"][0] > 20 and clear["inside"][0] > 100
+    assert clear["border"][1] == 0 and clear["inside"][1] == 0
+    # Half covered: fewer dots with all their references visible.
+    covered = hidden_table.measure_border(0.5, size=256, masks=2)
+    assert 0 < covered["border"][0] < clear["border"][0]
+    assert 0 < covered["inside"][0] < clear["inside"][0]
+    # All covered: none.
+    assert hidden_table.measure_border(1.0, size=256, masks=1) == {"border": (0, 0),
+                                                                   "inside": (0, 0)}

@@ -1190,6 +1190,9 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell, rims: RimSource | None = None
        ``LLR = log((1 - eps) exp(L (x - L / 2) / sigma^2) + eps)``:
        a dark site among lit references is a confident 0 (``eps`` small),
        one among dark references says nothing (``eps`` near 1, ``L`` near 0);
+       references out of the image say nothing: the rings are scaled to
+       those in view (the inner one from 2, the outer one from 3), and a
+       dot with an inner reference out of view takes ``1 - (1 - eps)^2``;
     4. with ``rims`` (the image the thumbnails come from), the references'
        rims are read too (:func:`rim_states`), in images with at least
        :data:`RIM_FROM` of their references dark and sharp rims
@@ -1281,6 +1284,12 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell, rims: RimSource | None = None
     else:
         intact = None
         eps_at = _bilinear(table, inner[coding], outer[coding])
+    # With an inner reference out of the image, a dot is hidden more often
+    # than with all three in view and lit (on the masks, 1.6 to 1.9 times at
+    # 10 to 70 % occluded, ``hidden_table --border``): as if by either of two
+    # such chances.
+    edge = (scale_in & (n_in < 3))[coding]
+    eps_at = np.where(edge, 1.0 - (1.0 - eps_at) ** 2, eps_at)
     at = _presence_llr(xz[coding], lit[coding], sigma, eps_at)
     # Among mostly dark references a dark site is an erasure: the dots of a
     # line under one occluder are not independent votes.  A lit one still counts.

@@ -33,8 +33,8 @@ from scipy import ndimage
 from ..simulator import occlusion_mask
 from .common import scene as get_scene
 
-__all__ = ["measure", "measure_lines", "measure_rims", "measure_lines_rendered", "rim_table",
-           "upper_limit", "LINE_BINS", "ROW_KEYS", "main"]
+__all__ = ["measure", "measure_border", "measure_lines", "measure_rims",
+           "measure_lines_rendered", "rim_table", "upper_limit", "LINE_BINS", "ROW_KEYS", "main"]
 
 _PRESENT = {(0, 2), (2, 0), (2, 2)}
 _CODING = ((1, 0), (1, 2), (0, 1), (2, 1))
@@ -101,6 +101,43 @@ def measure(fraction: float, *, scene_name: str = "paper", size: int = 1024, mas
             np.add.at(dots, (d_in[sel], d_out[sel]), 1)
             np.add.at(hidden, (d_in[sel], d_out[sel]), here[sel] == 1)
     return dots, hidden
+
+
+def measure_border(fraction: float, *, scene_name: str = "paper", size: int = 1024,
+                   masks: int = 40, seed: int = 0):
+    """Counts ``(dots, hidden)`` of coding dots whose inner references in view
+    are visible and whose outer ones in view (3 or more) too: ``"border"``,
+    one inner reference out of the image; ``"inside"``, all of them in view.
+
+    What is behind the chance that :func:`phasepose.decoding.dot_evidence`
+    gives a dot with an inner reference out of the image.
+    """
+    view = get_scene(scene_name)
+    period = view.period_px(size)
+    rng = np.random.default_rng(seed)
+    counts = {"border": [0, 0], "inside": [0, 0]}
+    n = int(0.75 * size / period) + 6
+    i, j = np.meshgrid(np.arange(-n, n), np.arange(-n, n), indexing="ij")
+    for _ in range(masks):
+        mask = occlusion_mask((size, size), fraction, radius=view.occlusion_radius,
+                              seed=int(rng.integers(2**31)))
+        theta = rng.uniform(0, math.pi)
+        frame = (size, period, rng.uniform(0, 3 * period, 2), math.cos(theta), math.sin(theta))
+        here = _sample(mask, i, j, *frame)
+        for site in _CODING:
+            inner, outer = _rings(site)
+            sel = (i % 3 == site[0]) & (j % 3 == site[1]) & (here >= 0)
+            tally = []
+            for ring in (inner, outer):
+                states = [_sample(mask, i + d1, j + d2, *frame) for d1, d2 in ring]
+                tally.append((sum(v >= 0 for v in states), sum(v == 0 for v in states)))
+            (n_in, lit_in), (n_out, lit_out) = tally
+            clear = sel & (lit_in == n_in) & (lit_out == n_out) & (n_out >= 3)
+            for key, want in (("border", clear & (n_in == 2)),
+                              ("inside", clear & (n_in == 3) & (n_out == len(outer)))):
+                counts[key][0] += int(want.sum())
+                counts[key][1] += int(np.count_nonzero(here[want] == 1))
+    return {key: tuple(value) for key, value in counts.items()}
 
 
 #: Bins (nats) of a dark line's summed evidence for 0, for :func:`measure_lines`.
@@ -413,8 +450,19 @@ def main(argv=None) -> int:
                    help="measure_lines on rendered images (--masks images per level)")
     p.add_argument("--blur", type=float, default=0.0,
                    help="Gaussian blur (periods) of the rendered images of --rims")
+    p.add_argument("--border", action="store_true",
+                   help="dots with an inner reference out of the image against dots inside "
+                        "(measure_border)")
     p.add_argument("--seed", type=int, default=None)
     args = p.parse_args(argv)
+    if args.border:
+        for f in args.fractions:
+            c = measure_border(f, scene_name=args.scene, size=args.size, masks=args.masks,
+                               seed=0 if args.seed is None else args.seed)
+            print(f"occlusion {f:.0%}, references in view all visible: " + "; ".join(
+                f"{key} {h} of {d} hidden ({h / max(d, 1):.4f}, 95 % upper "
+                f"{upper_limit(h, d):.4f})" for key, (d, h) in c.items()))
+        return 0
     if args.rims:
         counts = {}
         for f in args.fractions:

@@ -1190,6 +1190,9 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell, rims: RimSource | None = None
        ``LLR = log((1 - eps) exp(L (x - L / 2) / sigma^2) + eps)``:
        a dark site among lit references is a confident 0 (``eps`` small),
        one among dark references says nothing (``eps`` near 1, ``L`` near 0);
+       references out of the image say nothing: the rings are scaled to
+       those in view (the inner one from 2, the outer one from 3), and a
+       dot with an inner reference out of view takes ``1 - (1 - eps)^2``;
     4. with ``rims`` (the image the thumbnails come from), the references'
        rims are read too (:func:`rim_states`), in images with at least
        :data:`RIM_FROM` of their references dark and sharp rims
@@ -1248,9 +1251,13 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell, rims: RimSource | None = None
     both = np.stack([refs, np.where(ref, 1.0 - p_lit, 0.0)])
     n_in, dark_in = ndimage.correlate(both, _INNER_RING[None], mode="constant")
     n_out, dark_out = ndimage.correlate(both, _OUTER_RING[None], mode="constant")
-    # Inner references out of view count as dark; the outer ring is scaled
-    # to 5 when 3 or more of its references are in view, else as dark too.
-    inner = np.clip(dark_in + 3.0 - n_in, 0.0, 3.0)
+    # Rings scaled to the references in view (out of the image, a reference
+    # says nothing): the inner ring to 3 when 2 or more of its references are
+    # in view, the outer one to 5 when 3 or more are; with fewer, those out
+    # of view count as dark.
+    scale_in = n_in >= 2
+    inner = np.clip(np.where(scale_in, 3.0 * dark_in / np.maximum(n_in, 1.0),
+                             dark_in + 3.0 - n_in), 0.0, 3.0)
     outer = np.clip(np.where(n_out >= 3, 5.0 * dark_out / np.maximum(n_out, 1.0),
                              dark_out + 5.0 - n_out), 0.0, 5.0)
     # The chance of being hidden and the LLR of the coding sites in view
@@ -1265,8 +1272,10 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell, rims: RimSource | None = None
     if intact is not None and sharp >= RIM_SHARP:
         # All three inner references lit with their rims facing the site
         # intact, or lit with one clipped: the table's first row, split.
+        # Scaled to the inner references in view, as the count of dark ones.
         intact = _intact_inner(intact)
-        clear = np.clip(intact[coding] - 2.0, 0.0, 1.0)
+        n_intact = np.where(scale_in, 3.0 * intact / np.maximum(n_in, 1.0), intact)
+        clear = np.clip(n_intact[coding] - 2.0, 0.0, 1.0)
         rows = np.asarray(HIDDEN_GIVEN_RIMS)[np.searchsorted(RIM_FRACTION_ROWS, share)]
         table = np.vstack([rows[1], table[1:]])
         steps = np.arange(table.shape[1])
@@ -1275,6 +1284,12 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell, rims: RimSource | None = None
     else:
         intact = None
         eps_at = _bilinear(table, inner[coding], outer[coding])
+    # With an inner reference out of the image, a dot is hidden more often
+    # than with all three in view and lit (on the masks, 1.6 to 1.9 times at
+    # 10 to 70 % occluded, ``hidden_table --border``): as if by either of two
+    # such chances.
+    edge = (scale_in & (n_in < 3))[coding]
+    eps_at = np.where(edge, 1.0 - (1.0 - eps_at) ** 2, eps_at)
     at = _presence_llr(xz[coding], lit[coding], sigma, eps_at)
     # Among mostly dark references a dark site is an erasure: the dots of a
     # line under one occluder are not independent votes.  A lit one still counts.

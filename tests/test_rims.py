@@ -104,7 +104,8 @@ def test_intact_dots_read_intact_and_a_clipped_one_clipped_on_its_side(clean):
     th, cell, a, b, seen, ref = _layout(st)
     ev = st.codes.references["evidence"]
     src = decoding.RimSource(image, *st.phase.planes, st.phase.period_px, st.sync.polarity)
-    grid, sharp = decoding.rim_states(th, ref, ev.lit, ev.p_lit, src)
+    states, sharp = decoding.rim_states(th, ref, ev.lit, ev.p_lit, src)
+    grid = states.grid()
     assert sharp >= decoding.RIM_SHARP
     # Every lit reference well inside the image reads intact on all sides.
     inside = np.zeros_like(ref)
@@ -122,7 +123,7 @@ def test_intact_dots_read_intact_and_a_clipped_one_clipped_on_its_side(clean):
     d = _direction(st, i, j, decoding._RIM_STEPS[0])
     clipped = _clip(image, _pixel(st, i, j), d, 2.0)
     src = decoding.RimSource(clipped, *st.phase.planes, st.phase.period_px, st.sync.polarity)
-    grid, _ = decoding.rim_states(th, ref, ev.lit, ev.p_lit, src)
+    grid = decoding.rim_states(th, ref, ev.lit, ev.p_lit, src)[0].grid()
     state = grid[i, j] > 0.5
     # Directions 7, 0, 1 face the disc; 3, 4, 5 face away from it.
     assert not state[[7, 0, 1]].any(), state
@@ -130,7 +131,7 @@ def test_intact_dots_read_intact_and_a_clipped_one_clipped_on_its_side(clean):
     # A clip of a fifth of a pixel is no clip.
     barely = _clip(image, _pixel(st, i, j), d, -1.0)
     src = decoding.RimSource(barely, *st.phase.planes, st.phase.period_px, st.sync.polarity)
-    grid, _ = decoding.rim_states(th, ref, ev.lit, ev.p_lit, src)
+    grid = decoding.rim_states(th, ref, ev.lit, ev.p_lit, src)[0].grid()
     assert (grid[i, j] > 0.5).all()
 
 

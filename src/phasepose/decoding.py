@@ -53,6 +53,7 @@ __all__ = [
     "rim_box",
     "sample_rims",
     "rim_states",
+    "RimStates",
     "RIM_RADIUS",
     "RIM_OUTSIDE",
     "RIM_INTACT",
@@ -943,16 +944,16 @@ def _presence_llr(x, lit, sigma, eps):
 
 
 def rim_states(th: Thumbnails, ref: np.ndarray, lit: np.ndarray, p_lit: np.ndarray,
-               source: RimSource) -> tuple[np.ndarray | None, float]:
+               source: RimSource) -> tuple["RimStates | None", float]:
     """Which always-present dots are lit with their rim intact, per direction.
 
-    Returns ``(grid, sharpness)``: ``grid[..., k]`` (like the thumbnails) is,
-    at each reference, its chance of being lit times whether its rim reads
-    intact on the side of direction ``k`` (of :func:`sample_rims`; the least
+    Returns ``(states, sharpness)``: ``states`` (:class:`RimStates`) holds,
+    at each reference read, its chance of being lit times whether its rim
+    reads intact on the side of direction ``k`` (of :func:`sample_rims`; the least
     of the boxes in that direction and 45 degrees either side reaches
-    :data:`RIM_INTACT` of what the image's lit references read there); 0
-    elsewhere, and at references with under a tenth of a chance of being
-    lit.  ``sharpness`` is :data:`RIM_SHARP`'s measure.  ``(None, nan)``
+    :data:`RIM_INTACT` of what the image's lit references read there); the
+    references with under a tenth of a chance of being lit are not read
+    (their weight is 0).  ``sharpness`` is :data:`RIM_SHARP`'s measure.  ``(None, nan)``
     with fewer than 8 lit references.
     """
     # The dark references' rims count for nothing (their chance of being lit
@@ -990,21 +991,36 @@ def rim_states(th: Thumbnails, ref: np.ndarray, lit: np.ndarray, p_lit: np.ndarr
     least = np.minimum(np.minimum(ext[:, :-2], ext[:, 1:-1]), ext[:, 2:])
     with np.errstate(invalid="ignore"):
         state = least >= (RIM_INTACT * level)[:, None]
-    grid = np.zeros((ref.size, 8))
-    grid[ii * ref.shape[1] + jj] = state * p_lit[ii, jj][:, None]
-    return grid.reshape(ref.shape + (8,)), sharp
+    return RimStates(ii, jj, state * p_lit[ii, jj][:, None], ref.shape), sharp
 
 
-def _intact_inner(grid: np.ndarray) -> np.ndarray:
-    """At each site, the sum over its 8 neighbours of ``grid[..., k]`` in the
-    direction ``k`` from the neighbour to the site (zero beyond the edges)."""
-    n1, n2 = grid.shape[:2]
-    pad = np.pad(grid, ((1, 1), (1, 1), (0, 0)))
-    total = np.zeros((n1, n2))
-    for k, (d1, d2) in enumerate(_RIM_STEPS):
-        # The neighbour at +d sees the site in direction -d, index k + 4.
-        total += pad[1 + d1:1 + d1 + n1, 1 + d2:1 + d2 + n2, (k + 4) % 8]
-    return total
+@dataclass(frozen=True)
+class RimStates:
+    """The rims read by :func:`rim_states`: at references ``(i, j)`` (thumbnail
+    indices), ``intact[n, k]`` is the chance of being lit times whether the
+    side of direction ``k`` (of :func:`sample_rims`) reads intact."""
+
+    i: np.ndarray
+    j: np.ndarray
+    intact: np.ndarray
+    shape: tuple
+
+    def grid(self) -> np.ndarray:
+        """``intact`` laid out like the thumbnails, ``[n1, n2, 8]`` (0 elsewhere)."""
+        out = np.zeros((self.shape[0] * self.shape[1], 8))
+        out[self.i * self.shape[1] + self.j] = self.intact
+        return out.reshape(self.shape + (8,))
+
+    def toward(self) -> np.ndarray:
+        """At each site, the sum over the references next to it of their
+        ``intact`` on the side facing it: the reference at ``r`` faces the
+        site ``r + step_k`` with its side ``k``."""
+        n1, n2 = self.shape
+        i = self.i[:, None] + _RIM_STEPS[None, :, 0]
+        j = self.j[:, None] + _RIM_STEPS[None, :, 1]
+        ok = (i >= 0) & (i < n1) & (j >= 0) & (j < n2)
+        return np.bincount((i * n2 + j)[ok], weights=self.intact[ok],
+                           minlength=n1 * n2).reshape(n1, n2)
 
 
 def dot_evidence(th: Thumbnails, sync: GlobalCell, rims: RimSource | None = None) -> DotEvidence:
@@ -1108,7 +1124,7 @@ def dot_evidence(th: Thumbnails, sync: GlobalCell, rims: RimSource | None = None
     if intact is not None and sharp >= RIM_SHARP:
         # All three inner references lit with their rims facing the site
         # intact, or lit with one clipped: the table's first row, split.
-        intact = _intact_inner(intact)
+        intact = intact.toward()
         clear = np.clip(intact[coding] - 2.0, 0.0, 1.0)
         rows = np.asarray(HIDDEN_GIVEN_RIMS)[np.searchsorted(RIM_FRACTION_ROWS, share)]
         table = np.vstack([rows[1], table[1:]])

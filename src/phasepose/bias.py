@@ -500,21 +500,9 @@ def refit_planes(lobes, planes, model: str = "radial"):
                                [pl.radial] if radial else []])
         res = np.angle(lb.with_carrier()).ravel() - coef @ basis
         res -= (2 * np.pi) * np.rint(res * (0.5 / np.pi))
-        wc = basis * wt
-        nn = wc @ basis.T
-        nr = wc @ res
-        sl = slice(i * n_free, (i + 1) * n_free)
-        normal[sl, sl] += nn[:n_free, :n_free]
-        rhs[sl] += nr[:n_free]
-        if radial:
-            normal[sl, -1] += nn[:n_free, -1]
-            normal[-1, sl] += nn[-1, :n_free]
-            normal[-1, -1] += nn[-1, -1]
-            rhs[-1] += nr[-1]
-    scale = np.sqrt(np.maximum(np.diag(normal), 1e-300))
-    try:
-        sol = np.linalg.solve(normal / np.outer(scale, scale), rhs / scale) / scale
-    except np.linalg.LinAlgError:
+        phase._add_normal_equations(normal, rhs, basis, wt, res, i, n_free, radial)
+    sol = phase._solve_scaled(normal, rhs)
+    if sol is None:
         return None
     out = []
     for i, pl in enumerate(planes):

@@ -1152,6 +1152,34 @@ def start_gradient(lb: Lobe, reach: float | None = None) -> tuple[float, float]:
     return a, b
 
 
+def _add_normal_equations(normal, rhs, basis, weights, res, i: int, n_free: int,
+                         radial: bool) -> None:
+    """Add the weighted normal equations of lobe ``i`` (rows of ``basis``: its
+    ``n_free`` own terms, then the shared radial term when ``radial``) to the
+    joint system ``normal @ x = rhs`` of :func:`fit_phase_planes`, in place."""
+    wc = basis * weights
+    nn = wc @ basis.T
+    nr = wc @ res
+    sl = slice(i * n_free, (i + 1) * n_free)
+    normal[sl, sl] += nn[:n_free, :n_free]
+    rhs[sl] += nr[:n_free]
+    if radial:
+        normal[sl, -1] += nn[:n_free, -1]
+        normal[-1, sl] += nn[-1, :n_free]
+        normal[-1, -1] += nn[-1, -1]
+        rhs[-1] += nr[-1]
+
+
+def _solve_scaled(normal, rhs):
+    """The solution of ``normal @ x = rhs``, the columns scaled for conditioning
+    (coordinates are in pixels); None when the system is singular."""
+    scale = np.sqrt(np.maximum(np.diag(normal), 1e-300))
+    try:
+        return np.linalg.solve(normal / np.outer(scale, scale), rhs / scale) / scale
+    except np.linalg.LinAlgError:
+        return None
+
+
 def fit_phase_planes(lobes, *, model: str = "radial", iterations: int = 3,
                      edges: bool = False) -> tuple[PhasePlane, PhasePlane] | None:
     """Fit the lattice phase of both lobes by weighted least squares.
@@ -1332,22 +1360,11 @@ def fit_phase_planes(lobes, *, model: str = "radial", iterations: int = 3,
                     ax["robust"] = np.multiply(scaled, scaled, out=scaled)
             # Weighted normal equations, solved directly: small and well posed
             # (coordinates are in pixels, so scale the columns for conditioning).
-            basis = ax["basis"]
-            wc = basis * (ax["mag2"] * ax["robust"] if it > 0 else ax["mag2"])
-            nn = wc @ basis.T
-            nr = wc @ res
-            sl = slice(i * n_free, (i + 1) * n_free)
-            normal[sl, sl] += nn[:n_free, :n_free]
-            rhs_vec[sl] += nr[:n_free]
-            if radial:
-                normal[sl, -1] += nn[:n_free, -1]
-                normal[-1, sl] += nn[-1, :n_free]
-                normal[-1, -1] += nn[-1, -1]
-                rhs_vec[-1] += nr[-1]
-        scale = np.sqrt(np.maximum(np.diag(normal), 1e-300))
-        try:
-            sol = np.linalg.solve(normal / np.outer(scale, scale), rhs_vec / scale) / scale
-        except np.linalg.LinAlgError:
+            _add_normal_equations(normal, rhs_vec, ax["basis"],
+                                 ax["mag2"] * ax["robust"] if it > 0 else ax["mag2"],
+                                 res, i, n_free, radial)
+        sol = _solve_scaled(normal, rhs_vec)
+        if sol is None:
             return None
         for i, ax in enumerate(per_axis):
             ax["coef"][:n_free] += sol[i * n_free:(i + 1) * n_free]

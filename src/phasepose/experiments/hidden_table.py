@@ -201,18 +201,26 @@ def measure_lines(fraction: float, *, scene_name: str = "paper", size: int = 102
             lit_refs = dec._box_sum((ref & ~cov).astype(float), dec.LIT_WINDOW)
             llr = np.clip(np.where(lit_refs < 0.5, 0.0, llr), -dec.DOT_LLR_CLIP,
                           dec.DOT_LLR_CLIP)
-            for sites, along, ev, covered, seen in ((a, b, llr, cov, view_),
-                                                    (b.T, a.T, llr.T, cov.T, view_.T)):
-                crossing = rng.integers(0, 2, size=ev.shape[1]) == 1
-                for r in np.flatnonzero(sites[:, 0] == 1):
-                    drawn = seen[r] & ((along[r] != 1) | crossing)
-                    if np.count_nonzero(seen[r]) < 6:
-                        continue
-                    k = np.searchsorted(edges, -float(ev[r][drawn].sum()), side="right") - 1
-                    if 0 <= k < lines.size:
-                        lines[k] += 1
-                        hidden[k] += bool(np.all(covered[r][drawn]))
+            _tally_lines(lines, hidden, edges, a, b, llr, cov, view_, rng)
     return lines, hidden
+
+
+def _tally_lines(lines, hidden, edges, a, b, llr, covered, seen, rng) -> None:
+    """Bin, in place, every coding line (rows of ``a``, then of ``b.T``) with 6
+    sites or more in view by its evidence for 0 if all its drawn dots read dark
+    (``llr`` summed; a centre dot is drawn where a crossing line drawn at random
+    codes 1), and count those of a bin that ``covered`` hides all along."""
+    for sites, along, ev, cov, view_ in ((a, b, llr, covered, seen),
+                                         (b.T, a.T, llr.T, covered.T, seen.T)):
+        crossing = rng.integers(0, 2, size=ev.shape[1]) == 1
+        for r in np.flatnonzero(sites[:, 0] == 1):
+            drawn = view_[r] & ((along[r] != 1) | crossing)
+            if np.count_nonzero(view_[r]) < 6:
+                continue
+            k = np.searchsorted(edges, -float(ev[r][drawn].sum()), side="right") - 1
+            if 0 <= k < lines.size:
+                lines[k] += 1
+                hidden[k] += bool(np.all(cov[r][drawn]))
 
 
 #: The states of :func:`measure_rims`.
@@ -352,17 +360,7 @@ def measure_lines_rendered(fraction: float, *, scene_name: str = "paper", size: 
             v = np.clip(np.rint(dv + (size - 1) / 2).astype(int), 0, size - 1)
             cov = np.zeros(coding.shape, bool)
             cov[coding] = masks.occlusion[v, u]
-            for sites, along, ev_, covered, seen in ((a, b, llr, cov, coding),
-                                                     (b.T, a.T, llr.T, cov.T, coding.T)):
-                crossing = rng_lines.integers(0, 2, size=ev_.shape[1]) == 1
-                for r in np.flatnonzero(sites[:, 0] == 1):
-                    drawn = seen[r] & ((along[r] != 1) | crossing)
-                    if np.count_nonzero(seen[r]) < 6:
-                        continue
-                    k = np.searchsorted(edges, -float(ev_[r][drawn].sum()), side="right") - 1
-                    if 0 <= k < lines.size:
-                        lines[k] += 1
-                        hidden[k] += bool(np.all(covered[r][drawn]))
+            _tally_lines(lines, hidden, edges, a, b, llr, cov, coding, rng_lines)
     finally:
         dec.RIM_SHARP = saved
     return lines, hidden

@@ -293,9 +293,7 @@ def model_residual(model_image: np.ndarray, pair, sigma_f) -> tuple[float, float
     free = pair[0].stats.free
     axes = [dechirped_samples(model_image, pl, sf) for pl, sf in zip(pair, sigma_f,
                                                                      strict=True)]
-    for ax in axes:
-        ax["robust"] = np.ones(ax["du"].size)
-        ax["radius"] = np.sqrt((ax["du"] ** 2 + ax["dv"] ** 2) / r2)
+    _unit_weights(axes, r2)
     fitted = _gauss_newton(params, axes, free, r2, radial, (1.0,), 2)
     if fitted is None:
         return (0.0, 0.0)
@@ -456,6 +454,14 @@ def central_gradient(lb: Lobe, reach: float = 0.25) -> tuple[float, float]:
     return start_gradient(lb, reach)
 
 
+def _unit_weights(axes, r2: float) -> None:
+    """Start each axis's samples (:func:`dechirped_samples`, ``_samples``) with
+    unit robust weights and their radius from the centre in units of ``sqrt(r2)``."""
+    for ax in axes:
+        ax["robust"] = np.ones(ax["du"].size)
+        ax["radius"] = np.sqrt((ax["du"] ** 2 + ax["dv"] ** 2) / r2)
+
+
 def dechirped_samples(image: np.ndarray, model: ProjectivePhase, sigma_f: float) -> dict:
     """Samples of one lattice phase taken along a fitted model (a band-pass that follows it).
 
@@ -592,9 +598,8 @@ def fit_projective(lobes, planes, *, perspective: bool = True, iterations: int =
     free = np.ones(params.size, bool)
     if not perspective:
         free[6:8] = False
+    _unit_weights(axes, r2)
     for i, ax in enumerate(axes):
-        ax["robust"] = np.ones(ax["du"].size)
-        ax["radius"] = np.sqrt((ax["du"] ** 2 + ax["dv"] ** 2) / r2)
         # The gradient and phase at the centre from the central samples alone.
         params[3 * i:3 * i + 2] = central_gradient(lobes[i], reach[0])
         near = ax["radius"] <= reach[0]
@@ -621,9 +626,7 @@ def fit_projective(lobes, planes, *, perspective: bool = True, iterations: int =
             pair = pair_from_params(params, None, planes)
             axes = [dechirped_samples(image, pl, lb.sigma_f)
                     for pl, lb in zip(pair, lobes, strict=True)]
-            for ax in axes:
-                ax["robust"] = np.ones(ax["du"].size)
-                ax["radius"] = np.sqrt((ax["du"] ** 2 + ax["dv"] ** 2) / r2)
+            _unit_weights(axes, r2)
             params = _gauss_newton(params, axes, free if frac >= 1.0 else growing, r2, radial,
                                    (frac,), 2)
     else:
@@ -656,9 +659,7 @@ def refit_along(image: np.ndarray, pair, sigma_f, *, passes: int = 2):
         current = pair_from_params(params, None, pair)
         axes = [dechirped_samples(image, pl, sf) for pl, sf in zip(current, sigma_f,
                                                                    strict=True)]
-        for ax in axes:
-            ax["robust"] = np.ones(ax["du"].size)
-            ax["radius"] = np.sqrt((ax["du"] ** 2 + ax["dv"] ** 2) / r2)
+        _unit_weights(axes, r2)
         params = _gauss_newton(params, axes, free, r2, radial, (1.0,), 2)
         if params is None:
             return None

@@ -80,6 +80,18 @@ def measure(tmp_path, name, *inputs, flags=()):
     return code, cp.read_table(table)
 
 
+def interrupt_after(n):
+    """An ``on_row`` that interrupts the campaign (as Ctrl-C) at its ``n``-th row."""
+    seen = []
+
+    def on_row(row):
+        seen.append(row)
+        if len(seen) == n:
+            raise KeyboardInterrupt
+
+    return on_row
+
+
 def compare_with_frame_by_frame(rows, cold):
     """Same frames, the same valid; positions within 2e-3 pixel of the cold rows
     (tracked rows), 1e-6 pixel (rows decoded)."""
@@ -120,16 +132,9 @@ def test_a_custom_continuity_rule_is_recorded_and_checked_on_resume(data, tmp_pa
 
     table = tmp_path / "rule.csv"
     rule = ContinuityRule(reread_every=8)
-    seen = []
-
-    def stop(row):
-        seen.append(row)
-        if len(seen) == 10:
-            raise KeyboardInterrupt
-
     with pytest.raises(KeyboardInterrupt):
         cp.run_campaign([data["stack"]], Detector(TARGET), tables=[cp.CsvTable(table)],
-                        jobs=1, rule=rule, on_row=stop)
+                        jobs=1, rule=rule, on_row=interrupt_after(10))
     settings = json.loads((tmp_path / "rule.csv.settings.json").read_text())
     assert settings["continuity_rule"]["reread_every"] == 8
     # Resumed with the default rule: the two halves would not be measured alike.
@@ -189,16 +194,9 @@ def test_an_interrupted_run_resumes_with_a_full_measurement(data, tmp_path):
     whole = []
     cp.run_campaign([data["stack"]], Detector(TARGET), jobs=1, on_row=whole.append)
     table = tmp_path / "t.csv"
-    seen = []
-
-    def on_row(row):
-        seen.append(row)
-        if len(seen) == 21:
-            raise KeyboardInterrupt
-
     with pytest.raises(KeyboardInterrupt):
         cp.run_campaign([data["stack"]], Detector(TARGET), tables=[cp.CsvTable(table)],
-                        jobs=1, on_row=on_row)
+                        jobs=1, on_row=interrupt_after(21))
     assert len(cp.read_table(table)) == 21
     summary = cp.run_campaign([data["stack"]], Detector(TARGET),
                               tables=[cp.CsvTable(table)], jobs=1)

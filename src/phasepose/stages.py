@@ -488,19 +488,25 @@ def read_codes(sync: Synchronisation, fit: PhaseFit, target: Target, mirrored: b
     open_axes = () if ev.noisy else cell.open_directions(policy.min_cell_margin) or ()
     odds, undecided = {}, []
     if open_axes:
+        # The readings by the cell's signs, so that a direction flipped alone
+        # is not read a second time.
+        readings = {cell.sign: (lines1, lines2, refs)}
         sign = list(cell.sign)
         for ax in open_axes:
             other = list(cell.sign)
             other[ax] = -other[ax]
-            flipped = decoding.coding_lines(sync.thumbnails, cell.with_sign(tuple(other)), rims)
-            odds[ax] = decoding.direction_log_odds(lines[ax], flipped[ax], target.bits)
+            other = tuple(other)
+            readings[other] = decoding.coding_lines(sync.thumbnails, cell.with_sign(other), rims)
+            odds[ax] = decoding.direction_log_odds(lines[ax], readings[other][ax], target.bits)
             if odds[ax] <= -policy.min_margin:
                 sign[ax] = -sign[ax]
             elif odds[ax] < policy.min_margin:
                 undecided.append(ax)
         if tuple(sign) != cell.sign:
             cell = cell.with_sign(tuple(sign))
-            lines1, lines2, refs = decoding.coding_lines(sync.thumbnails, cell, rims)
+            if cell.sign not in readings:
+                readings[cell.sign] = decoding.coding_lines(sync.thumbnails, cell, rims)
+            lines1, lines2, refs = readings[cell.sign]
             lines = (lines1, lines2)
             ev = refs["evidence"]
     frame = AxisFrame.from_sync(fit.planes, cell, sync.polarity, mirrored)
